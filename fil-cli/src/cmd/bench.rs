@@ -1,0 +1,220 @@
+//! `fil bench`: throughput figures of the simulator, training, fusion and closed-loop evaluation.
+//! Figures are medians over repeated runs; `--json` prints one JSON object for scripts.
+
+use crate::args::{modality, parse_size};
+use anyhow::{Context, Result};
+use clap::{Args, Subcommand};
+use fil_formats::{Frame, FrameMeta, FrameReader, FrameWriter, ImageSpec, Sensor};
+use fil_sim::{CameraConfig, Degradation, DriveConfig, Style, Weather, World, WorldSpec};
+use fil_train::{FusionRule, Normaliser, Policy, PolicySpec};
+use std::collections::BTreeMap;
+use std::time::Instant;
+
+/// Arguments of `fil bench`.
+#[derive(Args, Debug)]
+pub struct BenchArgs {
+    #[command(subcommand)]
+    pub what: BenchWhat,
+    /// Print JSON instead of text.
+    #[arg(long, global = true)]
+    pub json: bool,
+    /// Repetitions; the median is reported.
+    #[arg(long, global = true, default_value_t = 3)]
+    pub repeat: usize,
+    /// Seed of the synthetic inputs.
+    #[arg(long, global = true, default_value_t = 0)]
+    pub seed: u64,
+}
+
+/// What to benchmark.
+#[derive(Subcommand, Debug)]
+pub enum BenchWhat {
+    /// Physics+expert steps/s and three-sensor rendered frames/s at 66x200.
+    Sim {
+        /// Seconds per measurement.
+        #[arg(long, default_value_t = 2.0)]
+        seconds: f64,
+    },
+    /// Training samples/s and inference frames/s of the default network.
+    Train {
+        /// Input size HxW.
+        #[arg(long, default_value = "66x200")]
+        size: String,
+        /// Batch size.
+        #[arg(long, default_value_t = 32)]
+        batch: usize,
+        /// Threads (0 = all cores).
+        #[arg(long, default_value_t = 0)]
+        threads: usize,
+        /// Seconds per measurement.
+        #[arg(long, default_value_t = 5.0)]
+        seconds: f64,
+    },
+    /// Fusion throughput: scenes/s labelled by three models (rgb, depth, semantic).
+    Fuse {
+        /// Scenes in the synthetic cloud dataset.
+        #[arg(long, default_value_t = 512)]
+        scenes: usize,
+        /// Input size HxW.
+        #[arg(long, default_value = "66x200")]
+        size: String,
+    },
+    /// Closed-loop evaluation speed: simulated seconds per wall second (render + inference + physics).
+    Eval {
+        /// Input size HxW.
+        #[arg(long, default_value = "66x200")]
+        size: String,
+        /// Simulated seconds per run (one partial lap).
+        #[arg(long, default_value_t = 1)]
+        laps: u32,
+    },
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+fn medians(runs: Vec<BTreeMap<&'static str, f64>>) -> BTreeMap<&'static str, f64> {
+    let mut out = BTreeMap::new();
+    if let Some(first) = runs.first() {
+        for k in first.keys() {
+            out.insert(*k, median(runs.iter().filter_map(|r| r.get(k).copied()).collect()));
+        }
+    }
+    out
+}
+
+/// Runs `fil bench`.
+pub fn run(a: &BenchArgs) -> Result<()> {
+    let mut runs = Vec::new();
+    for _ in 0..a.repeat.max(1) {
+        runs.push(once(a)?);
+    }
+    let m = medians(runs);
+    if a.json {
+        println!("{}", serde_json::to_string(&m)?);
+    } else {
+        for (k, v) in &m {
+            println!("{k:<24} {v:>12.1}   (median of {})", a.repeat.max(1));
+        }
+    }
+    Ok(())
+}
+
+fn once(a: &BenchArgs) -> Result<BTreeMap<&'static str, f64>> {
+    let mut out = BTreeMap::new();
+    match &a.what {
+        BenchWhat::Sim { seconds } => {
+            let b = fil_sim::bench(*seconds)?;
+            out.insert("physics_steps_per_s", b.physics_steps_per_s);
+            out.insert("render_frames_per_s", b.render_frames_per_s);
+        }
+        BenchWhat::Train { size, batch, threads, seconds } => {
+            let (h, w) = parse_size(size)?;
+            let spec = PolicySpec::pilotnet(Sensor::Rgb, h, w)?;
+            let b = fil_train::bench(&spec, *batch, *threads, *seconds)?;
+            out.insert("train_samples_per_s", b.train_samples_per_s);
+            out.insert("infer_samples_per_s", b.infer_samples_per_s);
+            out.insert("infer1_frames_per_s", b.infer1_frames_per_s);
+        }
+        BenchWhat::Fuse { scenes, size } => {
+            let (h, w) = parse_size(size)?;
+            let dir = std::env::temp_dir().join(format!("fil-bench-fuse-{}", std::process::id()));
+            std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+            let path = dir.join("cloud.parquet");
+            let specs: Vec<ImageSpec> = Sensor::ALL.iter().map(|s| ImageSpec::new(*s, h, w)).collect();
+            let mut wr = FrameWriter::create(&path, specs.clone(), false, serde_json::json!({"bench": true}))?;
+            let mut x = a.seed | 1;
+            for i in 0..*scenes {
+                let mut images = BTreeMap::new();
+                for s in &specs {
+                    let mut bytes = vec![0u8; s.byte_len()];
+                    for b in bytes.iter_mut() {
+                        x ^= x << 13;
+                        x ^= x >> 7;
+                        x ^= x << 17;
+                        *b = (x >> 56) as u8;
+                    }
+                    if s.sensor == Sensor::Depth {
+                        for c in bytes.chunks_mut(4) {
+                            c.copy_from_slice(&(5.0f32 + f32::from(c[0]) / 4.0).to_le_bytes());
+                        }
+                    }
+                    if s.sensor == Sensor::Semantic {
+                        for b in bytes.iter_mut() {
+                            *b = [1u8, 2, 3, 9, 10, 11, 14, 24][(*b % 8) as usize];
+                        }
+                    }
+                    images.insert(s.sensor, bytes);
+                }
+                let meta = FrameMeta {
+                    scene_id: format!("bench-{i:06}"),
+                    episode_index: 0,
+                    frame_index: i as u32,
+                    timestamp_ns: i as u64 * 100_000_000,
+                    style: "town".into(),
+                    world_seed: 0,
+                    weather: "clear".into(),
+                };
+                wr.push(&Frame { meta, labels: None, images })?;
+            }
+            wr.finish()?;
+            let reader = FrameReader::open(&path)?;
+            let policies: Vec<Policy> = Sensor::ALL
+                .iter()
+                .map(|s| {
+                    let spec = PolicySpec::pilotnet(*s, h, w)?;
+                    let norm = Normaliser::from_dataset(reader.info(), *s)?;
+                    Ok(Policy::new(spec, norm, a.seed)?)
+                })
+                .collect::<Result<_>>()?;
+            let t0 = Instant::now();
+            let preds: Vec<BTreeMap<String, f32>> = policies
+                .iter()
+                .map(|p| Ok(fil_train::predict_dataset(p, &reader, 64)?.into_iter().collect()))
+                .collect::<Result<_>>()?;
+            let scenes_ids: Vec<String> = reader.read_meta()?.into_iter().map(|(m, _)| m.scene_id).collect();
+            let rows = crate::cmd::fuse::fuse_rows(&scenes_ids, &preds, &FusionRule::Median)?;
+            let dt = t0.elapsed().as_secs_f64();
+            std::fs::remove_dir_all(&dir).ok();
+            out.insert("fuse_scenes_per_s", rows.len() as f64 / dt);
+        }
+        BenchWhat::Eval { size, laps } => {
+            let (h, w) = parse_size(size)?;
+            let world = World::generate(&WorldSpec::new(Style::Neighborhood, a.seed))?;
+            let spec = PolicySpec::pilotnet(Sensor::Rgb, h, w)?;
+            let norm = Normaliser::identity(Sensor::Rgb);
+            let policy = Policy::new(spec, norm, a.seed)?;
+            let cfg = DriveConfig {
+                seed: a.seed,
+                laps: *laps,
+                weather: Weather { kind: fil_sim::WeatherKind::Clear, severity: 0.0 },
+                degradation: Degradation::SensorPlausible,
+                camera: CameraConfig::new(h, w)?,
+                modality: modality(Sensor::Rgb),
+                control_hz: 10.0,
+            };
+            struct D<'p>(&'p Policy);
+            impl fil_sim::Driver for D<'_> {
+                fn steer(&mut self, f: &fil_sim::SensorFrame, _s: &fil_sim::CarState) -> Result<f32, fil_sim::SimError> {
+                    let raw = f.rgb.as_deref().ok_or_else(|| fil_sim::SimError::Aborted("no rgb".into()))?;
+                    self.0.predict_one(raw).map_err(|e| fil_sim::SimError::Aborted(e.to_string()))
+                }
+            }
+            let t0 = Instant::now();
+            let report = fil_sim::drive(&world, &mut D(&policy), &cfg)?;
+            let dt = t0.elapsed().as_secs_f64();
+            out.insert("eval_sim_s_per_wall_s", report.sim_time_s / dt);
+        }
+    }
+    Ok(out)
+}

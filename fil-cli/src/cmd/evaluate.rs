@@ -1,0 +1,203 @@
+//! `fil evaluate`: closed-loop drives of policies in fil-sim, scored challenge by challenge.
+
+use crate::args::{frame_bytes, modality, parse_list};
+use crate::stats::{summarise, DriveTotals, Summary};
+use crate::{plot, progress};
+use anyhow::{Context, Result};
+use clap::Args;
+use fil_formats::{write_eval, EvalRow, FrameReader};
+use fil_sim::{CameraConfig, CarState, Degradation, DriveConfig, SensorFrame, SimError, Style, Weather, World, WorldSpec};
+use fil_train::Policy;
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+/// Arguments of `fil evaluate`.
+#[derive(Args, Debug)]
+pub struct EvaluateArgs {
+    /// Policies to drive (they share the same worlds and seeds).
+    #[arg(long, required = true, num_args = 1..)]
+    pub model: Vec<PathBuf>,
+    /// World style to drive in.
+    #[arg(long, default_value = "neighborhood")]
+    pub style: Style,
+    /// World seed (several: comma-separated, e.g. 100,101,102 — one drive each).
+    #[arg(long, default_value = "100")]
+    pub seed: String,
+    /// Weathers, comma-separated (clear, rain, snow, fog, dust; optionally `:severity`).
+    #[arg(long, default_value = "clear")]
+    pub weather: String,
+    /// Degradation of depth/semantic under weather: sensor-plausible or ground-truth.
+    #[arg(long, default_value = "sensor-plausible")]
+    pub degradation: Degradation,
+    /// Laps per drive.
+    #[arg(long, default_value_t = 1)]
+    pub laps: u32,
+    /// Control rate of the policy (Hz).
+    #[arg(long, default_value_t = 10.0)]
+    pub control_hz: f64,
+    /// Labelled frames to also compute offline metrics (MAE, RMSE against the expert).
+    #[arg(long)]
+    pub data: Option<PathBuf>,
+    /// Folder for steering-trace plots (policy vs expert), one per model × weather.
+    #[arg(long)]
+    pub traces: Option<PathBuf>,
+    /// Output per-challenge results (.parquet).
+    #[arg(short, long)]
+    pub output: PathBuf,
+}
+
+/// Drives a policy: renders its sensor, predicts steering.
+struct PolicyDriver<'p> {
+    policy: &'p Policy,
+    sensor: fil_formats::Sensor,
+}
+
+impl fil_sim::Driver for PolicyDriver<'_> {
+    fn steer(&mut self, frame: &SensorFrame, _state: &CarState) -> Result<f32, SimError> {
+        let raw = frame_bytes(frame, self.sensor)
+            .ok_or_else(|| SimError::Aborted(format!("no {} image rendered", self.sensor)))?;
+        self.policy.predict_one(&raw).map_err(|e| SimError::Aborted(e.to_string()))
+    }
+}
+
+/// Runs `fil evaluate`.
+pub fn run(a: &EvaluateArgs) -> Result<()> {
+    let seeds: Vec<u64> = parse_list(&a.seed, "seed", |s| s.parse::<u64>().with_context(|| format!("seed `{s}` is not a number")))?;
+    let weathers: Vec<Weather> =
+        parse_list(&a.weather, "weather", |s| s.parse::<Weather>().map_err(|e| anyhow::anyhow!("{e}")))?;
+    let mut models = Vec::new();
+    for m in &a.model {
+        let (policy, meta) = Policy::load(m).with_context(|| format!("loading {}", m.display()))?;
+        if models.iter().any(|(_, mm): &(Policy, fil_formats::ModelMeta)| mm.model_id == meta.model_id) {
+            anyhow::bail!("{}: model id `{}` is given twice", m.display(), meta.model_id);
+        }
+        models.push((policy, meta));
+    }
+    let worlds: Vec<World> = seeds
+        .iter()
+        .map(|s| World::generate(&WorldSpec::new(a.style, *s)).with_context(|| format!("generating {} seed {s}", a.style)))
+        .collect::<Result<_>>()?;
+    let mut rows = Vec::new();
+    let mut totals: BTreeMap<(String, String), DriveTotals> = BTreeMap::new();
+    let jobs = models.len() * weathers.len() * worlds.len();
+    let pb = progress::bar(jobs as u64, "evaluate");
+    for (policy, meta) in &models {
+        let spec = policy.spec();
+        let camera = CameraConfig::new(spec.input_height, spec.input_width)?;
+        for weather in &weathers {
+            let mut trace = Vec::new();
+            for (world, seed) in worlds.iter().zip(&seeds) {
+                let cfg = DriveConfig {
+                    seed: *seed,
+                    laps: a.laps,
+                    weather: *weather,
+                    degradation: a.degradation,
+                    camera,
+                    modality: modality(policy.sensor()),
+                    control_hz: a.control_hz,
+                };
+                let mut driver = PolicyDriver { policy, sensor: policy.sensor() };
+                let report = fil_sim::drive(world, &mut driver, &cfg)
+                    .with_context(|| format!("driving {} in {} {weather} seed {seed}", meta.model_id, a.style))?;
+                let t = totals.entry((meta.model_id.clone(), weather.to_string())).or_default();
+                t.interventions += u64::from(report.interventions);
+                t.distance_m += report.distance_m;
+                t.sim_time_s += report.sim_time_s;
+                let per = report.distance_m / report.outcomes.len().max(1) as f64;
+                for o in &report.outcomes {
+                    rows.push(EvalRow {
+                        model_id: meta.model_id.clone(),
+                        sensor: meta.sensor.name().to_string(),
+                        role: meta.role.to_string(),
+                        style: a.style.to_string(),
+                        seed: *seed,
+                        weather: weather.to_string(),
+                        lap: o.lap,
+                        challenge_kind: serde_json::to_value(o.kind)?.as_str().unwrap_or("").to_string(),
+                        challenge_id: o.challenge_id,
+                        passed: o.passed,
+                        failure_reason: o.reason.clone(),
+                        distance_m: per,
+                    });
+                }
+                if trace.is_empty() {
+                    trace = report.trace.clone();
+                }
+                pb.inc(1);
+            }
+            if let Some(dir) = &a.traces {
+                std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+                let name = format!("trace-{}-{}", meta.model_id, weather.kind);
+                let pts: Vec<(f64, f64, f64)> =
+                    trace.iter().map(|(t, p, e)| (*t, f64::from(*p), f64::from(*e))).collect();
+                plot::steering_trace(
+                    &dir.join(format!("{name}.png")),
+                    &format!("{} ({}) in {} {}", meta.model_id, meta.role, a.style, weather),
+                    &pts,
+                )?;
+            }
+        }
+    }
+    pb.finish_and_clear();
+    let summary = summarise(&rows, &totals);
+    let mut offline = serde_json::Map::new();
+    if let Some(d) = &a.data {
+        let reader = FrameReader::open(d).with_context(|| format!("opening {}", d.display()))?;
+        let truth: BTreeMap<String, f32> = reader
+            .read_meta()?
+            .into_iter()
+            .filter_map(|(m, l)| l.map(|l| (m.scene_id, l.steering)))
+            .collect();
+        if truth.is_empty() {
+            anyhow::bail!("{}: no labels for offline metrics", d.display());
+        }
+        for (policy, meta) in &models {
+            let preds = fil_train::predict_dataset(policy, &reader, 64)
+                .with_context(|| format!("running {} on {}", meta.model_id, d.display()))?;
+            let (mae, rmse, n) = crate::cmd::fuse::errors(
+                preds.iter().filter_map(|(s, p)| truth.get(s).map(|t| (*p, *t))),
+            );
+            offline.insert(meta.model_id.clone(), serde_json::json!({"mae": mae, "rmse": rmse, "frames": n}));
+        }
+    }
+    let extra = serde_json::json!({
+        "style": a.style.to_string(),
+        "seeds": seeds,
+        "laps": a.laps,
+        "degradation": a.degradation,
+        "totals": totals.iter().map(|((m, w), t)| serde_json::json!({"model_id": m, "weather": w, "totals": t})).collect::<Vec<_>>(),
+        "summary": summary,
+        "offline": offline,
+    });
+    write_eval(&a.output, &rows, extra).with_context(|| format!("writing {}", a.output.display()))?;
+    print!("{}", summary_table(&summary));
+    for (m, v) in &offline {
+        println!("offline {m}: MAE {:.4} RMSE {:.4} over {} frames", v["mae"].as_f64().unwrap_or(f64::NAN), v["rmse"].as_f64().unwrap_or(f64::NAN), v["frames"]);
+    }
+    progress::log(format!("{} challenge outcomes -> {}", rows.len(), a.output.display()));
+    Ok(())
+}
+
+/// The per-model × weather summary as aligned text.
+pub fn summary_table(s: &[Summary]) -> String {
+    let mut out = format!(
+        "{:<22} {:<11} {:<8} {:>13} {:>13} {:>13} {:>13} {:>8} {:>8}\n",
+        "model", "role", "weather", "hit obstacle", "miss turns", "straight", "error rate", "int/km", "autonomy"
+    );
+    for r in s {
+        let short = |x: &crate::stats::Rate| format!("{:.1}% ({}/{})", 100.0 * x.p, x.k, x.n);
+        out.push_str(&format!(
+            "{:<22} {:<11} {:<8} {:>13} {:>13} {:>13} {:>13} {:>8.2} {:>7.1}%\n",
+            r.model_id,
+            r.role,
+            r.weather,
+            short(&r.hit_obstacle),
+            short(&r.miss_turns),
+            short(&r.mistakes_in_straight),
+            short(&r.error_rate),
+            r.interventions_per_km,
+            r.autonomy_pct
+        ));
+    }
+    out
+}

@@ -1,0 +1,83 @@
+//! `fil export-weights`: the "parameters transmitting" step — what leaves the robot.
+
+use crate::progress;
+use anyhow::{bail, Context, Result};
+use clap::{Args, ValueEnum};
+use fil_formats::{model_hash, read_model, write_model, StoreDtype};
+use std::path::PathBuf;
+
+/// Storage precision of an upload.
+#[derive(Clone, Copy, Debug, ValueEnum)]
+pub enum Dtype {
+    /// 32-bit floats (bit-exact parameters).
+    F32,
+    /// 16-bit floats (half the bytes).
+    F16,
+}
+
+/// Arguments of `fil export-weights`.
+#[derive(Args, Debug)]
+pub struct ExportArgs {
+    /// The robot's private model.
+    pub model: PathBuf,
+    /// The private dataset it was trained on (only to report the bytes that stay home).
+    #[arg(long)]
+    pub data: Option<PathBuf>,
+    /// Storage precision.
+    #[arg(long, value_enum, default_value = "f32")]
+    pub dtype: Dtype,
+    /// Seed (accepted for uniformity; export is deterministic without randomness).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Output upload (.safetensors).
+    #[arg(short, long)]
+    pub output: PathBuf,
+}
+
+/// Runs `fil export-weights`.
+pub fn run(a: &ExportArgs) -> Result<()> {
+    let (mut meta, tensors) =
+        read_model(&a.model).with_context(|| format!("reading {}", a.model.display()))?;
+    // read_model has already refused tensors that are not declared parameters; refuse the reverse too.
+    for (name, shape) in &meta.params {
+        match tensors.iter().find(|t| &t.name == name) {
+            Some(t) if &t.shape == shape => {}
+            _ => bail!("{}: declared parameter `{name}` is missing or has another shape", a.model.display()),
+        }
+    }
+    let hash = model_hash(&tensors);
+    let dtype = match a.dtype {
+        Dtype::F32 => StoreDtype::F32,
+        Dtype::F16 => StoreDtype::F16,
+    };
+    if let serde_json::Value::Object(p) = &mut meta.provenance {
+        p.insert(
+            "export".into(),
+            serde_json::json!({"content_hash": hash, "dtype": format!("{:?}", a.dtype).to_lowercase()}),
+        );
+    }
+    write_model(&a.output, &meta, &tensors, dtype)
+        .with_context(|| format!("writing {}", a.output.display()))?;
+    let sent = std::fs::metadata(&a.output).map(|m| m.len()).unwrap_or(0);
+    let params: usize = tensors.iter().map(|t| t.data.len()).sum();
+    let mut line = format!(
+        "upload {}: {} tensors, {} parameters, {} bytes ({:?}), content hash {}",
+        meta.model_id,
+        tensors.len(),
+        params,
+        sent,
+        a.dtype,
+        &hash[..16.min(hash.len())]
+    );
+    if let Some(d) = &a.data {
+        let home = std::fs::metadata(d).with_context(|| format!("reading {}", d.display()))?.len();
+        line.push_str(&format!(
+            "; private data staying home: {} bytes ({:.1}x the upload)",
+            home,
+            home as f64 / sent.max(1) as f64
+        ));
+    }
+    println!("{line}");
+    progress::log(format!("-> {}", a.output.display()));
+    Ok(())
+}

@@ -1,0 +1,11 @@
+//! One module per subcommand: each holds its clap arguments and a `run` function.
+
+pub mod bench;
+pub mod evaluate;
+pub mod export;
+pub mod fuse;
+pub mod inspect;
+pub mod record;
+pub mod render;
+pub mod report;
+pub mod train;

@@ -1,0 +1,161 @@
+//! `fil render`: re-render recorded moments into a Parquet frame dataset.
+
+use crate::args::{frame_bytes, modality, parse_sensors, parse_size};
+use crate::{preview, progress};
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use fil_formats::{
+    read_episode, Frame, FrameLabels, FrameMeta, FrameWriter, ImageSpec, Sensor, VehicleState,
+};
+use fil_sim::{CameraConfig, Degradation, Pose, Renderer, Weather, World, WorldSpec};
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+/// Arguments of `fil render`.
+#[derive(Args, Debug)]
+pub struct RenderArgs {
+    /// Episode logs written by `fil record`.
+    #[arg(required = true)]
+    pub logs: Vec<PathBuf>,
+    /// Sensors to render, comma-separated (rgb, depth, semantic).
+    #[arg(long, default_value = "rgb")]
+    pub sensors: String,
+    /// Weather to render in (clear, rain, snow, fog, dust; optionally `:severity`).
+    #[arg(long, default_value = "clear")]
+    pub weather: Weather,
+    /// Degradation of depth/semantic under weather: sensor-plausible or ground-truth.
+    #[arg(long, default_value = "sensor-plausible")]
+    pub degradation: Degradation,
+    /// Image size HxW.
+    #[arg(long, default_value = "66x200")]
+    pub size: String,
+    /// Keep every N-th recorded frame.
+    #[arg(long, default_value_t = 1)]
+    pub every: u32,
+    /// Leave the labels out (the cloud's data); see --truth-out to keep them apart.
+    #[arg(long)]
+    pub unlabeled: bool,
+    /// Also write the withheld labels (no images) to this dataset, for scoring pseudo-labels.
+    #[arg(long)]
+    pub truth_out: Option<PathBuf>,
+    /// Seed of the sensor degradation noise.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Write a PNG contact sheet of sample frames here.
+    #[arg(long)]
+    pub preview: Option<PathBuf>,
+    /// Output frame dataset (.parquet).
+    #[arg(short, long)]
+    pub output: PathBuf,
+}
+
+/// Runs `fil render`.
+pub fn run(a: &RenderArgs) -> Result<()> {
+    let sensors = parse_sensors(&a.sensors)?;
+    let (h, w) = parse_size(&a.size)?;
+    if a.every == 0 {
+        bail!("--every must be at least 1");
+    }
+    if a.truth_out.is_some() && !a.unlabeled {
+        bail!("--truth-out only makes sense with --unlabeled");
+    }
+    let camera = CameraConfig::new(h, w).context("camera size")?;
+    let specs: Vec<ImageSpec> = sensors.iter().map(|s| ImageSpec::new(*s, h, w)).collect();
+    let modalities: Vec<_> = sensors.iter().map(|s| modality(*s)).collect();
+    let provenance = serde_json::json!({
+        "tool": concat!("fil ", env!("CARGO_PKG_VERSION")),
+        "logs": a.logs.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
+        "weather": a.weather.to_string(),
+        "degradation": a.degradation,
+        "every": a.every,
+        "seed": a.seed,
+    });
+    let mut writer = FrameWriter::create(&a.output, specs, !a.unlabeled, provenance.clone())
+        .with_context(|| format!("creating {}", a.output.display()))?;
+    let mut truth = match &a.truth_out {
+        Some(p) => Some(
+            FrameWriter::create(p, Vec::new(), true, provenance.clone())
+                .with_context(|| format!("creating {}", p.display()))?,
+        ),
+        None => None,
+    };
+    let mut samples: Vec<BTreeMap<Sensor, Vec<u8>>> = Vec::new();
+    for (episode_index, log) in a.logs.iter().enumerate() {
+        let episode = read_episode(log).with_context(|| format!("reading {}", log.display()))?;
+        let spec: WorldSpec = serde_json::from_value(episode.header.world.clone())
+            .with_context(|| format!("{}: the world spec in its metadata is not valid", log.display()))?;
+        let world = World::generate(&spec).with_context(|| format!("regenerating the world of {}", log.display()))?;
+        let mut renderer = Renderer::new(&world, camera);
+        let states: Vec<&VehicleState> =
+            episode.states.iter().filter(|s| s.frame_index % a.every == 0).collect();
+        let pb = progress::bar(states.len() as u64, "render");
+        let rec_seed = episode.header.recording["config"]["seed"].as_u64().unwrap_or(0);
+        for s in states {
+            let pose = Pose { x: s.x, y: s.y, z: s.z, yaw: s.yaw };
+            let noise_key = a.seed
+                ^ (episode_index as u64).wrapping_mul(0xD1B5_4A32_D192_ED03)
+                ^ u64::from(s.frame_index).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+            let rendered = renderer.render(&pose, &modalities, &a.weather, a.degradation, noise_key);
+            let mut images = BTreeMap::new();
+            for sensor in &sensors {
+                let bytes = frame_bytes(&rendered, *sensor)
+                    .with_context(|| format!("renderer returned no {sensor} image"))?;
+                images.insert(*sensor, bytes);
+            }
+            let meta = FrameMeta {
+                scene_id: format!(
+                    "{}-w{}-r{}-f{:06}-{}",
+                    spec.style, spec.seed, rec_seed, s.frame_index, a.weather
+                ),
+                episode_index: episode_index as u32,
+                frame_index: s.frame_index,
+                timestamp_ns: s.t_ns,
+                style: spec.style.to_string(),
+                world_seed: spec.seed,
+                weather: a.weather.to_string(),
+            };
+            let labels = FrameLabels {
+                steering: s.expert_steer,
+                throttle: s.throttle,
+                speed: s.speed,
+                challenge: s.challenge.clone(),
+            };
+            if a.preview.is_some() && samples.len() < 4096 {
+                samples.push(images.clone());
+            }
+            let frame = Frame {
+                meta: meta.clone(),
+                labels: (!a.unlabeled).then(|| labels.clone()),
+                images,
+            };
+            writer.push(&frame).with_context(|| format!("writing {}", a.output.display()))?;
+            if let Some(t) = truth.as_mut() {
+                t.push(&Frame { meta, labels: Some(labels), images: BTreeMap::new() })?;
+            }
+            pb.inc(1);
+        }
+        pb.finish_and_clear();
+    }
+    let info = writer.finish().with_context(|| format!("finishing {}", a.output.display()))?;
+    if let (Some(t), Some(p)) = (truth, &a.truth_out) {
+        t.finish().with_context(|| format!("finishing {}", p.display()))?;
+    }
+    if let Some(p) = &a.preview {
+        let picks = preview::pick_evenly(&samples, 8);
+        let rows: Vec<Vec<preview::Tile>> = picks
+            .iter()
+            .map(|imgs| sensors.iter().map(|s| preview::tile(*s, h, w, &imgs[s])).collect())
+            .collect();
+        preview::write_sheet(p, &rows)?;
+    }
+    progress::log(format!(
+        "rendered {} frames ({}) at {}x{} in {} -> {}",
+        info.rows,
+        sensors.iter().map(|s| s.name()).collect::<Vec<_>>().join(","),
+        h,
+        w,
+        a.weather,
+        a.output.display()
+    ));
+    Ok(())
+}

@@ -1,0 +1,324 @@
+//! `fil train-local`, `fil train-guide` and `fil transfer`: the three training steps of FIL.
+
+use crate::progress;
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use fil_formats::{read_fusion, write_train_log, FrameReader, ModelMeta, Role, Sensor};
+use fil_train::{Freeze, Labels, Normaliser, Policy, PolicySpec, TrainConfig, TrainOutcome};
+use indicatif::ProgressBar;
+use std::path::{Path, PathBuf};
+
+/// Training options shared by every training subcommand.
+#[derive(Args, Debug, Clone)]
+pub struct TrainOpts {
+    /// Passes over the training data.
+    #[arg(long, default_value_t = 10)]
+    pub epochs: u32,
+    /// Mini-batch size.
+    #[arg(long, default_value_t = 32)]
+    pub batch_size: usize,
+    /// Learning rate (Adam).
+    #[arg(long, default_value_t = 1e-3)]
+    pub lr: f64,
+    /// L2 regularisation strength λ of the λ/2·‖θ‖² term.
+    #[arg(long, default_value_t = 1e-4)]
+    pub l2: f64,
+    /// Seed of initialisation, split and shuffling.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Worker threads (0 = all cores).
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
+    /// Share of episodes held out for validation.
+    #[arg(long, default_value_t = 0.2)]
+    pub val_fraction: f64,
+    /// Random image augmentation (brightness, shift).
+    #[arg(long)]
+    pub augment: bool,
+    /// Shuffle-buffer size in frames (bounds memory on large datasets).
+    #[arg(long, default_value_t = 4096)]
+    pub shuffle_buffer: usize,
+    /// Training log (Parquet); default: beside the model, `<model>.log.parquet`.
+    #[arg(long)]
+    pub log: Option<PathBuf>,
+    /// Model id stored in the file (default: the output file's stem).
+    #[arg(long)]
+    pub model_id: Option<String>,
+}
+
+impl TrainOpts {
+    fn config(&self, freeze: Freeze, lr_decision: Option<f64>) -> TrainConfig {
+        TrainConfig {
+            epochs: self.epochs,
+            batch_size: self.batch_size,
+            lr: self.lr,
+            l2: self.l2,
+            seed: self.seed,
+            threads: self.threads,
+            val_fraction: self.val_fraction,
+            augment: self.augment,
+            freeze,
+            lr_decision,
+            shuffle_buffer: self.shuffle_buffer,
+        }
+    }
+
+    fn log_path(&self, model: &Path) -> PathBuf {
+        self.log.clone().unwrap_or_else(|| {
+            let stem = model.file_stem().map(|s| s.to_string_lossy().to_string()).unwrap_or_default();
+            model.with_file_name(format!("{stem}.log.parquet"))
+        })
+    }
+
+    fn model_id(&self, model: &Path) -> String {
+        self.model_id.clone().unwrap_or_else(|| {
+            model.file_stem().map(|s| s.to_string_lossy().to_string()).unwrap_or_else(|| "model".into())
+        })
+    }
+}
+
+/// Arguments of `fil train-local`.
+#[derive(Args, Debug)]
+pub struct TrainLocalArgs {
+    /// The robot's private, labelled frame dataset.
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Sensor to learn from (rgb, depth, semantic).
+    #[arg(long)]
+    pub sensor: Sensor,
+    /// Network family: pilotnet or vgg.
+    #[arg(long, default_value = "pilotnet")]
+    pub arch: String,
+    /// Output model (.safetensors).
+    #[arg(short, long)]
+    pub output: PathBuf,
+    #[command(flatten)]
+    pub opts: TrainOpts,
+}
+
+/// Arguments of `fil train-guide`.
+#[derive(Args, Debug)]
+pub struct TrainGuideArgs {
+    /// The cloud's unlabeled multi-sensor frame dataset.
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Fused labels from `fil fuse-label`.
+    #[arg(long)]
+    pub labels: PathBuf,
+    /// Sensor of the guide policy.
+    #[arg(long)]
+    pub sensor: Sensor,
+    /// Network family: pilotnet or vgg.
+    #[arg(long, default_value = "pilotnet")]
+    pub arch: String,
+    /// Output model (.safetensors).
+    #[arg(short, long)]
+    pub output: PathBuf,
+    #[command(flatten)]
+    pub opts: TrainOpts,
+}
+
+/// Arguments of `fil transfer`.
+#[derive(Args, Debug)]
+pub struct TransferArgs {
+    /// Guide policy received from the cloud.
+    #[arg(long)]
+    pub guide: PathBuf,
+    /// The robot's local, labelled frame dataset.
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Layers to freeze: conv (feature layers), none, or the first N layers.
+    #[arg(long, default_value = "conv")]
+    pub freeze: Freeze,
+    /// Learning rate of the unfrozen decision layers (default: --lr).
+    #[arg(long)]
+    pub lr_decision: Option<f64>,
+    /// Baseline: train the guide's architecture from scratch on the same data and budget (role `standard`).
+    #[arg(long)]
+    pub from_scratch: bool,
+    /// Output model (.safetensors).
+    #[arg(short, long)]
+    pub output: PathBuf,
+    #[command(flatten)]
+    pub opts: TrainOpts,
+}
+
+fn build_spec(arch: &str, sensor: Sensor, h: u32, w: u32) -> Result<PolicySpec> {
+    Ok(match arch {
+        "pilotnet" => PolicySpec::pilotnet(sensor, h, w)?,
+        "vgg" => PolicySpec::vgg(sensor, h, w)?,
+        other => bail!("unknown --arch `{other}` (expected pilotnet or vgg)"),
+    })
+}
+
+fn open_for(data: &Path, sensor: Sensor) -> Result<(FrameReader, u32, u32)> {
+    let reader = FrameReader::open(data).with_context(|| format!("opening {}", data.display()))?;
+    let spec = reader
+        .info()
+        .images
+        .iter()
+        .find(|s| s.sensor == sensor)
+        .cloned()
+        .with_context(|| {
+            let have: Vec<_> = reader.info().images.iter().map(|s| s.sensor.name()).collect();
+            format!(
+                "{} has no {} images (it holds: {})",
+                data.display(),
+                sensor,
+                if have.is_empty() { "none".to_string() } else { have.join(", ") }
+            )
+        })?;
+    Ok((reader, spec.height, spec.width))
+}
+
+/// Progress sink: a bar on a terminal, one line per epoch otherwise.
+struct Bar {
+    pb: ProgressBar,
+    what: &'static str,
+}
+
+impl fil_train::Progress for Bar {
+    fn epoch(&mut self, e: u32, of: u32) {
+        if progress::is_tty() {
+            self.pb.set_message(format!("{} {}/{}", self.what, e + 1, of));
+        } else {
+            progress::log(format!("{}: epoch {}/{}", self.what, e + 1, of));
+        }
+    }
+    fn step(&mut self, samples_seen: u64, loss: f64) {
+        self.pb.set_position(samples_seen);
+        self.pb.set_message(format!("{} loss {loss:.4}", self.what));
+    }
+}
+
+fn run_training(
+    policy: &mut Policy,
+    reader: &FrameReader,
+    labels: Labels,
+    cfg: &TrainConfig,
+    what: &'static str,
+) -> Result<TrainOutcome> {
+    let total = reader.info().rows * u64::from(cfg.epochs);
+    let mut bar = Bar { pb: progress::bar(total, what), what };
+    let outcome = fil_train::train(policy, reader, labels, cfg, &mut bar)
+        .with_context(|| format!("training on {}", reader.path().display()))?;
+    bar.pb.finish_and_clear();
+    Ok(outcome)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn save(
+    policy: &Policy,
+    out: &Path,
+    opts: &TrainOpts,
+    role: Role,
+    reader: &FrameReader,
+    outcome: &TrainOutcome,
+    cfg: &TrainConfig,
+    extra: serde_json::Value,
+    frozen: Vec<String>,
+) -> Result<()> {
+    let provenance = serde_json::json!({
+        "dataset_hash": reader.info().content_hash,
+        "dataset_rows": reader.info().rows,
+        "seed": cfg.seed,
+        "epochs": cfg.epochs,
+        "steps": outcome.steps,
+        "samples_seen": outcome.samples_seen,
+        "best_epoch": outcome.best_epoch,
+        "best_val_mae": outcome.best_val_mae,
+        "config": cfg,
+        "extra": extra,
+        "tool": concat!("fil ", env!("CARGO_PKG_VERSION")),
+    });
+    let meta = policy.meta_template(opts.model_id(out), role, provenance, frozen);
+    policy.save(out, meta).with_context(|| format!("writing {}", out.display()))?;
+    let log = opts.log_path(out);
+    write_train_log(
+        &log,
+        &outcome.log,
+        serde_json::json!({"model": opts.model_id(out), "role": role.to_string(), "sensor": policy.sensor().name()}),
+    )
+    .with_context(|| format!("writing {}", log.display()))?;
+    progress::log(format!(
+        "{role} {} model: best epoch {} val MAE {:.4} after {} samples -> {} (log {})",
+        policy.sensor(),
+        outcome.best_epoch,
+        outcome.best_val_mae,
+        outcome.samples_seen,
+        out.display(),
+        log.display()
+    ));
+    Ok(())
+}
+
+/// Runs `fil train-local`.
+pub fn train_local(a: &TrainLocalArgs) -> Result<()> {
+    let (reader, h, w) = open_for(&a.data, a.sensor)?;
+    if !reader.info().labelled {
+        bail!("{} is unlabeled: train-local needs the robot's labelled data", a.data.display());
+    }
+    let spec = build_spec(&a.arch, a.sensor, h, w)?;
+    let norm = Normaliser::from_dataset(reader.info(), a.sensor)?;
+    let mut policy = Policy::new(spec, norm, a.opts.seed)?;
+    let cfg = a.opts.config(Freeze::None, None);
+    let outcome = run_training(&mut policy, &reader, Labels::Dataset, &cfg, "train-local")?;
+    save(&policy, &a.output, &a.opts, Role::Private, &reader, &outcome, &cfg, serde_json::json!({}), vec![])
+}
+
+/// Runs `fil train-guide`.
+pub fn train_guide(a: &TrainGuideArgs) -> Result<()> {
+    let (reader, h, w) = open_for(&a.data, a.sensor)?;
+    let fused = read_fusion(&a.labels).with_context(|| format!("reading {}", a.labels.display()))?;
+    let spec = build_spec(&a.arch, a.sensor, h, w)?;
+    let norm = Normaliser::from_dataset(reader.info(), a.sensor)?;
+    let mut policy = Policy::new(spec, norm, a.opts.seed)?;
+    let cfg = a.opts.config(Freeze::None, None);
+    let outcome = run_training(&mut policy, &reader, Labels::Fused(&fused), &cfg, "train-guide")?;
+    let labels_hash = fil_formats::hash::file_sha256(&a.labels)?;
+    let extra = serde_json::json!({"labels_hash": labels_hash, "fusion_method": fused.method, "teachers": fused.model_ids});
+    save(&policy, &a.output, &a.opts, Role::Guide, &reader, &outcome, &cfg, extra, vec![])
+}
+
+/// Runs `fil transfer` (and its `--from-scratch` baseline).
+pub fn transfer(a: &TransferArgs) -> Result<()> {
+    let (guide, guide_meta) =
+        Policy::load(&a.guide).with_context(|| format!("loading guide {}", a.guide.display()))?;
+    let sensor = guide.sensor();
+    let (reader, h, w) = open_for(&a.data, sensor)?;
+    if !reader.info().labelled {
+        bail!("{} is unlabeled: transfer needs the robot's labelled data", a.data.display());
+    }
+    let gs = guide.spec();
+    if (gs.input_height, gs.input_width) != (h, w) {
+        bail!(
+            "{} takes {}x{} {} images but {} holds {}x{}",
+            a.guide.display(),
+            gs.input_height,
+            gs.input_width,
+            sensor,
+            a.data.display(),
+            h,
+            w
+        );
+    }
+    let parent_hash = fil_formats::model_hash(&guide.tensors()?);
+    if a.from_scratch {
+        let norm = Normaliser::from_dataset(reader.info(), sensor)?;
+        let mut policy = Policy::new(gs.clone(), norm, a.opts.seed)?;
+        let cfg = a.opts.config(Freeze::None, None);
+        let outcome = run_training(&mut policy, &reader, Labels::Dataset, &cfg, "standard")?;
+        let extra = serde_json::json!({"baseline_for_guide": parent_hash});
+        return save(&policy, &a.output, &a.opts, Role::Standard, &reader, &outcome, &cfg, extra, vec![]);
+    }
+    let mut policy = guide;
+    let cfg = a.opts.config(a.freeze.clone(), a.lr_decision);
+    let frozen = policy.frozen_params(&a.freeze);
+    let outcome = run_training(&mut policy, &reader, Labels::Dataset, &cfg, "transfer")?;
+    let extra = serde_json::json!({
+        "parent_model_hash": parent_hash,
+        "parent_model_id": guide_meta.model_id,
+        "freeze": format!("{:?}", a.freeze),
+    });
+    save(&policy, &a.output, &a.opts, Role::Transferred, &reader, &outcome, &cfg, extra, frozen)
+}

@@ -1,0 +1,174 @@
+//! The error type shared by every reader and writer in this crate.
+
+use std::path::PathBuf;
+
+/// Everything that can go wrong reading or writing a FIL artifact.
+///
+/// Every variant carries the path of the file concerned, so a message alone says which file is bad
+/// and why.
+#[derive(Debug, thiserror::Error)]
+pub enum FormatError {
+    /// The operating system refused a read, write, rename or similar.
+    #[error("{}: I/O error: {source}", path.display())]
+    Io {
+        /// File concerned.
+        path: PathBuf,
+        /// Underlying error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The file does not start with the MCAP magic bytes.
+    #[error("{}: not an MCAP file (bad magic bytes)", path.display())]
+    NotMcap {
+        /// File concerned.
+        path: PathBuf,
+    },
+    /// The file is truncated, fails a CRC check or cannot be decoded.
+    #[error("{}: corrupt file: {detail}", path.display())]
+    Corrupt {
+        /// File concerned.
+        path: PathBuf,
+        /// What is wrong.
+        detail: String,
+    },
+    /// A required channel (MCAP topic) is absent.
+    #[error("{}: missing required channel {channel}", path.display())]
+    MissingChannel {
+        /// File concerned.
+        path: PathBuf,
+        /// Topic that was expected.
+        channel: String,
+    },
+    /// The file declares a schema/format version this build does not read.
+    #[error("{}: unsupported schema version {found} (expected {expected})", path.display())]
+    SchemaVersion {
+        /// File concerned.
+        path: PathBuf,
+        /// Version found in the file.
+        found: u32,
+        /// Version this build reads.
+        expected: u32,
+    },
+    /// A required Parquet column is absent.
+    #[error("{}: missing required column {column}", path.display())]
+    MissingColumn {
+        /// File concerned.
+        path: PathBuf,
+        /// Column name.
+        column: String,
+    },
+    /// A Parquet column has an unexpected type.
+    #[error("{}: column {column} has type {found}, expected {expected}", path.display())]
+    WrongType {
+        /// File concerned.
+        path: PathBuf,
+        /// Column name.
+        column: String,
+        /// Type required.
+        expected: String,
+        /// Type found.
+        found: String,
+    },
+    /// An image cell's byte length does not match the declared shape.
+    #[error(
+        "{}: row {row}, column {column}: image has {found} bytes, declared shape needs {expected}",
+        path.display()
+    )]
+    ImageShape {
+        /// File concerned.
+        path: PathBuf,
+        /// Row index (0-based, whole file).
+        row: u64,
+        /// Column name.
+        column: String,
+        /// Bytes required by the declared shape.
+        expected: usize,
+        /// Bytes found.
+        found: usize,
+    },
+    /// The file lacks the FIL metadata entry it must carry.
+    #[error("{}: no FIL metadata found", path.display())]
+    NoMetadata {
+        /// File concerned.
+        path: PathBuf,
+    },
+    /// The FIL metadata entry is present but malformed.
+    #[error("{}: invalid FIL metadata: {detail}", path.display())]
+    BadMetadata {
+        /// File concerned.
+        path: PathBuf,
+        /// What is wrong.
+        detail: String,
+    },
+    /// A stored tensor's shape contradicts the declared parameters.
+    #[error("{}: tensor {tensor} has shape {found:?}, expected {expected:?}", path.display())]
+    TensorShape {
+        /// File concerned.
+        path: PathBuf,
+        /// Tensor name.
+        tensor: String,
+        /// Shape declared in the metadata (empty when the tensor is not declared).
+        expected: Vec<usize>,
+        /// Shape found (empty when the tensor is missing).
+        found: Vec<usize>,
+    },
+    /// Any other invalid input (for writers: bad values passed in; for readers: bad contents).
+    #[error("{}: {detail}", path.display())]
+    Invalid {
+        /// File concerned.
+        path: PathBuf,
+        /// What is wrong.
+        detail: String,
+    },
+}
+
+/// Result alias used throughout this crate.
+pub type Result<T> = std::result::Result<T, FormatError>;
+
+impl FormatError {
+    /// The file the error is about.
+    pub fn path(&self) -> &std::path::Path {
+        match self {
+            FormatError::Io { path, .. }
+            | FormatError::NotMcap { path }
+            | FormatError::Corrupt { path, .. }
+            | FormatError::MissingChannel { path, .. }
+            | FormatError::SchemaVersion { path, .. }
+            | FormatError::MissingColumn { path, .. }
+            | FormatError::WrongType { path, .. }
+            | FormatError::ImageShape { path, .. }
+            | FormatError::NoMetadata { path }
+            | FormatError::BadMetadata { path, .. }
+            | FormatError::TensorShape { path, .. }
+            | FormatError::Invalid { path, .. } => path,
+        }
+    }
+
+    pub(crate) fn io(path: &std::path::Path, source: std::io::Error) -> Self {
+        FormatError::Io {
+            path: path.to_path_buf(),
+            source,
+        }
+    }
+
+    pub(crate) fn corrupt(path: &std::path::Path, detail: impl std::fmt::Display) -> Self {
+        FormatError::Corrupt {
+            path: path.to_path_buf(),
+            detail: detail.to_string(),
+        }
+    }
+
+    pub(crate) fn invalid(path: &std::path::Path, detail: impl std::fmt::Display) -> Self {
+        FormatError::Invalid {
+            path: path.to_path_buf(),
+            detail: detail.to_string(),
+        }
+    }
+
+    pub(crate) fn bad_metadata(path: &std::path::Path, detail: impl std::fmt::Display) -> Self {
+        FormatError::BadMetadata {
+            path: path.to_path_buf(),
+            detail: detail.to_string(),
+        }
+    }
+}

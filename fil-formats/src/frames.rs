@@ -1,0 +1,815 @@
+//! Frame datasets: one Parquet file, one row per recorded moment.
+//!
+//! Columns, in order:
+//!
+//! | column | Arrow type | notes |
+//! |---|---|---|
+//! | `scene_id` | Utf8 | same value for the same moment in every sensor's dataset |
+//! | `episode_index` | UInt32 | |
+//! | `frame_index` | UInt32 | |
+//! | `timestamp_ns` | UInt64 | simulation time |
+//! | `style` | Utf8 | world style |
+//! | `world_seed` | UInt64 | |
+//! | `weather` | Utf8 | |
+//! | `observation.images.<sensor>` | Binary | one per sensor present, canonical sensor order; layout as [`Sensor`] |
+//! | `action.steering` | Float32 | labelled datasets only; in [-1, 1] (= +-0.69 rad) |
+//! | `action.throttle` | Float32 | labelled only |
+//! | `observation.speed` | Float32 | labelled only, m/s |
+//! | `challenge` | Utf8, nullable | labelled only |
+//!
+//! ZSTD-compressed, row groups of at most [`MAX_ROW_GROUP_ROWS`] rows. The file key/value metadata
+//! key [`DATASET_METADATA_KEY`] holds the canonical JSON of [`DatasetInfo`] (visible to pyarrow's
+//! `schema.metadata`/`metadata.metadata`, DuckDB's `parquet_kv_metadata` and polars).
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use arrow_array::{
+    Array, ArrayRef, BinaryArray, Float32Array, RecordBatch, StringArray, UInt32Array, UInt64Array,
+};
+use arrow_schema::{DataType, Schema};
+use parquet::arrow::arrow_reader::{ArrowReaderMetadata, ParquetRecordBatchReaderBuilder};
+use parquet::arrow::{ArrowWriter, ProjectionMask};
+use parquet::file::metadata::KeyValue;
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+
+use crate::atomic::TempFile;
+use crate::error::{FormatError, Result};
+use crate::json::to_canonical_string;
+use crate::pq::{self, Columns};
+use crate::sensor::Sensor;
+
+pub use crate::pq::MAX_ROW_GROUP_ROWS;
+
+/// Version of the dataset layout written by this build.
+pub const DATASET_SCHEMA_VERSION: u32 = 1;
+/// Parquet key/value metadata key holding [`DatasetInfo`].
+pub const DATASET_METADATA_KEY: &str = "fil.dataset";
+
+const META_COLUMNS: [(&str, DataType); 7] = [
+    ("scene_id", DataType::Utf8),
+    ("episode_index", DataType::UInt32),
+    ("frame_index", DataType::UInt32),
+    ("timestamp_ns", DataType::UInt64),
+    ("style", DataType::Utf8),
+    ("world_seed", DataType::UInt64),
+    ("weather", DataType::Utf8),
+];
+const LABEL_COLUMNS: [(&str, DataType, bool); 4] = [
+    ("action.steering", DataType::Float32, false),
+    ("action.throttle", DataType::Float32, false),
+    ("observation.speed", DataType::Float32, false),
+    ("challenge", DataType::Utf8, true),
+];
+
+/// Shape and encoding of one image column.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ImageSpec {
+    /// Which camera.
+    pub sensor: Sensor,
+    /// Rows.
+    pub height: u32,
+    /// Columns.
+    pub width: u32,
+    /// Channels per pixel (3 for rgb, 1 otherwise).
+    pub channels: u32,
+    /// Element type (`u8` or `f32`).
+    pub dtype: String,
+    /// Pixel encoding (`rgb8`, `32FC1`, `mono8`).
+    pub encoding: String,
+}
+
+impl ImageSpec {
+    /// The spec of a `height x width` image from `sensor`.
+    pub fn new(sensor: Sensor, height: u32, width: u32) -> Self {
+        ImageSpec {
+            sensor,
+            height,
+            width,
+            channels: sensor.channels() as u32,
+            dtype: sensor.dtype().to_string(),
+            encoding: sensor.encoding().to_string(),
+        }
+    }
+
+    /// Bytes per image: `height * width * bytes_per_pixel`.
+    pub fn byte_len(&self) -> usize {
+        self.height as usize * self.width as usize * self.sensor.bytes_per_pixel()
+    }
+
+    /// Checks that channels, dtype and encoding agree with the sensor and the size is non-zero.
+    pub fn check(&self) -> std::result::Result<(), String> {
+        let want = ImageSpec::new(self.sensor, self.height, self.width);
+        if self != &want {
+            return Err(format!(
+                "image spec for {} should be channels={} dtype={} encoding={}, found channels={} dtype={} encoding={}",
+                self.sensor, want.channels, want.dtype, want.encoding, self.channels, self.dtype, self.encoding
+            ));
+        }
+        if self.height == 0 || self.width == 0 {
+            return Err(format!("image spec for {} has zero size", self.sensor));
+        }
+        Ok(())
+    }
+}
+
+/// Per-channel mean and standard deviation (population) of one sensor's pixels.
+///
+/// rgb: three channels on the 0..255 scale; depth: metres, over finite values only; semantic: over
+/// tag ids. With no values, mean and std are 0.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ChannelStats {
+    /// Mean per channel.
+    pub mean: Vec<f64>,
+    /// Standard deviation per channel.
+    pub std: Vec<f64>,
+}
+
+/// Dataset-level description, stored as canonical JSON under [`DATASET_METADATA_KEY`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DatasetInfo {
+    /// [`DATASET_SCHEMA_VERSION`] of the writer.
+    pub schema_version: u32,
+    /// Image columns present, in canonical sensor order.
+    pub images: Vec<ImageSpec>,
+    /// Whether the label columns are present.
+    pub labelled: bool,
+    /// Number of rows.
+    pub rows: u64,
+    /// Number of distinct `episode_index` values.
+    pub episodes: u32,
+    /// Normalisation statistics by sensor name.
+    pub stats: BTreeMap<String, ChannelStats>,
+    /// Free-form provenance from the producer (source logs, seeds, tool versions...).
+    pub provenance: serde_json::Value,
+    /// SHA-256 (hex) over every row in order; see [`FrameWriter`] for the exact byte stream.
+    pub content_hash: String,
+}
+
+impl DatasetInfo {
+    /// The image spec of `sensor`, when the dataset has that column.
+    pub fn image(&self, sensor: Sensor) -> Option<&ImageSpec> {
+        self.images.iter().find(|s| s.sensor == sensor)
+    }
+
+    /// Sensors present, in canonical order.
+    pub fn sensors(&self) -> Vec<Sensor> {
+        self.images.iter().map(|s| s.sensor).collect()
+    }
+}
+
+/// Identity of one row.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FrameMeta {
+    /// Stable id of the recorded moment.
+    pub scene_id: String,
+    /// Episode this frame comes from.
+    pub episode_index: u32,
+    /// Frame within the episode.
+    pub frame_index: u32,
+    /// Simulation time in ns.
+    pub timestamp_ns: u64,
+    /// World style.
+    pub style: String,
+    /// World seed.
+    pub world_seed: u64,
+    /// Weather name.
+    pub weather: String,
+}
+
+/// Supervision for one row.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FrameLabels {
+    /// Steering in [-1, 1].
+    pub steering: f32,
+    /// Throttle.
+    pub throttle: f32,
+    /// Speed, m/s.
+    pub speed: f32,
+    /// Challenge the car was in, e.g. `"turn:3"`.
+    pub challenge: Option<String>,
+}
+
+/// One row: identity, optional labels and image bytes by sensor.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Frame {
+    /// Identity.
+    pub meta: FrameMeta,
+    /// Labels (`None` in unlabelled datasets).
+    pub labels: Option<FrameLabels>,
+    /// Image bytes by sensor (layout as [`Sensor`]).
+    pub images: BTreeMap<Sensor, Vec<u8>>,
+}
+
+#[derive(Default)]
+struct Pending {
+    scene_id: Vec<String>,
+    episode_index: Vec<u32>,
+    frame_index: Vec<u32>,
+    timestamp_ns: Vec<u64>,
+    style: Vec<String>,
+    world_seed: Vec<u64>,
+    weather: Vec<String>,
+    images: Vec<Vec<Vec<u8>>>,
+    steering: Vec<f32>,
+    throttle: Vec<f32>,
+    speed: Vec<f32>,
+    challenge: Vec<Option<String>>,
+}
+
+#[derive(Clone)]
+struct StatsAcc {
+    n: Vec<u64>,
+    sum: Vec<f64>,
+    sumsq: Vec<f64>,
+}
+
+impl StatsAcc {
+    fn new(channels: usize) -> Self {
+        StatsAcc {
+            n: vec![0; channels],
+            sum: vec![0.0; channels],
+            sumsq: vec![0.0; channels],
+        }
+    }
+
+    fn add(&mut self, sensor: Sensor, data: &[u8]) {
+        match sensor {
+            Sensor::Rgb | Sensor::Semantic => {
+                let c = sensor.channels();
+                let mut s = vec![0u64; c];
+                let mut q = vec![0u64; c];
+                for px in data.chunks_exact(c) {
+                    for (k, &v) in px.iter().enumerate() {
+                        s[k] += u64::from(v);
+                        q[k] += u64::from(v) * u64::from(v);
+                    }
+                }
+                for k in 0..c {
+                    self.n[k] += (data.len() / c) as u64;
+                    self.sum[k] += s[k] as f64;
+                    self.sumsq[k] += q[k] as f64;
+                }
+            }
+            Sensor::Depth => {
+                let (mut n, mut s, mut q) = (0u64, 0f64, 0f64);
+                for b in data.chunks_exact(4) {
+                    let v = f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
+                    if v.is_finite() {
+                        n += 1;
+                        s += f64::from(v);
+                        q += f64::from(v) * f64::from(v);
+                    }
+                }
+                self.n[0] += n;
+                self.sum[0] += s;
+                self.sumsq[0] += q;
+            }
+        }
+    }
+
+    fn finish(&self) -> ChannelStats {
+        let mut mean = Vec::new();
+        let mut std = Vec::new();
+        for k in 0..self.n.len() {
+            if self.n[k] == 0 {
+                mean.push(0.0);
+                std.push(0.0);
+                continue;
+            }
+            let n = self.n[k] as f64;
+            let m = self.sum[k] / n;
+            mean.push(m);
+            std.push((self.sumsq[k] / n - m * m).max(0.0).sqrt());
+        }
+        ChannelStats { mean, std }
+    }
+}
+
+fn frame_schema(images: &[ImageSpec], labelled: bool) -> Arc<Schema> {
+    let mut fields: Vec<(String, DataType, bool)> = META_COLUMNS
+        .iter()
+        .map(|(n, t)| (n.to_string(), t.clone(), false))
+        .collect();
+    for spec in images {
+        fields.push((spec.sensor.column().to_string(), DataType::Binary, false));
+    }
+    if labelled {
+        for (n, t, null) in LABEL_COLUMNS.iter() {
+            fields.push((n.to_string(), t.clone(), *null));
+        }
+    }
+    pq::schema(fields)
+}
+
+/// Streams frames into a temporary Parquet file; [`FrameWriter::finish`] adds the
+/// [`DatasetInfo`] metadata and renames the file into place. Dropping the writer without `finish`
+/// removes the temporary file.
+///
+/// The content hash is SHA-256 over, for each row in order: `scene_id`, the three-plus-one
+/// integers `episode_index` (u32), `frame_index` (u32), `timestamp_ns` (u64), `style`,
+/// `world_seed` (u64), `weather`, then each image as (sensor name, bytes), then a label flag byte
+/// (0/1) followed when 1 by steering, throttle, speed (f32) and the challenge (flag byte + string).
+/// Integers and floats are little-endian; strings and byte strings are prefixed by their length as
+/// u64 LE.
+pub struct FrameWriter {
+    writer: Option<ArrowWriter<BufWriter<File>>>,
+    temp: TempFile,
+    path: PathBuf,
+    schema: Arc<Schema>,
+    images: Vec<ImageSpec>,
+    labelled: bool,
+    provenance: serde_json::Value,
+    pending: Pending,
+    stats: Vec<StatsAcc>,
+    hasher: Sha256,
+    rows: u64,
+    episodes: BTreeSet<u32>,
+}
+
+fn hash_bytes(h: &mut Sha256, b: &[u8]) {
+    h.update((b.len() as u64).to_le_bytes());
+    h.update(b);
+}
+
+impl FrameWriter {
+    /// Starts a dataset with the given image columns (any order; stored in canonical sensor order,
+    /// each sensor at most once) and label columns when `labelled`.
+    pub fn create(
+        path: &Path,
+        images: Vec<ImageSpec>,
+        labelled: bool,
+        provenance: serde_json::Value,
+    ) -> Result<Self> {
+        let mut images = images;
+        images.sort_by_key(|s| s.sensor);
+        for pair in images.windows(2) {
+            if pair[0].sensor == pair[1].sensor {
+                return Err(FormatError::invalid(
+                    path,
+                    format!("sensor {} listed twice", pair[0].sensor),
+                ));
+            }
+        }
+        for spec in &images {
+            spec.check().map_err(|d| FormatError::invalid(path, d))?;
+        }
+        let schema = frame_schema(&images, labelled);
+        let temp = TempFile::create(path)?;
+        let file = BufWriter::new(temp.try_clone_file()?);
+        let writer = ArrowWriter::try_new(file, schema.clone(), Some(pq::writer_properties(vec![])))
+            .map_err(|e| pq::parquet_err(path, e))?;
+        let stats = images
+            .iter()
+            .map(|s| StatsAcc::new(s.sensor.channels()))
+            .collect();
+        Ok(FrameWriter {
+            writer: Some(writer),
+            temp,
+            path: path.to_path_buf(),
+            schema,
+            pending: Pending {
+                images: vec![Vec::new(); images.len()],
+                ..Pending::default()
+            },
+            images,
+            labelled,
+            provenance,
+            stats,
+            hasher: Sha256::new(),
+            rows: 0,
+            episodes: BTreeSet::new(),
+        })
+    }
+
+    /// Appends one row. Checks that exactly the declared sensors are present with the declared byte
+    /// lengths, and that labels are present iff the dataset is labelled (finite, steering in
+    /// [-1, 1]).
+    pub fn push(&mut self, frame: &Frame) -> Result<()> {
+        let path = &self.path;
+        let declared: Vec<Sensor> = self.images.iter().map(|s| s.sensor).collect();
+        let given: Vec<Sensor> = frame.images.keys().copied().collect();
+        if declared != given {
+            return Err(FormatError::invalid(
+                path,
+                format!("row {}: images for {given:?}, dataset declares {declared:?}", self.rows),
+            ));
+        }
+        for spec in &self.images {
+            let data = &frame.images[&spec.sensor];
+            if data.len() != spec.byte_len() {
+                return Err(FormatError::ImageShape {
+                    path: path.clone(),
+                    row: self.rows,
+                    column: spec.sensor.column().to_string(),
+                    expected: spec.byte_len(),
+                    found: data.len(),
+                });
+            }
+        }
+        match (&frame.labels, self.labelled) {
+            (Some(l), true) => {
+                if !(l.steering.is_finite() && (-1.0..=1.0).contains(&l.steering)) {
+                    return Err(FormatError::invalid(
+                        path,
+                        format!("row {}: steering {} outside [-1, 1]", self.rows, l.steering),
+                    ));
+                }
+                if !l.throttle.is_finite() || !l.speed.is_finite() {
+                    return Err(FormatError::invalid(
+                        path,
+                        format!("row {}: non-finite throttle or speed", self.rows),
+                    ));
+                }
+            }
+            (None, false) => {}
+            (Some(_), false) => {
+                return Err(FormatError::invalid(
+                    path,
+                    format!("row {}: labels given for an unlabelled dataset", self.rows),
+                ))
+            }
+            (None, true) => {
+                return Err(FormatError::invalid(
+                    path,
+                    format!("row {}: labels missing in a labelled dataset", self.rows),
+                ))
+            }
+        }
+
+        let m = &frame.meta;
+        let h = &mut self.hasher;
+        hash_bytes(h, m.scene_id.as_bytes());
+        h.update(m.episode_index.to_le_bytes());
+        h.update(m.frame_index.to_le_bytes());
+        h.update(m.timestamp_ns.to_le_bytes());
+        hash_bytes(h, m.style.as_bytes());
+        h.update(m.world_seed.to_le_bytes());
+        hash_bytes(h, m.weather.as_bytes());
+        for (i, spec) in self.images.iter().enumerate() {
+            let data = &frame.images[&spec.sensor];
+            hash_bytes(h, spec.sensor.name().as_bytes());
+            hash_bytes(h, data);
+            self.stats[i].add(spec.sensor, data);
+            self.pending.images[i].push(data.clone());
+        }
+        match &frame.labels {
+            Some(l) => {
+                h.update([1u8]);
+                h.update(l.steering.to_le_bytes());
+                h.update(l.throttle.to_le_bytes());
+                h.update(l.speed.to_le_bytes());
+                match &l.challenge {
+                    Some(c) => {
+                        h.update([1u8]);
+                        hash_bytes(h, c.as_bytes());
+                    }
+                    None => h.update([0u8]),
+                }
+                self.pending.steering.push(l.steering);
+                self.pending.throttle.push(l.throttle);
+                self.pending.speed.push(l.speed);
+                self.pending.challenge.push(l.challenge.clone());
+            }
+            None => h.update([0u8]),
+        }
+        let p = &mut self.pending;
+        p.scene_id.push(m.scene_id.clone());
+        p.episode_index.push(m.episode_index);
+        p.frame_index.push(m.frame_index);
+        p.timestamp_ns.push(m.timestamp_ns);
+        p.style.push(m.style.clone());
+        p.world_seed.push(m.world_seed);
+        p.weather.push(m.weather.clone());
+        self.episodes.insert(m.episode_index);
+        self.rows += 1;
+        if self.pending.scene_id.len() >= MAX_ROW_GROUP_ROWS {
+            self.flush()?;
+        }
+        Ok(())
+    }
+
+    fn flush(&mut self) -> Result<()> {
+        if self.pending.scene_id.is_empty() {
+            return Ok(());
+        }
+        let p = std::mem::take(&mut self.pending);
+        self.pending.images = vec![Vec::new(); self.images.len()];
+        let mut cols: Vec<ArrayRef> = vec![
+            Arc::new(StringArray::from(p.scene_id)),
+            Arc::new(UInt32Array::from(p.episode_index)),
+            Arc::new(UInt32Array::from(p.frame_index)),
+            Arc::new(UInt64Array::from(p.timestamp_ns)),
+            Arc::new(StringArray::from(p.style)),
+            Arc::new(UInt64Array::from(p.world_seed)),
+            Arc::new(StringArray::from(p.weather)),
+        ];
+        for imgs in &p.images {
+            let refs: Vec<&[u8]> = imgs.iter().map(|v| v.as_slice()).collect();
+            cols.push(Arc::new(BinaryArray::from_vec(refs)));
+        }
+        if self.labelled {
+            cols.push(Arc::new(Float32Array::from(p.steering)));
+            cols.push(Arc::new(Float32Array::from(p.throttle)));
+            cols.push(Arc::new(Float32Array::from(p.speed)));
+            cols.push(Arc::new(StringArray::from(p.challenge)));
+        }
+        let batch = RecordBatch::try_new(self.schema.clone(), cols)
+            .map_err(|e| pq::arrow_err(&self.path, e))?;
+        let writer = self
+            .writer
+            .as_mut()
+            .ok_or_else(|| FormatError::invalid(&self.path, "frame writer already finished"))?;
+        writer
+            .write(&batch)
+            .map_err(|e| pq::parquet_err(&self.path, e))?;
+        writer.flush().map_err(|e| pq::parquet_err(&self.path, e))
+    }
+
+    /// Rows pushed so far.
+    pub fn rows(&self) -> u64 {
+        self.rows
+    }
+
+    /// Writes the remaining rows and the [`DatasetInfo`] metadata, then renames the file into
+    /// place. Returns the stored info.
+    pub fn finish(mut self) -> Result<DatasetInfo> {
+        self.flush()?;
+        let stats = self
+            .images
+            .iter()
+            .zip(&self.stats)
+            .map(|(spec, acc)| (spec.sensor.name().to_string(), acc.finish()))
+            .collect();
+        let info = DatasetInfo {
+            schema_version: DATASET_SCHEMA_VERSION,
+            images: self.images.clone(),
+            labelled: self.labelled,
+            rows: self.rows,
+            episodes: self.episodes.len() as u32,
+            stats,
+            provenance: self.provenance.clone(),
+            content_hash: crate::hash::hex(&self.hasher.clone().finalize()),
+        };
+        let json = to_canonical_string(&info).map_err(|e| FormatError::invalid(&self.path, e))?;
+        let mut writer = self
+            .writer
+            .take()
+            .ok_or_else(|| FormatError::invalid(&self.path, "frame writer already finished"))?;
+        writer.append_key_value_metadata(KeyValue::new(DATASET_METADATA_KEY.to_string(), json));
+        let buf = writer
+            .into_inner()
+            .map_err(|e| pq::parquet_err(&self.path, e))?;
+        buf.into_inner()
+            .map_err(|e| FormatError::io(&self.path, e.into_error()))?;
+        let FrameWriter { temp, .. } = self;
+        temp.commit()?;
+        Ok(info)
+    }
+}
+
+/// A validated frame dataset, read row group by row group.
+pub struct FrameReader {
+    path: PathBuf,
+    file: File,
+    meta: ArrowReaderMetadata,
+    info: DatasetInfo,
+    row_offsets: Vec<u64>,
+}
+
+/// Parses a `fil.*` metadata JSON document, checking `schema_version` before the full structure.
+pub(crate) fn parse_versioned<T: serde::de::DeserializeOwned>(
+    path: &Path,
+    json: &str,
+    version_key: &str,
+    expected: u32,
+) -> Result<T> {
+    let value: serde_json::Value =
+        serde_json::from_str(json).map_err(|e| FormatError::bad_metadata(path, e))?;
+    let found = value
+        .get(version_key)
+        .and_then(|v| v.as_u64())
+        .ok_or_else(|| FormatError::bad_metadata(path, format!("no numeric {version_key}")))?;
+    if found != u64::from(expected) {
+        return Err(FormatError::SchemaVersion {
+            path: path.to_path_buf(),
+            found: u32::try_from(found).unwrap_or(u32::MAX),
+            expected,
+        });
+    }
+    serde_json::from_value(value).map_err(|e| FormatError::bad_metadata(path, e))
+}
+
+impl FrameReader {
+    /// Opens a dataset and validates its metadata (schema version, image specs, row count) and
+    /// its columns (names and types).
+    pub fn open(path: &Path) -> Result<Self> {
+        let (file, meta) = pq::open(path)?;
+        let json = pq::kv_value(&meta, DATASET_METADATA_KEY).ok_or_else(|| {
+            FormatError::NoMetadata {
+                path: path.to_path_buf(),
+            }
+        })?;
+        let info: DatasetInfo =
+            parse_versioned(path, json, "schema_version", DATASET_SCHEMA_VERSION)?;
+        let mut seen = BTreeSet::new();
+        for spec in &info.images {
+            spec.check().map_err(|d| FormatError::bad_metadata(path, d))?;
+            if !seen.insert(spec.sensor) {
+                return Err(FormatError::bad_metadata(
+                    path,
+                    format!("sensor {} declared twice", spec.sensor),
+                ));
+            }
+        }
+        let schema = meta.schema().clone();
+        for (name, t) in META_COLUMNS.iter() {
+            pq::require_column(path, &schema, name, t)?;
+        }
+        for spec in &info.images {
+            pq::require_column(path, &schema, spec.sensor.column(), &DataType::Binary)?;
+        }
+        if info.labelled {
+            for (name, t, _) in LABEL_COLUMNS.iter() {
+                pq::require_column(path, &schema, name, t)?;
+            }
+        }
+        let md = meta.metadata();
+        let file_rows = md.file_metadata().num_rows() as u64;
+        if file_rows != info.rows {
+            return Err(FormatError::bad_metadata(
+                path,
+                format!("metadata declares {} rows, file has {file_rows}", info.rows),
+            ));
+        }
+        let mut row_offsets = Vec::with_capacity(md.num_row_groups());
+        let mut acc = 0u64;
+        for rg in md.row_groups() {
+            row_offsets.push(acc);
+            acc += rg.num_rows() as u64;
+        }
+        Ok(FrameReader {
+            path: path.to_path_buf(),
+            file,
+            meta,
+            info,
+            row_offsets,
+        })
+    }
+
+    /// The dataset's metadata.
+    pub fn info(&self) -> &DatasetInfo {
+        &self.info
+    }
+
+    /// The file this reader reads.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Number of row groups.
+    pub fn num_row_groups(&self) -> usize {
+        self.row_offsets.len()
+    }
+
+    /// Reads row group `i`, decoding only the image columns of `sensors` (each must be present).
+    /// Checks every image's byte length against its declared shape.
+    pub fn read_row_group(&self, i: usize, sensors: &[Sensor]) -> Result<Vec<Frame>> {
+        if i >= self.num_row_groups() {
+            return Err(FormatError::invalid(
+                &self.path,
+                format!("row group {i} out of range (file has {})", self.num_row_groups()),
+            ));
+        }
+        let mut wanted: Vec<&ImageSpec> = Vec::new();
+        for &s in sensors {
+            let spec = self.info.image(s).ok_or_else(|| {
+                FormatError::invalid(&self.path, format!("dataset has no {} images", s))
+            })?;
+            if !wanted.iter().any(|w| w.sensor == s) {
+                wanted.push(spec);
+            }
+        }
+        let schema = self.meta.schema();
+        let mut names: Vec<&str> = META_COLUMNS.iter().map(|(n, _)| *n).collect();
+        names.extend(wanted.iter().map(|s| s.sensor.column()));
+        if self.info.labelled {
+            names.extend(LABEL_COLUMNS.iter().map(|(n, _, _)| *n));
+        }
+        let mut indices = Vec::with_capacity(names.len());
+        for n in &names {
+            let (idx, _) = schema.column_with_name(n).ok_or_else(|| FormatError::MissingColumn {
+                path: self.path.clone(),
+                column: n.to_string(),
+            })?;
+            indices.push(idx);
+        }
+        let file = self
+            .file
+            .try_clone()
+            .map_err(|e| FormatError::io(&self.path, e))?;
+        let rows_in_group = self.meta.metadata().row_group(i).num_rows().max(1) as usize;
+        let reader = ParquetRecordBatchReaderBuilder::new_with_metadata(file, self.meta.clone())
+            .with_row_groups(vec![i])
+            .with_projection(ProjectionMask::roots(self.meta.parquet_schema(), indices))
+            .with_batch_size(rows_in_group)
+            .build()
+            .map_err(|e| FormatError::corrupt(&self.path, e))?;
+        let mut out = Vec::new();
+        let mut row = self.row_offsets[i];
+        for batch in reader {
+            let batch = batch.map_err(|e| FormatError::corrupt(&self.path, e))?;
+            let cols = Columns {
+                path: &self.path,
+                batch: &batch,
+            };
+            for (n, _) in META_COLUMNS.iter() {
+                cols.no_nulls(n)?;
+            }
+            let scene = cols.get::<StringArray>("scene_id", "Utf8")?;
+            let episode = cols.get::<UInt32Array>("episode_index", "UInt32")?;
+            let frame = cols.get::<UInt32Array>("frame_index", "UInt32")?;
+            let ts = cols.get::<UInt64Array>("timestamp_ns", "UInt64")?;
+            let style = cols.get::<StringArray>("style", "Utf8")?;
+            let seed = cols.get::<UInt64Array>("world_seed", "UInt64")?;
+            let weather = cols.get::<StringArray>("weather", "Utf8")?;
+            let mut images = Vec::new();
+            for spec in &wanted {
+                images.push((*spec, cols.get::<BinaryArray>(spec.sensor.column(), "Binary")?));
+            }
+            let labels = if self.info.labelled {
+                for (n, _, nullable) in LABEL_COLUMNS.iter() {
+                    if !nullable {
+                        cols.no_nulls(n)?;
+                    }
+                }
+                Some((
+                    cols.get::<Float32Array>("action.steering", "Float32")?,
+                    cols.get::<Float32Array>("action.throttle", "Float32")?,
+                    cols.get::<Float32Array>("observation.speed", "Float32")?,
+                    cols.get::<StringArray>("challenge", "Utf8")?,
+                ))
+            } else {
+                None
+            };
+            for r in 0..batch.num_rows() {
+                let mut imgs = BTreeMap::new();
+                for (spec, col) in &images {
+                    let found = if col.is_null(r) { 0 } else { col.value(r).len() };
+                    if col.is_null(r) || found != spec.byte_len() {
+                        return Err(FormatError::ImageShape {
+                            path: self.path.clone(),
+                            row,
+                            column: spec.sensor.column().to_string(),
+                            expected: spec.byte_len(),
+                            found,
+                        });
+                    }
+                    imgs.insert(spec.sensor, col.value(r).to_vec());
+                }
+                out.push(Frame {
+                    meta: FrameMeta {
+                        scene_id: scene.value(r).to_string(),
+                        episode_index: episode.value(r),
+                        frame_index: frame.value(r),
+                        timestamp_ns: ts.value(r),
+                        style: style.value(r).to_string(),
+                        world_seed: seed.value(r),
+                        weather: weather.value(r).to_string(),
+                    },
+                    labels: labels.map(|(s, t, v, c)| FrameLabels {
+                        steering: s.value(r),
+                        throttle: t.value(r),
+                        speed: v.value(r),
+                        challenge: (!c.is_null(r)).then(|| c.value(r).to_string()),
+                    }),
+                    images: imgs,
+                });
+                row += 1;
+            }
+        }
+        Ok(out)
+    }
+
+    /// Reads every row group (see [`FrameReader::read_row_group`]).
+    pub fn read_all(&self, sensors: &[Sensor]) -> Result<Vec<Frame>> {
+        let mut out = Vec::with_capacity(self.info.rows as usize);
+        for i in 0..self.num_row_groups() {
+            out.extend(self.read_row_group(i, sensors)?);
+        }
+        Ok(out)
+    }
+
+    /// Reads identity and labels of every row, without decoding any image column.
+    pub fn read_meta(&self) -> Result<Vec<(FrameMeta, Option<FrameLabels>)>> {
+        Ok(self
+            .read_all(&[])?
+            .into_iter()
+            .map(|f| (f.meta, f.labels))
+            .collect())
+    }
+}

@@ -1,0 +1,49 @@
+//! Every on-disk artifact of the FIL toolkit, with typed, validating readers and atomic,
+//! deterministic writers.
+//!
+//! - [`episode`]: episode logs (MCAP; Foxglove-compatible JSON channels).
+//! - [`frames`]: frame datasets (Parquet; one row per moment, one image column per sensor).
+//! - [`model`]: policy models (safetensors with one canonical-JSON metadata key).
+//! - [`tables`]: fusion labels, evaluation results and training logs (Parquet).
+//! - [`inspect()`]: sniff any artifact and summarise it.
+//!
+//! Every reader fails with a [`FormatError`] naming the file and the problem; every writer goes
+//! through [`atomic`] so a failed write leaves no file behind.
+
+pub mod atomic;
+pub mod episode;
+pub mod error;
+pub mod foxglove;
+pub mod frames;
+pub mod hash;
+pub mod inspect;
+pub mod json;
+pub mod model;
+mod pq;
+pub mod sensor;
+pub mod tables;
+
+#[cfg(test)]
+pub(crate) mod testutil;
+
+pub use atomic::{write_atomic, write_bytes_atomic};
+pub use episode::{
+    read_camera_frames, read_episode, CameraFrame, ControlCommand, Episode, EpisodeHeader,
+    EpisodeWriter, VehicleState, EPISODE_SCHEMA_VERSION,
+};
+pub use error::{FormatError, Result};
+pub use hash::{file_sha256, sha256_hex};
+pub use frames::{
+    ChannelStats, DatasetInfo, Frame, FrameLabels, FrameMeta, FrameReader, FrameWriter, ImageSpec,
+    DATASET_SCHEMA_VERSION,
+};
+pub use inspect::{inspect, Inspection};
+pub use model::{
+    model_hash, read_model, write_model, ModelMeta, NamedTensor, Role, StoreDtype,
+    MODEL_FORMAT_VERSION,
+};
+pub use sensor::Sensor;
+pub use tables::{
+    read_eval, read_fusion, read_train_log, write_eval, write_fusion, write_train_log, EvalRow,
+    FusionRow, FusionTable, TrainLogRow,
+};

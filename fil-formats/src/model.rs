@@ -1,0 +1,394 @@
+//! Policy models: safetensors files.
+//!
+//! Tensor names are the model's variable paths, stored sorted by name, as `F32` (or `F16` when
+//! exported so). The header's `__metadata__` holds exactly one key, [`MODEL_METADATA_KEY`], whose
+//! value is the canonical JSON (sorted keys) of [`ModelMeta`] — one key, because the safetensors
+//! crate writes its metadata map in random order, so several keys would make files differ byte-wise
+//! between runs.
+
+use std::collections::{BTreeMap, BTreeSet, HashMap};
+use std::fmt;
+use std::path::Path;
+use std::str::FromStr;
+
+use safetensors::tensor::{Dtype, SafeTensors, TensorView};
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+
+use crate::atomic::write_bytes_atomic;
+use crate::error::{FormatError, Result};
+use crate::frames::{parse_versioned, ImageSpec};
+use crate::json::to_canonical_string;
+use crate::sensor::Sensor;
+
+/// Version of the model metadata written by this build.
+pub const MODEL_FORMAT_VERSION: u32 = 1;
+/// The single `__metadata__` key.
+pub const MODEL_METADATA_KEY: &str = "fil";
+
+/// What a policy is for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Role {
+    /// A robot's policy trained on its own data.
+    Private,
+    /// A cloud policy trained on fused labels.
+    Guide,
+    /// A guide policy fine-tuned by layer transfer.
+    Transferred,
+    /// A policy trained from scratch with the transfer budget (baseline).
+    Standard,
+}
+
+impl Role {
+    /// Every role.
+    pub const ALL: [Role; 4] = [Role::Private, Role::Guide, Role::Transferred, Role::Standard];
+
+    /// Lower-case name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Role::Private => "private",
+            Role::Guide => "guide",
+            Role::Transferred => "transferred",
+            Role::Standard => "standard",
+        }
+    }
+}
+
+impl fmt::Display for Role {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// Error parsing a [`Role`] name.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown role {0:?} (expected one of: private, guide, transferred, standard)")]
+pub struct ParseRoleError(pub String);
+
+impl FromStr for Role {
+    type Err = ParseRoleError;
+
+    fn from_str(s: &str) -> std::result::Result<Self, Self::Err> {
+        Role::ALL
+            .into_iter()
+            .find(|r| r.name() == s)
+            .ok_or_else(|| ParseRoleError(s.to_string()))
+    }
+}
+
+/// Everything needed to rebuild, normalise for and trace a policy.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ModelMeta {
+    /// [`MODEL_FORMAT_VERSION`].
+    pub format_version: u32,
+    /// Unique id of this model.
+    pub model_id: String,
+    /// Role.
+    pub role: Role,
+    /// Sensor the policy sees.
+    pub sensor: Sensor,
+    /// What the net eats (sensor, height, width).
+    pub input: ImageSpec,
+    /// Architecture spec (fil-train's `PolicySpec`), enough to rebuild the net.
+    pub architecture: serde_json::Value,
+    /// Declared parameter names and shapes; the stored tensors must match exactly.
+    pub params: BTreeMap<String, Vec<usize>>,
+    /// Input normalisation.
+    pub normalisation: serde_json::Value,
+    /// Output definition.
+    pub output: serde_json::Value,
+    /// Training provenance: dataset_hash, seed, epochs, steps, parent_model_hash, ...
+    pub provenance: serde_json::Value,
+    /// Names of parameters frozen during training (transfer).
+    pub frozen: Vec<String>,
+}
+
+impl ModelMeta {
+    /// Total number of scalar parameters declared.
+    pub fn num_parameters(&self) -> u64 {
+        self.params
+            .values()
+            .map(|s| s.iter().product::<usize>() as u64)
+            .sum()
+    }
+}
+
+/// One named f32 tensor, row-major.
+#[derive(Clone, Debug, PartialEq)]
+pub struct NamedTensor {
+    /// Variable path, e.g. `"conv1.weight"`.
+    pub name: String,
+    /// Shape.
+    pub shape: Vec<usize>,
+    /// Row-major values, `shape.iter().product()` long.
+    pub data: Vec<f32>,
+}
+
+/// Element type used on disk.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum StoreDtype {
+    /// 32-bit float.
+    F32,
+    /// IEEE 754 half precision (round to nearest even), for compact exports.
+    F16,
+}
+
+/// Converts to IEEE half precision, rounding to nearest even (overflow gives +-inf, NaN stays NaN).
+pub fn f32_to_f16(value: f32) -> u16 {
+    let x = value.to_bits();
+    let sign = ((x >> 16) & 0x8000) as u16;
+    let exp = ((x >> 23) & 0xff) as i32;
+    let mant = x & 0x007f_ffff;
+    if exp == 0xff {
+        // inf or NaN (keep NaN quiet and non-zero).
+        return sign | 0x7c00 | if mant != 0 { 0x0200 | (mant >> 13) as u16 } else { 0 };
+    }
+    let e = exp - 127 + 15;
+    if e >= 0x1f {
+        return sign | 0x7c00;
+    }
+    if e <= 0 {
+        if e < -10 {
+            return sign;
+        }
+        // Subnormal half: shift the full mantissa (with implicit bit) into place.
+        let m = mant | 0x0080_0000;
+        let shift = (14 - e) as u32;
+        let half = m >> shift;
+        let rem = m & ((1 << shift) - 1);
+        let midpoint = 1 << (shift - 1);
+        let round = rem > midpoint || (rem == midpoint && (half & 1) == 1);
+        return sign | (half + round as u32) as u16;
+    }
+    let half = ((e as u32) << 10) | (mant >> 13);
+    let rem = mant & 0x1fff;
+    let round = rem > 0x1000 || (rem == 0x1000 && (half & 1) == 1);
+    // A carry out of the mantissa correctly bumps the exponent (up to inf).
+    sign | (half + round as u32) as u16
+}
+
+/// Converts IEEE half precision to f32 (exact).
+pub fn f16_to_f32(h: u16) -> f32 {
+    let sign = u32::from(h & 0x8000) << 16;
+    let exp = u32::from((h >> 10) & 0x1f);
+    let mant = u32::from(h & 0x3ff);
+    let bits = match (exp, mant) {
+        (0, 0) => sign,
+        (0, m) => {
+            // Subnormal: normalise.
+            let mut e = 127 - 15 + 1;
+            let mut m = m;
+            while m & 0x400 == 0 {
+                m <<= 1;
+                e -= 1;
+            }
+            sign | ((e as u32) << 23) | ((m & 0x3ff) << 13)
+        }
+        (0x1f, 0) => sign | 0x7f80_0000,
+        (0x1f, m) => sign | 0x7f80_0000 | (m << 13),
+        (e, m) => sign | ((e + 127 - 15) << 23) | (m << 13),
+    };
+    f32::from_bits(bits)
+}
+
+fn check_tensors(path: &Path, meta: &ModelMeta, tensors: &[NamedTensor]) -> Result<()> {
+    let mut seen = BTreeSet::new();
+    for t in tensors {
+        if !seen.insert(t.name.as_str()) {
+            return Err(FormatError::invalid(path, format!("tensor {} given twice", t.name)));
+        }
+        let n: usize = t.shape.iter().product();
+        if n != t.data.len() {
+            return Err(FormatError::invalid(
+                path,
+                format!(
+                    "tensor {} has shape {:?} ({n} values) but {} values",
+                    t.name,
+                    t.shape,
+                    t.data.len()
+                ),
+            ));
+        }
+        match meta.params.get(&t.name) {
+            None => {
+                return Err(FormatError::TensorShape {
+                    path: path.to_path_buf(),
+                    tensor: t.name.clone(),
+                    expected: vec![],
+                    found: t.shape.clone(),
+                })
+            }
+            Some(shape) if shape != &t.shape => {
+                return Err(FormatError::TensorShape {
+                    path: path.to_path_buf(),
+                    tensor: t.name.clone(),
+                    expected: shape.clone(),
+                    found: t.shape.clone(),
+                })
+            }
+            Some(_) => {}
+        }
+    }
+    for (name, shape) in &meta.params {
+        if !seen.contains(name.as_str()) {
+            return Err(FormatError::TensorShape {
+                path: path.to_path_buf(),
+                tensor: name.clone(),
+                expected: shape.clone(),
+                found: vec![],
+            });
+        }
+    }
+    check_meta(path, meta)
+}
+
+fn check_meta(path: &Path, meta: &ModelMeta) -> Result<()> {
+    if meta.input.sensor != meta.sensor {
+        return Err(FormatError::bad_metadata(
+            path,
+            format!("input sensor {} differs from sensor {}", meta.input.sensor, meta.sensor),
+        ));
+    }
+    meta.input.check().map_err(|d| FormatError::bad_metadata(path, d))?;
+    for f in &meta.frozen {
+        if !meta.params.contains_key(f) {
+            return Err(FormatError::bad_metadata(
+                path,
+                format!("frozen parameter {f} is not declared in params"),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// Writes a model atomically. `tensors` must match `meta.params` exactly (names and shapes);
+/// they are stored sorted by name in `dtype`.
+pub fn write_model(
+    path: &Path,
+    meta: &ModelMeta,
+    tensors: &[NamedTensor],
+    dtype: StoreDtype,
+) -> Result<()> {
+    if meta.format_version != MODEL_FORMAT_VERSION {
+        return Err(FormatError::invalid(
+            path,
+            format!(
+                "format_version {} (this build writes {MODEL_FORMAT_VERSION})",
+                meta.format_version
+            ),
+        ));
+    }
+    check_tensors(path, meta, tensors)?;
+    let json = to_canonical_string(meta).map_err(|e| FormatError::invalid(path, e))?;
+    let mut sorted: Vec<&NamedTensor> = tensors.iter().collect();
+    sorted.sort_by(|a, b| a.name.cmp(&b.name));
+    let bytes: Vec<Vec<u8>> = sorted
+        .iter()
+        .map(|t| match dtype {
+            StoreDtype::F32 => t.data.iter().flat_map(|v| v.to_le_bytes()).collect(),
+            StoreDtype::F16 => t
+                .data
+                .iter()
+                .flat_map(|&v| f32_to_f16(v).to_le_bytes())
+                .collect(),
+        })
+        .collect();
+    let st_dtype = match dtype {
+        StoreDtype::F32 => Dtype::F32,
+        StoreDtype::F16 => Dtype::F16,
+    };
+    let mut views = Vec::with_capacity(sorted.len());
+    for (t, b) in sorted.iter().zip(&bytes) {
+        let view = TensorView::new(st_dtype, t.shape.clone(), b)
+            .map_err(|e| FormatError::invalid(path, format!("tensor {}: {e}", t.name)))?;
+        views.push((t.name.clone(), view));
+    }
+    let mut info = HashMap::new();
+    info.insert(MODEL_METADATA_KEY.to_string(), json);
+    let out = safetensors::tensor::serialize(views, Some(info))
+        .map_err(|e| FormatError::invalid(path, format!("safetensors: {e}")))?;
+    write_bytes_atomic(path, &out)
+}
+
+/// Reads and validates a model: the single `fil` metadata key, its format version and structure,
+/// and the tensors against `meta.params` (no missing, no extra, same shapes; F32 or F16).
+/// Tensors are returned as f32, sorted by name.
+pub fn read_model(path: &Path) -> Result<(ModelMeta, Vec<NamedTensor>)> {
+    let buf = std::fs::read(path).map_err(|e| FormatError::io(path, e))?;
+    read_model_bytes(path, &buf)
+}
+
+pub(crate) fn read_model_bytes(path: &Path, buf: &[u8]) -> Result<(ModelMeta, Vec<NamedTensor>)> {
+    let st = SafeTensors::deserialize(buf)
+        .map_err(|e| FormatError::corrupt(path, format!("not a valid safetensors file: {e}")))?;
+    let (_, header) = SafeTensors::read_metadata(buf)
+        .map_err(|e| FormatError::corrupt(path, format!("not a valid safetensors file: {e}")))?;
+    let md = header.metadata().as_ref().ok_or_else(|| FormatError::NoMetadata {
+        path: path.to_path_buf(),
+    })?;
+    let json = md.get(MODEL_METADATA_KEY).ok_or_else(|| FormatError::NoMetadata {
+        path: path.to_path_buf(),
+    })?;
+    if md.len() != 1 {
+        let mut keys: Vec<&String> = md.keys().collect();
+        keys.sort();
+        return Err(FormatError::bad_metadata(
+            path,
+            format!("expected exactly one __metadata__ key \"fil\", found {keys:?}"),
+        ));
+    }
+    let meta: ModelMeta = parse_versioned(path, json, "format_version", MODEL_FORMAT_VERSION)?;
+    check_meta(path, &meta)?;
+    let mut tensors = Vec::with_capacity(st.len());
+    for (name, view) in st.tensors() {
+        let data: Vec<f32> = match view.dtype() {
+            Dtype::F32 => view
+                .data()
+                .chunks_exact(4)
+                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                .collect(),
+            Dtype::F16 => view
+                .data()
+                .chunks_exact(2)
+                .map(|b| f16_to_f32(u16::from_le_bytes([b[0], b[1]])))
+                .collect(),
+            other => {
+                return Err(FormatError::invalid(
+                    path,
+                    format!("tensor {name} has dtype {other:?} (expected F32 or F16)"),
+                ))
+            }
+        };
+        tensors.push(NamedTensor {
+            name,
+            shape: view.shape().to_vec(),
+            data,
+        });
+    }
+    tensors.sort_by(|a, b| a.name.cmp(&b.name));
+    check_tensors(path, &meta, &tensors)?;
+    Ok((meta, tensors))
+}
+
+/// SHA-256 (hex) identifying a set of weights: over the tensors in name order, each as name
+/// (u64 LE length + UTF-8), rank (u64 LE), dims (u64 LE each), then values as f32 LE.
+/// Independent of the storage dtype of the file they came from only up to rounding: an F16 file
+/// hashes its rounded values.
+pub fn model_hash(tensors: &[NamedTensor]) -> String {
+    let mut sorted: Vec<&NamedTensor> = tensors.iter().collect();
+    sorted.sort_by(|a, b| a.name.cmp(&b.name));
+    let mut h = Sha256::new();
+    for t in sorted {
+        h.update((t.name.len() as u64).to_le_bytes());
+        h.update(t.name.as_bytes());
+        h.update((t.shape.len() as u64).to_le_bytes());
+        for &d in &t.shape {
+            h.update((d as u64).to_le_bytes());
+        }
+        for v in &t.data {
+            h.update(v.to_le_bytes());
+        }
+    }
+    crate::hash::hex(&h.finalize())
+}

@@ -1,0 +1,529 @@
+//! Small Parquet tables: fusion labels, evaluation results, training logs.
+//!
+//! Each file is ZSTD-compressed and carries the key/value metadata key [`TABLE_METADATA_KEY`]
+//! holding canonical JSON `{"kind": ..., "schema_version": 1, ...}` plus the caller's `extra`
+//! fields merged at the top level (an object; keys `kind` and `schema_version`, and for fusion
+//! tables `model_ids` and `method`, are reserved).
+//!
+//! **Fusion** (`kind = "fusion"`): `scene_id` Utf8, then one `pred.<model_id>` Float32 (nullable)
+//! per model in `model_ids` order, `label` Float32 nullable (the fused label), `spread` Float32
+//! nullable (disagreement between models), `n_models` UInt32 (predictions that were present),
+//! `method` Utf8 (fusion rule, e.g. `median`).
+//!
+//! **Evaluation** (`kind = "eval"`): `model_id`, `sensor`, `role`, `style` Utf8, `seed` UInt64,
+//! `weather` Utf8, `lap` UInt32, `challenge_kind` Utf8, `challenge_id` UInt32, `passed` Boolean,
+//! `failure_reason` Utf8 nullable, `distance_m` Float64. One row per (model, world, weather, lap,
+//! challenge).
+//!
+//! **Training log** (`kind = "train-log"`): `epoch` UInt32, `step` UInt64, `samples_seen` UInt64,
+//! `train_loss`, `val_loss`, `val_mae`, `wall_s` Float64. `wall_s` is a measurement, so it is the
+//! one column that differs between otherwise identical runs.
+
+use std::path::Path;
+use std::sync::Arc;
+
+use arrow_array::{
+    ArrayRef, BooleanArray, Float32Array, Float64Array, RecordBatch, StringArray, UInt32Array,
+    UInt64Array,
+};
+use arrow_schema::{DataType, Schema};
+use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
+use parquet::arrow::ArrowWriter;
+use parquet::file::metadata::KeyValue;
+use serde_json::{Map, Value};
+
+use crate::atomic::write_atomic;
+use crate::error::{FormatError, Result};
+use crate::json::to_canonical_string;
+use crate::pq::{self, Columns};
+
+/// Parquet key/value metadata key of every table.
+pub const TABLE_METADATA_KEY: &str = "fil.table";
+/// Version of the table layouts written by this build.
+pub const TABLE_SCHEMA_VERSION: u32 = 1;
+/// `kind` of fusion tables.
+pub const FUSION_KIND: &str = "fusion";
+/// `kind` of evaluation tables.
+pub const EVAL_KIND: &str = "eval";
+/// `kind` of training logs.
+pub const TRAIN_LOG_KIND: &str = "train-log";
+
+/// One scene's predictions and fused label.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FusionRow {
+    /// Scene id (joins with the cloud dataset's `scene_id`).
+    pub scene_id: String,
+    /// One prediction per model, in [`FusionTable::model_ids`] order (`None`: model abstained).
+    pub predictions: Vec<Option<f32>>,
+    /// Fused label (`None` when no model predicted).
+    pub fused: Option<f32>,
+    /// Disagreement between the models' predictions.
+    pub spread: Option<f32>,
+    /// Number of predictions present.
+    pub n_models: u32,
+}
+
+/// A fusion-labels table.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FusionTable {
+    /// Ids of the models whose predictions are fused, in column order.
+    pub model_ids: Vec<String>,
+    /// Fusion rule (e.g. `"median"`).
+    pub method: String,
+    /// One row per scene.
+    pub rows: Vec<FusionRow>,
+    /// Extra metadata fields (object or null).
+    pub extra: Value,
+}
+
+/// One judged challenge of one evaluation run.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EvalRow {
+    /// Model evaluated.
+    pub model_id: String,
+    /// Its sensor.
+    pub sensor: String,
+    /// Its role.
+    pub role: String,
+    /// World style.
+    pub style: String,
+    /// World seed.
+    pub seed: u64,
+    /// Weather.
+    pub weather: String,
+    /// Lap.
+    pub lap: u32,
+    /// Challenge kind (`turn`, `obstacle`, `straight`, ...).
+    pub challenge_kind: String,
+    /// Challenge id on the route.
+    pub challenge_id: u32,
+    /// Whether the car passed it.
+    pub passed: bool,
+    /// Why it failed, when it did.
+    pub failure_reason: Option<String>,
+    /// Distance driven in the challenge, m.
+    pub distance_m: f64,
+}
+
+/// One logged training step/epoch.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TrainLogRow {
+    /// Epoch.
+    pub epoch: u32,
+    /// Optimiser step.
+    pub step: u64,
+    /// Samples seen so far.
+    pub samples_seen: u64,
+    /// Training loss.
+    pub train_loss: f64,
+    /// Validation loss.
+    pub val_loss: f64,
+    /// Validation mean absolute error.
+    pub val_mae: f64,
+    /// Wall-clock seconds since training started (a measurement).
+    pub wall_s: f64,
+}
+
+fn table_json(path: &Path, kind: &str, fixed: Vec<(&str, Value)>, extra: &Value) -> Result<String> {
+    let mut map = Map::new();
+    map.insert("kind".into(), Value::from(kind));
+    map.insert("schema_version".into(), Value::from(TABLE_SCHEMA_VERSION));
+    for (k, v) in fixed {
+        map.insert(k.into(), v);
+    }
+    match extra {
+        Value::Null => {}
+        Value::Object(e) => {
+            for (k, v) in e {
+                if map.contains_key(k) {
+                    return Err(FormatError::invalid(
+                        path,
+                        format!("extra metadata key {k:?} is reserved"),
+                    ));
+                }
+                map.insert(k.clone(), v.clone());
+            }
+        }
+        other => {
+            return Err(FormatError::invalid(
+                path,
+                format!("extra metadata must be a JSON object or null, got {other}"),
+            ))
+        }
+    }
+    to_canonical_string(&Value::Object(map)).map_err(|e| FormatError::invalid(path, e))
+}
+
+fn write_table(
+    path: &Path,
+    schema: Arc<Schema>,
+    cols: Vec<ArrayRef>,
+    meta_json: String,
+) -> Result<()> {
+    let batch = RecordBatch::try_new(schema.clone(), cols).map_err(|e| pq::arrow_err(path, e))?;
+    write_atomic(path, |w| {
+        let props = pq::writer_properties(vec![KeyValue::new(
+            TABLE_METADATA_KEY.to_string(),
+            meta_json,
+        )]);
+        let mut writer =
+            ArrowWriter::try_new(w, schema, Some(props)).map_err(|e| pq::parquet_err(path, e))?;
+        writer
+            .write(&batch)
+            .map_err(|e| pq::parquet_err(path, e))?;
+        writer.close().map_err(|e| pq::parquet_err(path, e))?;
+        Ok(())
+    })
+}
+
+/// Reads a table of `kind`: checks the metadata, the columns `(name, type)` and returns the batches
+/// and the table JSON object.
+fn read_table(
+    path: &Path,
+    kind: &str,
+    columns: &[(String, DataType)],
+) -> Result<(Vec<RecordBatch>, Map<String, Value>)> {
+    let (file, meta) = pq::open(path)?;
+    let json = pq::kv_value(&meta, TABLE_METADATA_KEY).ok_or_else(|| FormatError::NoMetadata {
+        path: path.to_path_buf(),
+    })?;
+    let obj = parse_table_json(path, json)?;
+    let found_kind = obj.get("kind").and_then(Value::as_str).unwrap_or("");
+    if found_kind != kind {
+        return Err(FormatError::bad_metadata(
+            path,
+            format!("table kind is {found_kind:?}, expected {kind:?}"),
+        ));
+    }
+    let schema = meta.schema().clone();
+    for (name, t) in columns {
+        pq::require_column(path, &schema, name, t)?;
+    }
+    let reader = ParquetRecordBatchReaderBuilder::new_with_metadata(file, meta)
+        .build()
+        .map_err(|e| FormatError::corrupt(path, e))?;
+    let mut batches = Vec::new();
+    for b in reader {
+        batches.push(b.map_err(|e| FormatError::corrupt(path, e))?);
+    }
+    Ok((batches, obj))
+}
+
+/// Parses and version-checks a `fil.table` JSON document.
+pub(crate) fn parse_table_json(path: &Path, json: &str) -> Result<Map<String, Value>> {
+    let v: Value = serde_json::from_str(json).map_err(|e| FormatError::bad_metadata(path, e))?;
+    let Value::Object(obj) = v else {
+        return Err(FormatError::bad_metadata(path, "fil.table is not a JSON object"));
+    };
+    let version = obj
+        .get("schema_version")
+        .and_then(Value::as_u64)
+        .ok_or_else(|| FormatError::bad_metadata(path, "no numeric schema_version"))?;
+    if version != u64::from(TABLE_SCHEMA_VERSION) {
+        return Err(FormatError::SchemaVersion {
+            path: path.to_path_buf(),
+            found: u32::try_from(version).unwrap_or(u32::MAX),
+            expected: TABLE_SCHEMA_VERSION,
+        });
+    }
+    Ok(obj)
+}
+
+fn extra_of(mut obj: Map<String, Value>, reserved: &[&str]) -> Value {
+    obj.remove("kind");
+    obj.remove("schema_version");
+    for k in reserved {
+        obj.remove(*k);
+    }
+    if obj.is_empty() {
+        Value::Null
+    } else {
+        Value::Object(obj)
+    }
+}
+
+fn fusion_columns(model_ids: &[String]) -> Vec<(String, DataType, bool)> {
+    let mut cols = vec![("scene_id".to_string(), DataType::Utf8, false)];
+    for id in model_ids {
+        cols.push((format!("pred.{id}"), DataType::Float32, true));
+    }
+    cols.push(("label".into(), DataType::Float32, true));
+    cols.push(("spread".into(), DataType::Float32, true));
+    cols.push(("n_models".into(), DataType::UInt32, false));
+    cols.push(("method".into(), DataType::Utf8, false));
+    cols
+}
+
+/// Writes a fusion table (columns in the module docs).
+pub fn write_fusion(path: &Path, t: &FusionTable) -> Result<()> {
+    let mut ids = t.model_ids.clone();
+    ids.sort();
+    if ids.windows(2).any(|w| w[0] == w[1]) {
+        return Err(FormatError::invalid(path, "duplicate model id"));
+    }
+    for (i, r) in t.rows.iter().enumerate() {
+        if r.predictions.len() != t.model_ids.len() {
+            return Err(FormatError::invalid(
+                path,
+                format!(
+                    "row {i} ({}) has {} predictions for {} models",
+                    r.scene_id,
+                    r.predictions.len(),
+                    t.model_ids.len()
+                ),
+            ));
+        }
+    }
+    let schema = pq::schema(fusion_columns(&t.model_ids));
+    let mut cols: Vec<ArrayRef> = vec![Arc::new(StringArray::from_iter_values(
+        t.rows.iter().map(|r| r.scene_id.as_str()),
+    ))];
+    for m in 0..t.model_ids.len() {
+        cols.push(Arc::new(Float32Array::from(
+            t.rows.iter().map(|r| r.predictions[m]).collect::<Vec<_>>(),
+        )));
+    }
+    cols.push(Arc::new(Float32Array::from(
+        t.rows.iter().map(|r| r.fused).collect::<Vec<_>>(),
+    )));
+    cols.push(Arc::new(Float32Array::from(
+        t.rows.iter().map(|r| r.spread).collect::<Vec<_>>(),
+    )));
+    cols.push(Arc::new(UInt32Array::from_iter_values(
+        t.rows.iter().map(|r| r.n_models),
+    )));
+    cols.push(Arc::new(StringArray::from_iter_values(
+        t.rows.iter().map(|_| t.method.as_str()),
+    )));
+    let json = table_json(
+        path,
+        FUSION_KIND,
+        vec![
+            ("model_ids", Value::from(t.model_ids.clone())),
+            ("method", Value::from(t.method.clone())),
+        ],
+        &t.extra,
+    )?;
+    write_table(path, schema, cols, json)
+}
+
+/// Reads and validates a fusion table.
+pub fn read_fusion(path: &Path) -> Result<FusionTable> {
+    // The model ids come from the metadata, so read it before checking columns.
+    let (_, meta) = pq::open(path)?;
+    let json = pq::kv_value(&meta, TABLE_METADATA_KEY).ok_or_else(|| FormatError::NoMetadata {
+        path: path.to_path_buf(),
+    })?;
+    let obj = parse_table_json(path, json)?;
+    let model_ids: Vec<String> = obj
+        .get("model_ids")
+        .and_then(|v| serde_json::from_value(v.clone()).ok())
+        .ok_or_else(|| FormatError::bad_metadata(path, "fusion table lacks model_ids"))?;
+    let method = obj
+        .get("method")
+        .and_then(Value::as_str)
+        .ok_or_else(|| FormatError::bad_metadata(path, "fusion table lacks method"))?
+        .to_string();
+    let spec: Vec<(String, DataType)> = fusion_columns(&model_ids)
+        .into_iter()
+        .map(|(n, t, _)| (n, t))
+        .collect();
+    let (batches, obj) = read_table(path, FUSION_KIND, &spec)?;
+    let mut rows = Vec::new();
+    for batch in &batches {
+        let c = Columns { path, batch };
+        c.no_nulls("scene_id")?;
+        c.no_nulls("n_models")?;
+        let scene = c.get::<StringArray>("scene_id", "Utf8")?;
+        let preds = model_ids
+            .iter()
+            .map(|id| c.get::<Float32Array>(&format!("pred.{id}"), "Float32"))
+            .collect::<Result<Vec<_>>>()?;
+        let label = c.get::<Float32Array>("label", "Float32")?;
+        let spread = c.get::<Float32Array>("spread", "Float32")?;
+        let n = c.get::<UInt32Array>("n_models", "UInt32")?;
+        let opt = |a: &Float32Array, r: usize| (!arrow_array::Array::is_null(a, r)).then(|| a.value(r));
+        for r in 0..batch.num_rows() {
+            rows.push(FusionRow {
+                scene_id: scene.value(r).to_string(),
+                predictions: preds.iter().map(|p| opt(p, r)).collect(),
+                fused: opt(label, r),
+                spread: opt(spread, r),
+                n_models: n.value(r),
+            });
+        }
+    }
+    Ok(FusionTable {
+        model_ids,
+        method,
+        rows,
+        extra: extra_of(obj, &["model_ids", "method"]),
+    })
+}
+
+const EVAL_COLUMNS: [(&str, DataType, bool); 12] = [
+    ("model_id", DataType::Utf8, false),
+    ("sensor", DataType::Utf8, false),
+    ("role", DataType::Utf8, false),
+    ("style", DataType::Utf8, false),
+    ("seed", DataType::UInt64, false),
+    ("weather", DataType::Utf8, false),
+    ("lap", DataType::UInt32, false),
+    ("challenge_kind", DataType::Utf8, false),
+    ("challenge_id", DataType::UInt32, false),
+    ("passed", DataType::Boolean, false),
+    ("failure_reason", DataType::Utf8, true),
+    ("distance_m", DataType::Float64, false),
+];
+
+fn owned(cols: &[(&str, DataType, bool)]) -> Vec<(String, DataType, bool)> {
+    cols.iter()
+        .map(|(n, t, b)| (n.to_string(), t.clone(), *b))
+        .collect()
+}
+
+fn spec_of(cols: &[(&str, DataType, bool)]) -> Vec<(String, DataType)> {
+    cols.iter().map(|(n, t, _)| (n.to_string(), t.clone())).collect()
+}
+
+fn check_nulls(c: &Columns<'_>, cols: &[(&str, DataType, bool)]) -> Result<()> {
+    for (n, _, nullable) in cols {
+        if !nullable {
+            c.no_nulls(n)?;
+        }
+    }
+    Ok(())
+}
+
+/// Writes an evaluation table (columns in the module docs).
+pub fn write_eval(path: &Path, rows: &[EvalRow], extra: Value) -> Result<()> {
+    let s = |f: fn(&EvalRow) -> &str| -> ArrayRef {
+        Arc::new(StringArray::from_iter_values(rows.iter().map(f)))
+    };
+    let cols: Vec<ArrayRef> = vec![
+        s(|r| &r.model_id),
+        s(|r| &r.sensor),
+        s(|r| &r.role),
+        s(|r| &r.style),
+        Arc::new(UInt64Array::from_iter_values(rows.iter().map(|r| r.seed))),
+        s(|r| &r.weather),
+        Arc::new(UInt32Array::from_iter_values(rows.iter().map(|r| r.lap))),
+        s(|r| &r.challenge_kind),
+        Arc::new(UInt32Array::from_iter_values(
+            rows.iter().map(|r| r.challenge_id),
+        )),
+        Arc::new(BooleanArray::from(
+            rows.iter().map(|r| r.passed).collect::<Vec<_>>(),
+        )),
+        Arc::new(StringArray::from(
+            rows.iter()
+                .map(|r| r.failure_reason.as_deref())
+                .collect::<Vec<_>>(),
+        )),
+        Arc::new(Float64Array::from_iter_values(
+            rows.iter().map(|r| r.distance_m),
+        )),
+    ];
+    let json = table_json(path, EVAL_KIND, vec![], &extra)?;
+    write_table(path, pq::schema(owned(&EVAL_COLUMNS)), cols, json)
+}
+
+/// Reads and validates an evaluation table; returns its rows and `extra`.
+pub fn read_eval(path: &Path) -> Result<(Vec<EvalRow>, Value)> {
+    let (batches, obj) = read_table(path, EVAL_KIND, &spec_of(&EVAL_COLUMNS))?;
+    let mut rows = Vec::new();
+    for batch in &batches {
+        let c = Columns { path, batch };
+        check_nulls(&c, &EVAL_COLUMNS)?;
+        let s = |n: &str| c.get::<StringArray>(n, "Utf8");
+        let (model, sensor, role, style, weather, kind, reason) = (
+            s("model_id")?,
+            s("sensor")?,
+            s("role")?,
+            s("style")?,
+            s("weather")?,
+            s("challenge_kind")?,
+            s("failure_reason")?,
+        );
+        let seed = c.get::<UInt64Array>("seed", "UInt64")?;
+        let lap = c.get::<UInt32Array>("lap", "UInt32")?;
+        let cid = c.get::<UInt32Array>("challenge_id", "UInt32")?;
+        let passed = c.get::<BooleanArray>("passed", "Boolean")?;
+        let dist = c.get::<Float64Array>("distance_m", "Float64")?;
+        for r in 0..batch.num_rows() {
+            rows.push(EvalRow {
+                model_id: model.value(r).to_string(),
+                sensor: sensor.value(r).to_string(),
+                role: role.value(r).to_string(),
+                style: style.value(r).to_string(),
+                seed: seed.value(r),
+                weather: weather.value(r).to_string(),
+                lap: lap.value(r),
+                challenge_kind: kind.value(r).to_string(),
+                challenge_id: cid.value(r),
+                passed: passed.value(r),
+                failure_reason: (!arrow_array::Array::is_null(reason, r))
+                    .then(|| reason.value(r).to_string()),
+                distance_m: dist.value(r),
+            });
+        }
+    }
+    Ok((rows, extra_of(obj, &[])))
+}
+
+const TRAIN_LOG_COLUMNS: [(&str, DataType, bool); 7] = [
+    ("epoch", DataType::UInt32, false),
+    ("step", DataType::UInt64, false),
+    ("samples_seen", DataType::UInt64, false),
+    ("train_loss", DataType::Float64, false),
+    ("val_loss", DataType::Float64, false),
+    ("val_mae", DataType::Float64, false),
+    ("wall_s", DataType::Float64, false),
+];
+
+/// Writes a training log (columns in the module docs).
+pub fn write_train_log(path: &Path, rows: &[TrainLogRow], extra: Value) -> Result<()> {
+    let f = |g: fn(&TrainLogRow) -> f64| -> ArrayRef {
+        Arc::new(Float64Array::from_iter_values(rows.iter().map(g)))
+    };
+    let cols: Vec<ArrayRef> = vec![
+        Arc::new(UInt32Array::from_iter_values(rows.iter().map(|r| r.epoch))),
+        Arc::new(UInt64Array::from_iter_values(rows.iter().map(|r| r.step))),
+        Arc::new(UInt64Array::from_iter_values(
+            rows.iter().map(|r| r.samples_seen),
+        )),
+        f(|r| r.train_loss),
+        f(|r| r.val_loss),
+        f(|r| r.val_mae),
+        f(|r| r.wall_s),
+    ];
+    let json = table_json(path, TRAIN_LOG_KIND, vec![], &extra)?;
+    write_table(path, pq::schema(owned(&TRAIN_LOG_COLUMNS)), cols, json)
+}
+
+/// Reads and validates a training log; returns its rows and `extra`.
+pub fn read_train_log(path: &Path) -> Result<(Vec<TrainLogRow>, Value)> {
+    let (batches, obj) = read_table(path, TRAIN_LOG_KIND, &spec_of(&TRAIN_LOG_COLUMNS))?;
+    let mut rows = Vec::new();
+    for batch in &batches {
+        let c = Columns { path, batch };
+        check_nulls(&c, &TRAIN_LOG_COLUMNS)?;
+        let epoch = c.get::<UInt32Array>("epoch", "UInt32")?;
+        let step = c.get::<UInt64Array>("step", "UInt64")?;
+        let seen = c.get::<UInt64Array>("samples_seen", "UInt64")?;
+        let f = |n: &str| c.get::<Float64Array>(n, "Float64");
+        let (tl, vl, vm, ws) = (f("train_loss")?, f("val_loss")?, f("val_mae")?, f("wall_s")?);
+        for r in 0..batch.num_rows() {
+            rows.push(TrainLogRow {
+                epoch: epoch.value(r),
+                step: step.value(r),
+                samples_seen: seen.value(r),
+                train_loss: tl.value(r),
+                val_loss: vl.value(r),
+                val_mae: vm.value(r),
+                wall_s: ws.value(r),
+            });
+        }
+    }
+    Ok((rows, extra_of(obj, &[])))
+}

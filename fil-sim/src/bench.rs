@@ -1,0 +1,60 @@
+//! Throughput benchmark for `fil bench sim`.
+
+use crate::camera::CameraConfig;
+use crate::drive::Sim;
+use crate::error::SimError;
+use crate::expert::expert_steer;
+use crate::modality::Modality;
+use crate::physics::CONTROL_DT;
+use crate::render::Renderer;
+use crate::style::Style;
+use crate::weather::{Degradation, Weather};
+use crate::world::{World, WorldSpec};
+use serde::{Deserialize, Serialize};
+use std::time::Instant;
+
+/// Measured throughput.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SimBench {
+    /// Physics + expert + judge steps per second (one thread).
+    pub physics_steps_per_s: f64,
+    /// Frames per second with all three sensors at 66x200 (the renderer uses every core).
+    pub render_frames_per_s: f64,
+}
+
+/// Spends about `seconds` (half physics, half rendering) on a town world and reports throughput.
+pub fn bench(seconds: f64) -> Result<SimBench, SimError> {
+    if !(seconds.is_finite() && seconds > 0.0) {
+        return Err(SimError::Config(format!("bench time {seconds} s must be positive")));
+    }
+    let world = World::generate(&WorldSpec::new(Style::Town, 1))?;
+    let half = seconds / 2.0;
+    // Physics + expert.
+    let mut sim = Sim::new(&world, 1_000_000, CONTROL_DT);
+    let start = Instant::now();
+    let mut steps = 0u64;
+    while start.elapsed().as_secs_f64() < half {
+        for _ in 0..256 {
+            let s = expert_steer(&world, &sim.car, true);
+            sim.step(s);
+        }
+        steps += 256;
+    }
+    let physics_steps_per_s = steps as f64 / start.elapsed().as_secs_f64();
+    // Rendering along the route.
+    let mut r = Renderer::new(&world, CameraConfig::default());
+    let all = [Modality::Rgb, Modality::Depth, Modality::Semantic];
+    let start = Instant::now();
+    let mut frames = 0u64;
+    let mut sink = 0u64;
+    while start.elapsed().as_secs_f64() < half {
+        let s = (frames as f64 * 0.6) % world.route_length();
+        let pose = world.pose_at(s, world.ego_lane_offset());
+        let f = r.render(&pose, &all, &Weather::CLEAR, Degradation::SensorPlausible, frames);
+        sink = sink.wrapping_add(f.rgb.map(|v| v[v.len() / 2] as u64).unwrap_or(0));
+        frames += 1;
+    }
+    let render_frames_per_s = frames as f64 / start.elapsed().as_secs_f64();
+    std::hint::black_box(sink);
+    Ok(SimBench { physics_steps_per_s, render_frames_per_s })
+}

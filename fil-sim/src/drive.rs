@@ -1,0 +1,281 @@
+//! Closed-loop driving: a [`Driver`] steers from rendered frames, the judge scores every challenge.
+
+use crate::camera::{CameraConfig, SensorFrame};
+use crate::error::SimError;
+use crate::expert::expert_steer;
+use crate::hash;
+use crate::judge::Judge;
+use crate::modality::Modality;
+use crate::physics::{Car, CarState, Physics, CONTROL_DT, MAX_STEER_RAD, TARGET_SPEED};
+use crate::render::Renderer;
+use crate::weather::{Degradation, Weather};
+use crate::world::{ChallengeKind, World};
+use serde::{Deserialize, Serialize};
+
+/// Something that steers the car from what the camera sees.
+pub trait Driver {
+    /// Steering command in [-1, 1] for this frame and state (values outside are clamped; NaN is 0).
+    fn steer(&mut self, frame: &SensorFrame, state: &CarState) -> Result<f32, SimError>;
+}
+
+/// The expert as a [`Driver`] (it reads the state, not the frame). With `avoid_obstacles` false it
+/// keeps its lane through obstacles: a deliberately bad driver.
+pub struct ExpertDriver<'w> {
+    world: &'w World,
+    /// Whether to swerve around obstacles.
+    pub avoid_obstacles: bool,
+}
+
+impl<'w> ExpertDriver<'w> {
+    /// The expert of `world`.
+    pub fn new(world: &'w World) -> Self {
+        ExpertDriver { world, avoid_obstacles: true }
+    }
+}
+
+impl Driver for ExpertDriver<'_> {
+    fn steer(&mut self, _frame: &SensorFrame, state: &CarState) -> Result<f32, SimError> {
+        let mut car = Car::at(&state.pose, state.speed as f64);
+        car.yaw_rate = state.yaw_rate as f64;
+        car.delta = state.steer as f64 * MAX_STEER_RAD;
+        Ok(expert_steer(self.world, &car, self.avoid_obstacles) as f32)
+    }
+}
+
+/// Settings of a closed-loop drive.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DriveConfig {
+    /// Seed of the sensor noise.
+    pub seed: u64,
+    /// Laps to drive.
+    pub laps: u32,
+    /// Weather rendered.
+    pub weather: Weather,
+    /// Depth/semantic degradation.
+    pub degradation: Degradation,
+    /// Camera.
+    pub camera: CameraConfig,
+    /// The modality the driver sees.
+    pub modality: Modality,
+    /// Control (and render) rate (Hz); physics runs at 1 / [`CONTROL_DT`] = 50 Hz.
+    pub control_hz: f64,
+}
+
+/// The judge's verdict on one challenge in one lap.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ChallengeOutcome {
+    /// Challenge id.
+    pub challenge_id: u32,
+    /// Its kind.
+    pub kind: ChallengeKind,
+    /// Lap (0-based).
+    pub lap: u32,
+    /// Whether it was passed.
+    pub passed: bool,
+    /// Why not: "collision", "off-road", "lane-departure" or "timeout".
+    pub reason: Option<String>,
+}
+
+/// Result of a closed-loop drive.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DriveReport {
+    /// One outcome per challenge per lap, sorted by (lap, challenge id).
+    pub outcomes: Vec<ChallengeOutcome>,
+    /// Resets after failures.
+    pub interventions: u32,
+    /// Distance driven (m).
+    pub distance_m: f64,
+    /// Simulated time (s).
+    pub sim_time_s: f64,
+    /// Per control step: (time, the driver's steer, the expert's steer at that state).
+    pub trace: Vec<(f64, f32, f32)>,
+}
+
+/// The stepping core shared by `drive` and `record`.
+pub(crate) struct Sim<'w> {
+    pub world: &'w World,
+    pub car: Car,
+    phys: Physics,
+    pub judge: Judge<'w>,
+    pub t: f64,
+    pub dt: f64,
+    pub distance: f64,
+    lat: f64,
+    collision: bool,
+}
+
+impl<'w> Sim<'w> {
+    pub fn new(world: &'w World, laps: u32, dt: f64) -> Sim<'w> {
+        let s0 = 0.5;
+        let pose = world.pose_at(s0, world.ego_lane_offset());
+        Sim {
+            world,
+            car: Car::at(&pose, TARGET_SPEED),
+            phys: Physics::new(world, &pose),
+            judge: Judge::new(world, laps, s0),
+            t: 0.0,
+            dt,
+            distance: 0.0,
+            lat: world.ego_lane_offset(),
+            collision: false,
+        }
+    }
+
+    pub fn state(&self) -> CarState {
+        let l = self.world.route_length();
+        CarState {
+            t: self.t,
+            pose: self.car.pose(),
+            speed: self.car.v as f32,
+            yaw_rate: self.car.yaw_rate as f32,
+            steer: self.car.steer_cmd() as f32,
+            throttle: self.car.throttle as f32,
+            brake: self.car.brake as f32,
+            route_s: self.judge.s_total.rem_euclid(l),
+            lap: self.judge.lap(),
+            lateral_offset: (self.lat - self.world.ego_lane_offset()) as f32,
+            collision: self.collision,
+        }
+    }
+
+    pub fn done(&self) -> bool {
+        self.judge.s_total >= self.judge.goal
+    }
+
+    /// One physics step with steering `steer`; resets the car after a failure.
+    pub fn step(&mut self, steer: f64) {
+        let steer = if steer.is_finite() { steer.clamp(-1.0, 1.0) } else { 0.0 };
+        self.car.step(steer, self.dt);
+        self.t += self.dt;
+        self.distance += self.car.v * self.dt;
+        let pose = self.car.pose();
+        let contacts = self.phys.step(&pose);
+        self.collision = contacts.touching || !contacts.started.is_empty();
+        let p = self.world.route.project(pose.x, pose.y);
+        self.lat = p.lat;
+        self.judge.track(p.s);
+        if let Some(next) = self.judge.update(self.t, self.dt, p.lat, &contacts.started) {
+            let pose = self.world.pose_at(next.rem_euclid(self.world.route_length()), self.world.ego_lane_offset());
+            self.car = Car::at(&pose, TARGET_SPEED);
+            self.phys.teleport(&pose);
+            self.judge.place(next, self.t);
+            self.lat = self.world.ego_lane_offset();
+        }
+    }
+}
+
+/// Drives `cfg.laps` laps of `world` with `driver`, rendering `cfg.modality` at every control step,
+/// and returns the judge's report.
+pub fn drive(world: &World, driver: &mut dyn Driver, cfg: &DriveConfig) -> Result<DriveReport, SimError> {
+    if cfg.laps == 0 {
+        return Err(SimError::Config("laps must be at least 1".into()));
+    }
+    if !(cfg.control_hz > 0.0 && cfg.control_hz <= 1.0 / CONTROL_DT) {
+        return Err(SimError::Config(format!("control rate {} Hz is outside (0, {}]", cfg.control_hz, 1.0 / CONTROL_DT)));
+    }
+    CameraConfig::new(cfg.camera.height, cfg.camera.width)?;
+    let every = ((1.0 / (cfg.control_hz * CONTROL_DT)).round() as u64).max(1);
+    let mut sim = Sim::new(world, cfg.laps, CONTROL_DT);
+    let mut renderer = Renderer::new(world, cfg.camera);
+    let cap = cfg.laps as f64 * world.route_length() / TARGET_SPEED * 4.0 + 60.0;
+    let mut trace = Vec::new();
+    let mut steer = 0.0f64;
+    let mut k: u64 = 0;
+    while !sim.done() && sim.t < cap {
+        if k % every == 0 {
+            let state = sim.state();
+            let key = hash::hash3(cfg.seed, k, 0xD21E);
+            let frame = renderer.render(&state.pose, &[cfg.modality], &cfg.weather, cfg.degradation, key);
+            let s = driver.steer(&frame, &state)?;
+            steer = if s.is_finite() { s.clamp(-1.0, 1.0) as f64 } else { 0.0 };
+            let expert = expert_steer(world, &sim.car, true) as f32;
+            trace.push((sim.t, steer as f32, expert));
+        }
+        sim.step(steer);
+        k += 1;
+    }
+    let distance_m = sim.distance;
+    let sim_time_s = sim.t;
+    let (outcomes, interventions) = sim.judge.finish(true);
+    Ok(DriveReport { outcomes, interventions, distance_m, sim_time_s, trace })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::style::Style;
+    use crate::weather::WeatherKind;
+    use crate::world::WorldSpec;
+
+    fn cfg(weather: Weather, laps: u32) -> DriveConfig {
+        DriveConfig {
+            seed: 5,
+            laps,
+            weather,
+            degradation: Degradation::SensorPlausible,
+            camera: CameraConfig::new(32, 64).unwrap(),
+            modality: Modality::Rgb,
+            control_hz: 10.0,
+        }
+    }
+
+    #[test]
+    fn expert_passes_every_challenge_in_every_style_and_weather() {
+        for style in Style::ALL {
+            let world = World::generate(&WorldSpec::new(style, 11)).unwrap();
+            for kind in WeatherKind::ALL {
+                let mut d = ExpertDriver::new(&world);
+                let r = drive(&world, &mut d, &cfg(Weather::new(kind), 1)).unwrap();
+                let failed: Vec<_> = r.outcomes.iter().filter(|o| !o.passed).collect();
+                assert!(failed.is_empty(), "{style} {kind}: {failed:?}");
+                assert_eq!(r.outcomes.len(), world.challenges().len());
+                assert_eq!(r.interventions, 0);
+            }
+        }
+    }
+
+    struct Constant(f32);
+    impl Driver for Constant {
+        fn steer(&mut self, _f: &SensorFrame, _s: &CarState) -> Result<f32, SimError> {
+            Ok(self.0)
+        }
+    }
+
+    #[test]
+    fn judge_flags_a_constant_steering_driver() {
+        let world = World::generate(&WorldSpec::new(Style::Town, 3)).unwrap();
+        let r = drive(&world, &mut Constant(0.35), &cfg(Weather::CLEAR, 1)).unwrap();
+        assert!(r.interventions > 3, "{}", r.interventions);
+        let straights_failed = r.outcomes.iter().filter(|o| o.kind == ChallengeKind::Straight && !o.passed).count();
+        assert!(straights_failed > 0);
+        assert!(r.outcomes.iter().filter(|o| !o.passed).all(|o| o.reason.is_some()));
+    }
+
+    #[test]
+    fn judge_flags_an_obstacle_ignoring_driver_on_the_obstacles() {
+        for style in [Style::Town, Style::Industrial, Style::Countryside] {
+            let world = World::generate(&WorldSpec::new(style, 4)).unwrap();
+            let mut d = ExpertDriver::new(&world);
+            d.avoid_obstacles = false;
+            let r = drive(&world, &mut d, &cfg(Weather::CLEAR, 1)).unwrap();
+            for o in &r.outcomes {
+                if o.kind == ChallengeKind::Obstacle {
+                    assert!(!o.passed, "{style}: {o:?}");
+                    assert_eq!(o.reason.as_deref(), Some("collision"));
+                } else {
+                    assert!(o.passed, "{style}: {o:?}");
+                }
+            }
+            assert_eq!(r.interventions as usize, world.obstacles().len());
+        }
+    }
+
+    #[test]
+    fn drive_is_deterministic() {
+        let world = World::generate(&WorldSpec::new(Style::Suburb, 2)).unwrap();
+        let c = cfg(Weather::new(WeatherKind::Rain), 1);
+        let a = drive(&world, &mut Constant(0.1), &c).unwrap();
+        let b = drive(&world, &mut Constant(0.1), &c).unwrap();
+        assert_eq!(a, b);
+    }
+}

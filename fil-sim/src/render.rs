@@ -1,0 +1,575 @@
+//! The ray caster: one ray per pixel through a pinhole camera without pitch, so every pixel of a
+//! column shares one horizontal direction. Each column walks the 2D grid once, collecting the
+//! intervals of the prisms (boxes, cylinders) and spheres it crosses; each pixel then resolves its
+//! nearest hit against those intervals and the analytic ground plane (road, markings, sidewalk,
+//! terrain from the route geometry). RGB, depth and semantic come from the same hit.
+
+use crate::camera::{CameraConfig, Pose, SensorFrame};
+use crate::hash;
+use crate::modality::Modality;
+use crate::palette::tags;
+use crate::scene::{Finish, Shape};
+use crate::weather::{Degradation, Weather, WeatherKind};
+use crate::world::World;
+use rayon::prelude::*;
+
+const NEAR: f32 = 0.05;
+
+/// Renders sensor frames of one world.
+pub struct Renderer<'w> {
+    world: &'w World,
+    cam: CameraConfig,
+    col_u: Vec<f32>,
+    row_v: Vec<f32>,
+    road: [f32; 3],
+    line: [f32; 3],
+    edge_line: [f32; 3],
+    sidewalk: [f32; 3],
+    terrain: [f32; 3],
+    c_rgb: Vec<u8>,
+    c_depth: Vec<f32>,
+    c_sem: Vec<u8>,
+}
+
+#[derive(Clone, Copy)]
+struct Iv {
+    t0: f32,
+    t1: f32,
+    idx: u32,
+    n: [f32; 2],
+}
+
+struct Scratch {
+    stamp: Vec<u32>,
+    cur: u32,
+    ivs: Vec<Iv>,
+}
+
+/// Per-frame constants.
+struct Ctx {
+    ox: f32,
+    oy: f32,
+    oz: f32,
+    cy: f32,
+    sy: f32,
+    kind: WeatherKind,
+    sev: f32,
+    beta: f32,
+    vis: f32,
+    airlight: [f32; 3],
+    degrade: bool,
+    key: u64,
+    want_rgb: bool,
+    far: f32,
+}
+
+fn c3(c: [u8; 3]) -> [f32; 3] {
+    [c[0] as f32 / 255.0, c[1] as f32 / 255.0, c[2] as f32 / 255.0]
+}
+
+#[inline]
+fn mix(a: [f32; 3], b: [f32; 3], t: f32) -> [f32; 3] {
+    [a[0] + (b[0] - a[0]) * t, a[1] + (b[1] - a[1]) * t, a[2] + (b[2] - a[2]) * t]
+}
+
+#[inline]
+fn scale(a: [f32; 3], k: f32) -> [f32; 3] {
+    [a[0] * k, a[1] * k, a[2] * k]
+}
+
+/// What a pixel's ray hit.
+struct Hit {
+    t: f32,
+    tag: u8,
+    albedo: [f32; 3],
+    normal: [f32; 3],
+    /// Ground (and not an object).
+    ground: bool,
+    sky: bool,
+}
+
+impl<'w> Renderer<'w> {
+    /// A renderer for `world` seen through `camera`.
+    pub fn new(world: &'w World, camera: CameraConfig) -> Self {
+        let f = camera.focal();
+        let w = camera.width as usize;
+        let h = camera.height as usize;
+        let cx = camera.width as f32 / 2.0;
+        let cy = camera.horizon * camera.height as f32;
+        let col_u = (0..w).map(|i| (cx - (i as f32 + 0.5)) / f).collect();
+        let row_v = (0..h).map(|j| (cy - (j as f32 + 0.5)) / f).collect();
+        let p = world.params;
+        Renderer {
+            world,
+            cam: camera,
+            col_u,
+            row_v,
+            road: c3(p.road),
+            line: c3(p.centre_line),
+            edge_line: [0.92, 0.92, 0.9],
+            sidewalk: c3(p.sidewalk_col),
+            terrain: c3(p.terrain),
+            c_rgb: vec![0; w * h * 3],
+            c_depth: vec![0.0; w * h],
+            c_sem: vec![0; w * h],
+        }
+    }
+
+    /// The camera this renderer uses.
+    pub fn camera(&self) -> &CameraConfig {
+        &self.cam
+    }
+
+    /// Renders the requested modalities from the car at `pose`. Deterministic in
+    /// (world, pose, weather, degradation, noise_key); `noise_key` seeds particles and sensor noise.
+    pub fn render(
+        &mut self,
+        pose: &Pose,
+        modalities: &[Modality],
+        weather: &Weather,
+        degradation: Degradation,
+        noise_key: u64,
+    ) -> SensorFrame {
+        let (w, h) = (self.cam.width as usize, self.cam.height as usize);
+        let (sy, cy) = (pose.yaw.sin() as f32, pose.yaw.cos() as f32);
+        let sev = weather.severity.clamp(0.0, 1.0);
+        let kind = if sev <= 0.0 { WeatherKind::Clear } else { weather.kind };
+        let vis = if kind == WeatherKind::Clear { f32::INFINITY } else { weather.visibility_m() };
+        let airlight = match kind {
+            WeatherKind::Fog => [0.74, 0.76, 0.78],
+            WeatherKind::Dust => [0.70, 0.56, 0.38],
+            WeatherKind::Snow => [0.82, 0.84, 0.87],
+            WeatherKind::Rain => [0.52, 0.55, 0.58],
+            WeatherKind::Clear => [0.78, 0.85, 0.95],
+        };
+        let ctx = Ctx {
+            ox: (pose.x + self.cam.mount_forward as f64 * pose.yaw.cos()) as f32,
+            oy: (pose.y + self.cam.mount_forward as f64 * pose.yaw.sin()) as f32,
+            oz: pose.z as f32 + self.cam.mount_height,
+            cy,
+            sy,
+            kind,
+            sev,
+            beta: if vis.is_finite() { 3.912 / vis } else { 1.0 / 900.0 },
+            vis,
+            airlight,
+            degrade: degradation == Degradation::SensorPlausible && kind != WeatherKind::Clear,
+            key: noise_key,
+            want_rgb: modalities.contains(&Modality::Rgb),
+            far: self.cam.far_m,
+        };
+        let nprims = self.world.prims.len();
+        {
+            let mut rgb = std::mem::take(&mut self.c_rgb);
+            let mut dep = std::mem::take(&mut self.c_depth);
+            let mut sem = std::mem::take(&mut self.c_sem);
+            let this = &*self;
+            let chunk = 8usize;
+            rgb.par_chunks_mut(h * 3 * chunk)
+                .zip(dep.par_chunks_mut(h * chunk))
+                .zip(sem.par_chunks_mut(h * chunk))
+                .enumerate()
+                .for_each_init(
+                    || Scratch { stamp: vec![0; nprims], cur: 0, ivs: Vec::with_capacity(64) },
+                    |scr, (ci, ((r, d), s))| {
+                        let n = d.len() / h;
+                        for k in 0..n {
+                            let i = ci * chunk + k;
+                            this.column(
+                                &ctx,
+                                i,
+                                scr,
+                                &mut r[k * h * 3..(k + 1) * h * 3],
+                                &mut d[k * h..(k + 1) * h],
+                                &mut s[k * h..(k + 1) * h],
+                            );
+                        }
+                    },
+                );
+            self.c_rgb = rgb;
+            self.c_depth = dep;
+            self.c_sem = sem;
+        }
+        let mut frame = SensorFrame::default();
+        if modalities.contains(&Modality::Rgb) {
+            let mut out = vec![0u8; w * h * 3];
+            for i in 0..w {
+                for j in 0..h {
+                    let src = (i * h + j) * 3;
+                    let dst = (j * w + i) * 3;
+                    out[dst..dst + 3].copy_from_slice(&self.c_rgb[src..src + 3]);
+                }
+            }
+            frame.rgb = Some(out);
+        }
+        if modalities.contains(&Modality::Depth) {
+            let mut out = vec![0f32; w * h];
+            for i in 0..w {
+                for j in 0..h {
+                    out[j * w + i] = self.c_depth[i * h + j];
+                }
+            }
+            frame.depth = Some(out);
+        }
+        if modalities.contains(&Modality::Semantic) {
+            let mut out = vec![0u8; w * h];
+            for i in 0..w {
+                for j in 0..h {
+                    out[j * w + i] = self.c_sem[i * h + j];
+                }
+            }
+            if ctx.degrade {
+                degrade_semantic(&mut out, w, h, &ctx);
+            }
+            frame.semantic = Some(out);
+        }
+        frame
+    }
+
+    fn column(&self, ctx: &Ctx, i: usize, scr: &mut Scratch, rgb: &mut [u8], dep: &mut [f32], sem: &mut [u8]) {
+        let world = self.world;
+        let u = self.col_u[i];
+        let dx = ctx.cy - u * ctx.sy;
+        let dy = ctx.sy + u * ctx.cy;
+        scr.cur = scr.cur.wrapping_add(1);
+        if scr.cur == 0 {
+            scr.stamp.iter_mut().for_each(|s| *s = 0);
+            scr.cur = 1;
+        }
+        scr.ivs.clear();
+        let prims = &world.prims;
+        {
+            let Scratch { stamp, cur, ivs } = scr;
+            let cur = *cur;
+            world.grid.walk(ctx.ox, ctx.oy, dx, dy, ctx.far, |items| {
+                for &k in items {
+                    let k = k as usize;
+                    if stamp[k] == cur {
+                        continue;
+                    }
+                    stamp[k] = cur;
+                    if let Some((t0, t1, n)) = prims[k].interval(ctx.ox, ctx.oy, dx, dy) {
+                        if t1 > NEAR && t0 < ctx.far {
+                            ivs.push(Iv { t0, t1, idx: k as u32, n });
+                        }
+                    }
+                }
+            });
+            ivs.sort_unstable_by(|a, b| a.t0.total_cmp(&b.t0));
+        }
+        let len_h = (1.0 + u * u).sqrt();
+        let h = self.row_v.len();
+        for j in 0..h {
+            let v = self.row_v[j];
+            let hit = self.trace(ctx, dx, dy, v, &scr.ivs);
+            let ray_len = (len_h * len_h + v * v).sqrt();
+            let range = hit.t * ray_len;
+            // Particles: rain streaks and snow flakes, in image space.
+            let ph = hash::hash3(ctx.key, i as u64, j as u64);
+            let particle = match ctx.kind {
+                WeatherKind::Rain => {
+                    let len = (h / 9).max(3);
+                    let slant = i + j / 3;
+                    let off = (hash::mix(ctx.key ^ slant as u64) % len as u64) as usize;
+                    let seg = (j + off) / len;
+                    hash::unit(hash::hash3(ctx.key, slant as u64, seg as u64)) < 0.05 * ctx.sev
+                }
+                WeatherKind::Snow => hash::unit(ph) < 0.03 * ctx.sev,
+                _ => false,
+            };
+            // Depth and semantic.
+            let mut d = hit.t.min(ctx.far);
+            let mut tag = hit.tag;
+            if ctx.degrade {
+                let (p_drop, sigma) = match ctx.kind {
+                    WeatherKind::Rain => (0.10 * ctx.sev, 0.01 + 0.03 * ctx.sev),
+                    WeatherKind::Snow => (0.14 * ctx.sev, 0.01 + 0.04 * ctx.sev),
+                    WeatherKind::Dust => (0.08 * ctx.sev, 0.01 + 0.03 * ctx.sev),
+                    WeatherKind::Fog => (0.02 * ctx.sev, 0.005 + 0.02 * ctx.sev),
+                    WeatherKind::Clear => (0.0, 0.0),
+                };
+                let h2 = hash::mix(ph ^ 0xD1);
+                if particle {
+                    d = 0.5 + 2.5 * hash::unit(h2);
+                    tag = tags::UNLABELED;
+                } else if range > ctx.vis || hit.sky {
+                    d = ctx.far;
+                } else if hash::unit(h2) < p_drop {
+                    d = ctx.far;
+                } else {
+                    d = (d * (1.0 + sigma * hash::normal(hash::mix(h2)))).clamp(NEAR, ctx.far);
+                }
+                if !particle && range > 0.7 * ctx.vis && !hit.sky {
+                    tag = if v > 0.0 { tags::SKY } else { tags::UNLABELED };
+                }
+            }
+            dep[j] = d;
+            sem[j] = tag;
+            if ctx.want_rgb {
+                let c = self.shade(ctx, &hit, dx, dy, v, ray_len, range, particle, ph);
+                rgb[j * 3] = (c[0].clamp(0.0, 1.0) * 255.0 + 0.5) as u8;
+                rgb[j * 3 + 1] = (c[1].clamp(0.0, 1.0) * 255.0 + 0.5) as u8;
+                rgb[j * 3 + 2] = (c[2].clamp(0.0, 1.0) * 255.0 + 0.5) as u8;
+            }
+        }
+    }
+
+    /// Nearest hit of the ray with planar direction (dx, dy) and vertical slope v.
+    #[inline]
+    fn trace(&self, ctx: &Ctx, dx: f32, dy: f32, v: f32, ivs: &[Iv]) -> Hit {
+        let world = self.world;
+        let tg = if v < -1e-6 { ctx.oz / -v } else { f32::INFINITY };
+        let mut best_t = tg;
+        let mut best: Option<(u32, [f32; 3])> = None;
+        for iv in ivs {
+            if iv.t0 >= best_t {
+                break;
+            }
+            let p = &world.prims[iv.idx as usize];
+            match p.shape {
+                Shape::Sphere { cx, cy, r } => {
+                    let cz = 0.5 * (p.z0 + p.z1);
+                    let fx = ctx.ox - cx;
+                    let fy = ctx.oy - cy;
+                    let fz = ctx.oz - cz;
+                    let a = dx * dx + dy * dy + v * v;
+                    let b = fx * dx + fy * dy + fz * v;
+                    let c = fx * fx + fy * fy + fz * fz - r * r;
+                    let disc = b * b - a * c;
+                    if disc >= 0.0 {
+                        let t = (-b - disc.sqrt()) / a;
+                        if t > NEAR && t < best_t {
+                            best_t = t;
+                            let inv = 1.0 / r;
+                            best = Some((iv.idx, [(fx + t * dx) * inv, (fy + t * dy) * inv, (fz + t * v) * inv]));
+                        }
+                    }
+                }
+                _ => {
+                    let ta = iv.t0.max(NEAR);
+                    if ta > iv.t1 {
+                        continue;
+                    }
+                    let za = ctx.oz + v * ta;
+                    if za >= p.z0 && za <= p.z1 {
+                        if ta < best_t {
+                            best_t = ta;
+                            best = Some((iv.idx, [iv.n[0], iv.n[1], 0.0]));
+                        }
+                    } else if za > p.z1 && v < 0.0 {
+                        let tt = (p.z1 - ctx.oz) / v;
+                        if tt <= iv.t1 && tt < best_t {
+                            best_t = tt;
+                            best = Some((iv.idx, [0.0, 0.0, 1.0]));
+                        }
+                    } else if za < p.z0 && v > 0.0 {
+                        let tb = (p.z0 - ctx.oz) / v;
+                        if tb <= iv.t1 && tb < best_t {
+                            best_t = tb;
+                            best = Some((iv.idx, [0.0, 0.0, -1.0]));
+                        }
+                    }
+                }
+            }
+        }
+        match best {
+            Some((idx, normal)) => {
+                let p = &world.prims[idx as usize];
+                let x = ctx.ox + best_t * dx;
+                let y = ctx.oy + best_t * dy;
+                let z = ctx.oz + best_t * v;
+                let top = normal[2] > 0.5;
+                let mut albedo = if top { p.roof } else { p.color };
+                match p.finish {
+                    Finish::Windows if !top && normal[2].abs() < 0.5 => {
+                        // Coordinate along the facade.
+                        let along = x * -normal[1] + y * normal[0];
+                        let fu = (along / 3.1).rem_euclid(1.0);
+                        let fz = (z / 3.2).rem_euclid(1.0);
+                        if z > 1.0 && z < p.z1 - 0.6 && (0.22..0.72).contains(&fu) && (0.3..0.78).contains(&fz) {
+                            albedo = [0.2, 0.25, 0.32];
+                        }
+                    }
+                    Finish::Leaves => {
+                        let n = hash::lattice(world.texture_seed, x * 2.3 + z * 1.7, y * 2.3 - z * 1.3);
+                        albedo = scale(albedo, 0.75 + 0.5 * n);
+                    }
+                    Finish::Stripes => {
+                        if (z / 0.22).rem_euclid(2.0) < 1.0 && z > 0.1 {
+                            albedo = [0.95, 0.95, 0.95];
+                        }
+                    }
+                    _ => {}
+                }
+                Hit { t: best_t, tag: p.tag, albedo, normal, ground: false, sky: false }
+            }
+            None if tg.is_finite() => {
+                let x = ctx.ox + tg * dx;
+                let y = ctx.oy + tg * dy;
+                let (tag, albedo) = self.ground(ctx, x, y);
+                Hit { t: tg, tag, albedo, normal: [0.0, 0.0, 1.0], ground: true, sky: false }
+            }
+            None => Hit { t: ctx.far, tag: tags::SKY, albedo: [0.0; 3], normal: [0.0; 3], ground: false, sky: true },
+        }
+    }
+
+    /// Ground classification and colour at (x, y).
+    #[inline]
+    fn ground(&self, ctx: &Ctx, x: f32, y: f32) -> (u8, [f32; 3]) {
+        let world = self.world;
+        let (xd, yd) = (x as f64, y as f64);
+        let cands = world.seg_grid.at(xd, yd);
+        let snow = if ctx.kind == WeatherKind::Snow { ctx.sev } else { 0.0 };
+        let tex = hash::lattice(world.texture_seed, x * 3.0, y * 3.0);
+        if !cands.is_empty() {
+            let mut best = world.route.project_on(cands[0] as usize, xd, yd);
+            for &k in &cands[1..] {
+                let p = world.route.project_on(k as usize, xd, yd);
+                if p.dist < best.dist {
+                    best = p;
+                }
+            }
+            let a = best.dist as f32;
+            let rh = world.road_half as f32;
+            if a < rh {
+                let params = world.params;
+                let s = best.s as f32;
+                let centre = a < 0.08 && (!params.centre_dashed || s.rem_euclid(6.0) < 3.0);
+                let edge = params.edge_lines && a > rh - 0.32 && a < rh - 0.17;
+                let lat = best.lat as f32;
+                // Wheel tracks of the lanes (for snow).
+                let track = ((lat.abs() - rh / 2.0).abs() - 0.8).abs() < 0.35;
+                if centre || edge {
+                    let c = if centre { self.line } else { self.edge_line };
+                    return (tags::ROAD_LINE, mix(c, [0.93, 0.94, 0.97], snow * 0.6));
+                }
+                let base = scale(self.road, 0.92 + 0.16 * tex);
+                let cover = if track { 0.15 } else { 0.75 };
+                return (tags::ROAD, mix(base, [0.9, 0.91, 0.94], snow * cover));
+            }
+            let sw = world.sidewalk as f32;
+            if a < rh + sw {
+                let tile = hash::lattice(world.texture_seed ^ 7, x / 1.2, y / 1.2);
+                let kerb = a < rh + 0.2;
+                let base = if kerb { [0.72, 0.72, 0.7] } else { scale(self.sidewalk, 0.9 + 0.15 * tile) };
+                return (tags::SIDEWALK, mix(base, [0.92, 0.93, 0.96], snow * 0.85));
+            }
+        }
+        let patch = hash::lattice(world.texture_seed ^ 3, x / 7.0, y / 7.0);
+        let base = scale(self.terrain, 0.8 + 0.2 * tex + 0.15 * patch);
+        (tags::TERRAIN, mix(base, [0.93, 0.94, 0.97], snow * 0.92))
+    }
+
+    fn sky(&self, ctx: &Ctx, dx: f32, dy: f32, v: f32, ray_len: f32) -> [f32; 3] {
+        let el = (v / ray_len).max(0.0);
+        let sun = self.world.sun;
+        let cos_sun = (dx * sun[0] + dy * sun[1] + v * sun[2]) / ray_len;
+        let mut c = mix([0.75, 0.84, 0.95], [0.32, 0.52, 0.86], el.powf(0.6));
+        let glow = cos_sun.max(0.0).powi(24) * 0.35 + if cos_sun > 0.9993 { 1.0 } else { 0.0 };
+        c = mix(c, [1.0, 0.97, 0.9], glow.min(1.0));
+        let overcast = match ctx.kind {
+            WeatherKind::Clear => 0.0,
+            WeatherKind::Dust => 0.5 * ctx.sev,
+            _ => (0.4 + 0.6 * ctx.sev).min(1.0),
+        };
+        mix(c, scale(ctx.airlight, 1.0 - 0.15 * el), overcast)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn shade(&self, ctx: &Ctx, hit: &Hit, dx: f32, dy: f32, v: f32, ray_len: f32, range: f32, particle: bool, ph: u64) -> [f32; 3] {
+        let mut c = if hit.sky {
+            self.sky(ctx, dx, dy, v, ray_len)
+        } else {
+            let sun = self.world.sun;
+            let ndl = (hit.normal[0] * sun[0] + hit.normal[1] * sun[1] + hit.normal[2] * sun[2]).max(0.0);
+            let sun_k = match ctx.kind {
+                WeatherKind::Clear => 1.0,
+                WeatherKind::Dust => 1.0 - 0.4 * ctx.sev,
+                _ => 1.0 - 0.7 * ctx.sev,
+            };
+            let mut albedo = hit.albedo;
+            if ctx.kind == WeatherKind::Snow && !hit.ground && (hit.normal[2] > 0.5 || hit.tag == tags::VEGETATION) {
+                let k = if hit.normal[2] > 0.5 { 0.9 } else { 0.45 * hit.normal[2].max(0.0) + 0.2 };
+                albedo = mix(albedo, [0.92, 0.93, 0.96], ctx.sev * k);
+            }
+            let mut c = scale(albedo, 0.55 + 0.65 * ndl * sun_k);
+            if ctx.kind == WeatherKind::Rain {
+                c = scale(c, 1.0 - 0.35 * ctx.sev);
+                if hit.tag == tags::ROAD || hit.tag == tags::ROAD_LINE || hit.tag == tags::SIDEWALK {
+                    // Wet surfaces reflect the overcast sky.
+                    let refl = self.sky(ctx, dx, dy, -v, ray_len);
+                    c = mix(scale(c, 0.7), refl, 0.35 * ctx.sev);
+                }
+            }
+            c
+        };
+        match ctx.kind {
+            WeatherKind::Dust => {
+                let k = ctx.sev;
+                c = [c[0], c[1] * (1.0 - 0.08 * k), c[2] * (1.0 - 0.25 * k)];
+            }
+            WeatherKind::Snow => {}
+            _ => {}
+        }
+        if !hit.sky {
+            let f = (-ctx.beta * range).exp();
+            c = mix(ctx.airlight, c, f);
+        }
+        if particle {
+            c = match ctx.kind {
+                WeatherKind::Rain => mix(c, [0.82, 0.84, 0.88], 0.45),
+                _ => mix(c, [0.97, 0.97, 0.98], 0.85 + 0.15 * hash::unit(ph)),
+            };
+        }
+        c
+    }
+}
+
+/// Semantic degradation a perception model would show: flipped blobs and noisy boundaries.
+fn degrade_semantic(img: &mut [u8], w: usize, h: usize, ctx: &Ctx) {
+    let (p_blob, p_edge) = match ctx.kind {
+        WeatherKind::Fog => (0.02 * ctx.sev, 0.2 * ctx.sev),
+        WeatherKind::Clear => (0.0, 0.0),
+        _ => (0.05 * ctx.sev, 0.4 * ctx.sev),
+    };
+    let src = img.to_vec();
+    // Noisy boundaries: take a neighbour's label.
+    for j in 1..h {
+        for i in 1..w {
+            let k = j * w + i;
+            let (l, u) = (src[k - 1], src[k - w]);
+            if l != src[k] || u != src[k] {
+                let hh = hash::hash3(ctx.key ^ 0xB0, i as u64, j as u64);
+                if hash::unit(hh) < p_edge {
+                    img[k] = if hh & 1 == 0 { l } else { u };
+                }
+            }
+        }
+    }
+    // Blobs: discs of a wrong label.
+    const CONFUSE: [u8; 6] = [tags::ROAD, tags::SIDEWALK, tags::TERRAIN, tags::BUILDING, tags::VEGETATION, tags::UNLABELED];
+    let cell = 6usize;
+    for bj in 0..h.div_ceil(cell) {
+        for bi in 0..w.div_ceil(cell) {
+            let hh = hash::hash3(ctx.key ^ 0xB10B, bi as u64, bj as u64);
+            if hash::unit(hh) >= p_blob {
+                continue;
+            }
+            let label = CONFUSE[(hash::mix(hh) % CONFUSE.len() as u64) as usize];
+            let r = 1.5 + 2.0 * hash::unit(hash::mix(hh ^ 1));
+            let cx = (bi * cell) as f32 + cell as f32 * hash::unit(hash::mix(hh ^ 2));
+            let cy = (bj * cell) as f32 + cell as f32 * hash::unit(hash::mix(hh ^ 3));
+            let (i0, i1) = ((cx - r).max(0.0) as usize, ((cx + r) as usize + 1).min(w));
+            let (j0, j1) = ((cy - r).max(0.0) as usize, ((cy + r) as usize + 1).min(h));
+            for j in j0..j1 {
+                for i in i0..i1 {
+                    let ddx = i as f32 + 0.5 - cx;
+                    let ddy = j as f32 + 0.5 - cy;
+                    if ddx * ddx + ddy * ddy <= r * r {
+                        img[j * w + i] = label;
+                    }
+                }
+            }
+        }
+    }
+}

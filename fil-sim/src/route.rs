@@ -1,0 +1,235 @@
+//! The route centreline: a closed chain of straight lines and circular arcs, parametrised by
+//! arc length `s`.
+
+use std::f64::consts::{PI, TAU};
+
+/// Wraps an angle into (-pi, pi].
+pub(crate) fn wrap_angle(a: f64) -> f64 {
+    let mut x = a % TAU;
+    if x <= -PI {
+        x += TAU;
+    } else if x > PI {
+        x -= TAU;
+    }
+    x
+}
+
+/// Shape of one route piece.
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) enum SegKind {
+    /// A straight line.
+    Line,
+    /// A circular arc; `dir` = +1 turns left (counter-clockwise), -1 right.
+    Arc { cx: f64, cy: f64, radius: f64, dir: f64 },
+}
+
+/// One route piece starting at arc length `s0`.
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) struct Segment {
+    pub s0: f64,
+    pub len: f64,
+    pub x0: f64,
+    pub y0: f64,
+    pub h0: f64,
+    pub kind: SegKind,
+}
+
+/// Where a point lies relative to the route.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Projection {
+    /// Arc length of the foot point, in [0, length).
+    pub s: f64,
+    /// Signed lateral distance, left of the driving direction positive.
+    pub lat: f64,
+    /// Distance to the centreline (|lat| unless the foot is clamped to an end).
+    pub dist: f64,
+}
+
+impl Segment {
+    /// Position and heading at `ds` metres into the segment.
+    pub fn point(&self, ds: f64) -> (f64, f64, f64) {
+        match self.kind {
+            SegKind::Line => {
+                let (s, c) = self.h0.sin_cos();
+                (self.x0 + ds * c, self.y0 + ds * s, self.h0)
+            }
+            SegKind::Arc { cx, cy, radius, dir } => {
+                let h = self.h0 + dir * ds / radius;
+                let (s, c) = h.sin_cos();
+                (cx + dir * radius * s, cy - dir * radius * c, h)
+            }
+        }
+    }
+
+    /// Curvature (1/m, left positive).
+    pub fn curvature(&self) -> f64 {
+        match self.kind {
+            SegKind::Line => 0.0,
+            SegKind::Arc { radius, dir, .. } => dir / radius,
+        }
+    }
+
+    /// Projects a point onto this segment: (ds clamped, lateral, distance).
+    pub fn project(&self, x: f64, y: f64) -> (f64, f64, f64) {
+        match self.kind {
+            SegKind::Line => {
+                let (s, c) = self.h0.sin_cos();
+                let dx = x - self.x0;
+                let dy = y - self.y0;
+                let along = dx * c + dy * s;
+                let lat = -dx * s + dy * c;
+                if along < 0.0 {
+                    (0.0, lat, (dx * dx + dy * dy).sqrt())
+                } else if along > self.len {
+                    let ex = dx - self.len * c;
+                    let ey = dy - self.len * s;
+                    (self.len, lat, (ex * ex + ey * ey).sqrt())
+                } else {
+                    (along, lat, lat.abs())
+                }
+            }
+            SegKind::Arc { cx, cy, radius, dir } => {
+                let vx = x - cx;
+                let vy = y - cy;
+                let r = (vx * vx + vy * vy).sqrt();
+                let h = if dir > 0.0 { vx.atan2(-vy) } else { (-vx).atan2(vy) };
+                let mut ang = dir * (h - self.h0);
+                ang = ang.rem_euclid(TAU);
+                let sweep = self.len / radius;
+                let lat = dir * (radius - r);
+                if ang <= sweep {
+                    (ang * radius, lat, lat.abs())
+                } else {
+                    // Outside the arc's sweep: nearer end.
+                    let (ax, ay, _) = self.point(0.0);
+                    let (bx, by, _) = self.point(self.len);
+                    let da = ((x - ax).powi(2) + (y - ay).powi(2)).sqrt();
+                    let db = ((x - bx).powi(2) + (y - by).powi(2)).sqrt();
+                    if da < db {
+                        (0.0, lat, da)
+                    } else {
+                        (self.len, lat, db)
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// A closed route.
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) struct Route {
+    pub segs: Vec<Segment>,
+    pub length: f64,
+}
+
+impl Route {
+    /// Index of the segment holding arc length `s` (wrapped into the lap).
+    pub fn seg_at(&self, s: f64) -> usize {
+        let s = s.rem_euclid(self.length);
+        match self.segs.binary_search_by(|g| g.s0.partial_cmp(&s).unwrap_or(std::cmp::Ordering::Less)) {
+            Ok(i) => i,
+            Err(i) => i.saturating_sub(1),
+        }
+    }
+
+    /// Position and heading of the centreline at `s`.
+    pub fn point(&self, s: f64) -> (f64, f64, f64) {
+        let s = s.rem_euclid(self.length);
+        let g = &self.segs[self.seg_at(s)];
+        g.point((s - g.s0).clamp(0.0, g.len))
+    }
+
+    /// Centreline curvature at `s`.
+    pub fn curvature(&self, s: f64) -> f64 {
+        self.segs[self.seg_at(s)].curvature()
+    }
+
+    /// Point at `s` shifted `lat` metres to the left.
+    pub fn offset_point(&self, s: f64, lat: f64) -> (f64, f64, f64) {
+        let (x, y, h) = self.point(s);
+        let (sn, cs) = h.sin_cos();
+        (x - lat * sn, y + lat * cs, h)
+    }
+
+    /// Projects a point onto segment `i`.
+    pub fn project_on(&self, i: usize, x: f64, y: f64) -> Projection {
+        let g = &self.segs[i];
+        let (ds, lat, dist) = g.project(x, y);
+        Projection { s: (g.s0 + ds).rem_euclid(self.length), lat, dist }
+    }
+
+    /// Nearest projection over all segments.
+    pub fn project(&self, x: f64, y: f64) -> Projection {
+        let mut best = self.project_on(0, x, y);
+        for i in 1..self.segs.len() {
+            let p = self.project_on(i, x, y);
+            if p.dist < best.dist {
+                best = p;
+            }
+        }
+        best
+    }
+
+    /// Samples the centreline every `step` metres.
+    pub fn samples(&self, step: f64) -> Vec<(f64, f64, f64)> {
+        let n = (self.length / step).ceil() as usize;
+        (0..n).map(|i| {
+            let s = i as f64 * self.length / n as f64;
+            let (x, y, _) = self.point(s);
+            (s, x, y)
+        })
+        .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn square() -> Route {
+        // A 20 m straight, a left quarter arc of radius 10, repeated four times.
+        let mut segs = Vec::new();
+        let (mut x, mut y, mut h, mut s) = (0.0, 0.0, 0.0f64, 0.0);
+        for _ in 0..4 {
+            let line = Segment { s0: s, len: 20.0, x0: x, y0: y, h0: h, kind: SegKind::Line };
+            let (x1, y1, _) = line.point(20.0);
+            segs.push(line);
+            s += 20.0;
+            let (sn, cs) = h.sin_cos();
+            let arc = Segment {
+                s0: s,
+                len: 10.0 * PI / 2.0,
+                x0: x1,
+                y0: y1,
+                h0: h,
+                kind: SegKind::Arc { cx: x1 - 10.0 * sn, cy: y1 + 10.0 * cs, radius: 10.0, dir: 1.0 },
+            };
+            let (x2, y2, h2) = arc.point(arc.len);
+            s += arc.len;
+            segs.push(arc);
+            x = x2;
+            y = y2;
+            h = h2;
+        }
+        Route { segs, length: s }
+    }
+
+    #[test]
+    fn closes_and_projects() {
+        let r = square();
+        let (x, y, h) = r.point(r.length - 1e-9);
+        assert!(x.abs() < 1e-6 && y.abs() < 1e-6, "{x} {y}");
+        assert!(wrap_angle(h - TAU).abs() < 1e-6);
+        for i in 0..200 {
+            let s = i as f64 * r.length / 200.0;
+            for lat in [-3.0, 0.0, 2.5] {
+                let (px, py, _) = r.offset_point(s, lat);
+                let p = r.project(px, py);
+                let ds = wrap_angle((p.s - s) / r.length * TAU) / TAU * r.length;
+                assert!(ds.abs() < 1e-6, "s {s} got {}", p.s);
+                assert!((p.lat - lat).abs() < 1e-6, "lat {lat} got {}", p.lat);
+            }
+        }
+    }
+}

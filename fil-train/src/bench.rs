@@ -1,0 +1,94 @@
+//! Throughput benchmark behind `fil bench train`: training steps, batch inference and batch-1
+//! inference of a network on synthetic inputs (seeded random raw images), single process.
+
+use std::collections::BTreeSet;
+use std::time::Instant;
+
+use candle_nn::{AdamW, Optimizer, ParamsAdamW};
+use fil_formats::Sensor;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+use crate::error::TrainError;
+use crate::loader::Sample;
+use crate::policy::Policy;
+use crate::preprocess::Normaliser;
+use crate::spec::PolicySpec;
+use crate::train::step;
+
+/// Measured throughput.
+#[derive(Clone, Debug, Serialize)]
+pub struct TrainBench {
+    /// Training samples per second (forward, backward, Adam step, L2 term; all layers trainable).
+    pub train_samples_per_s: f64,
+    /// Batch inference samples per second (`predict_raw`, preprocessing included).
+    pub infer_samples_per_s: f64,
+    /// Batch-1 inference frames per second (`predict_one`, as in closed-loop driving).
+    pub infer1_frames_per_s: f64,
+}
+
+/// Runs each of the three measurements for about `seconds / 3` (after one warm-up iteration, and at
+/// least two timed iterations) in a rayon pool of `threads` threads (0 = all cores).
+pub fn bench(spec: &PolicySpec, batch: usize, threads: usize, seconds: f64) -> Result<TrainBench, TrainError> {
+    if batch == 0 {
+        return Err(TrainError::Config("benchmark batch must be at least 1".into()));
+    }
+    let policy = Policy::new(spec.clone(), Normaliser::standard(spec.sensor), 0)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let raws: Vec<Vec<u8>> = (0..batch).map(|_| random_raw(spec, &mut rng)).collect();
+    let refs: Vec<&[u8]> = raws.iter().map(Vec::as_slice).collect();
+    let dims = (spec.in_channels as usize, spec.crop.height as usize, spec.crop.width as usize);
+    let samples = raws
+        .iter()
+        .map(|r| {
+            let mut x = vec![0f32; policy.encoded_len()];
+            policy.encode_into(r, &mut x)?;
+            Ok(Sample { x, y: rng.random_range(-1.0..1.0) })
+        })
+        .collect::<Result<Vec<_>, TrainError>>()?;
+    let trainable: BTreeSet<String> = policy.vars().keys().cloned().collect();
+    let vars: Vec<_> = policy.vars().values().cloned().collect();
+    let mut opt = [AdamW::new(vars.clone(), ParamsAdamW { weight_decay: 0.0, ..Default::default() })?];
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().map_err(|e| TrainError::Thread(e.to_string()))?;
+    let budget = (seconds / 3.0).max(0.0);
+    pool.install(|| {
+        let train = per_second(budget, batch, || step(&policy, &trainable, &vars, &mut opt, &samples, dims, 1e-5).map(|_| ()))?;
+        let infer = per_second(budget, batch, || policy.predict_raw(&refs).map(|_| ()))?;
+        let infer1 = per_second(budget, 1, || policy.predict_one(refs[0]).map(|_| ()))?;
+        Ok(TrainBench { train_samples_per_s: train, infer_samples_per_s: infer, infer1_frames_per_s: infer1 })
+    })
+}
+
+fn per_second(budget: f64, per_iter: usize, mut f: impl FnMut() -> Result<(), TrainError>) -> Result<f64, TrainError> {
+    f()?;
+    let start = Instant::now();
+    let mut iters = 0u64;
+    while iters < 2 || start.elapsed().as_secs_f64() < budget {
+        f()?;
+        iters += 1;
+    }
+    Ok((iters * per_iter as u64) as f64 / start.elapsed().as_secs_f64())
+}
+
+fn random_raw(spec: &PolicySpec, rng: &mut ChaCha8Rng) -> Vec<u8> {
+    let pixels = spec.input_height as usize * spec.input_width as usize;
+    match spec.sensor {
+        Sensor::Rgb => (0..pixels * 3).map(|_| rng.random()).collect(),
+        Sensor::Depth => (0..pixels).flat_map(|_| rng.random_range(0.5f32..60.0).to_le_bytes()).collect(),
+        Sensor::Semantic => (0..pixels).map(|_| rng.random_range(0..crate::preprocess::SEMANTIC_CLASSES as u8)).collect(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bench_reports_positive_rates() {
+        let spec = PolicySpec::pilotnet(Sensor::Rgb, 32, 64).unwrap();
+        let b = bench(&spec, 4, 1, 0.0).unwrap();
+        assert!(b.train_samples_per_s > 0.0 && b.infer_samples_per_s > 0.0 && b.infer1_frames_per_s > 0.0);
+        assert!(bench(&spec, 0, 1, 0.0).is_err());
+    }
+}

@@ -1,0 +1,29 @@
+//! Steering policies for Federated Imitation Learning, on candle (CPU).
+//!
+//! - [`spec`]: network families (PilotNet, VGG-like) and the feature/decision split.
+//! - [`preprocess`]: per-sensor input encoding shared by training and inference.
+//! - [`policy`]: parameters, seeded init, forward pass, inference, save/load.
+//! - [`train`]: behavioural cloning, guide training on fused labels, layer transfer.
+//! - [`fusion`]: the cloud's pseudo-label rules (median, mean, trimmed mean, weighted).
+//! - [`bench`]: throughput measurements for `fil bench train`.
+//! - [`layers`]: the primitive layers; all convolutions go through [`layers::conv2d`].
+
+pub mod bench;
+pub mod error;
+pub mod fusion;
+pub mod layers;
+mod loader;
+pub mod policy;
+pub mod preprocess;
+pub mod spec;
+pub mod train;
+#[cfg(test)]
+mod testdata;
+
+pub use bench::{bench, TrainBench};
+pub use error::TrainError;
+pub use fusion::{fuse, spread, FusionRule};
+pub use policy::{check_dataset, output_json, predict_dataset, Policy};
+pub use preprocess::{Normaliser, SEMANTIC_CLASSES};
+pub use spec::{ConvLayer, Crop, PolicySpec};
+pub use train::{train, Freeze, Labels, NoProgress, Progress, TrainConfig, TrainOutcome};

@@ -1,0 +1,453 @@
+//! The steering policy: parameters, seeded initialisation, forward pass, inference, save and load.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::Path;
+
+use candle_core::{DType, Device, Tensor, Var};
+use fil_formats::{FrameReader, ImageSpec, ModelMeta, NamedTensor, Role, Sensor, StoreDtype};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use crate::error::TrainError;
+use crate::layers;
+use crate::preprocess::Normaliser;
+use crate::spec::PolicySpec;
+
+/// A steering network with its input normalisation.
+///
+/// Parameters are f32 candle `Var`s keyed by name (`conv0.weight`, .., `fc3.bias`); the layouts are
+/// PyTorch's (`Conv2d` `[out, in, k, k]`, `Linear` `[out, in]`), so a torch module with the same
+/// layers loads the file's tensors as they are.
+pub struct Policy {
+    spec: PolicySpec,
+    norm: Normaliser,
+    vars: BTreeMap<String, Var>,
+    frozen: Vec<String>,
+    device: Device,
+}
+
+impl std::fmt::Debug for Policy {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Policy").field("spec", &self.spec).field("norm", &self.norm).finish_non_exhaustive()
+    }
+}
+
+impl Policy {
+    /// A freshly initialised policy. Weights and biases are drawn from a ChaCha8 stream seeded with
+    /// `seed`, layer by layer in forward order (weight then bias), uniform in
+    /// `[-1/sqrt(fan_in), 1/sqrt(fan_in)]` — PyTorch's default `Conv2d`/`Linear` initialisation
+    /// (Kaiming-uniform with a = sqrt(5)).
+    pub fn new(spec: PolicySpec, norm: Normaliser, seed: u64) -> Result<Self, TrainError> {
+        spec.validate()?;
+        check_norm(&spec, &norm)?;
+        let device = Device::Cpu;
+        let shapes = spec.param_shapes();
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut vars = BTreeMap::new();
+        for layer in spec.layer_names() {
+            let wname = format!("{layer}.weight");
+            let wshape = &shapes[&wname];
+            let fan_in: usize = wshape[1..].iter().product();
+            let bound = 1.0 / (fan_in as f32).sqrt();
+            for (name, shape) in [(wname.clone(), wshape.clone()), (format!("{layer}.bias"), shapes[&format!("{layer}.bias")].clone())] {
+                let n: usize = shape.iter().product();
+                let data: Vec<f32> = (0..n).map(|_| rng.random_range(-bound..bound)).collect();
+                vars.insert(name, Var::from_vec(data, shape, &device)?);
+            }
+        }
+        Ok(Self { spec, norm, vars, frozen: Vec::new(), device })
+    }
+
+    /// Rebuilds a policy from a model file: the architecture and normalisation come from its
+    /// metadata, and the tensors must match the architecture's declared shapes.
+    pub fn load(path: &Path) -> Result<(Self, ModelMeta), TrainError> {
+        let (meta, tensors) = fil_formats::read_model(path)?;
+        let not_policy = |detail: String| TrainError::NotAPolicy { path: path.to_path_buf(), detail };
+        let spec: PolicySpec = serde_json::from_value(meta.architecture.clone())
+            .map_err(|e| not_policy(format!("architecture metadata is not a fil-train PolicySpec: {e}")))?;
+        spec.validate().map_err(|e| not_policy(e.to_string()))?;
+        let norm = Normaliser::from_json(&meta.normalisation).map_err(|e| not_policy(e.to_string()))?;
+        if spec.sensor != meta.sensor || norm.sensor != meta.sensor {
+            return Err(not_policy(format!(
+                "metadata sensor {} disagrees with architecture ({}) or normalisation ({})",
+                meta.sensor, spec.sensor, norm.sensor
+            )));
+        }
+        if (meta.input.height, meta.input.width) != (spec.input_height, spec.input_width) || meta.input.sensor != spec.sensor {
+            return Err(not_policy(format!(
+                "declared input {} {}x{} disagrees with the architecture's {} {}x{}",
+                meta.input.sensor, meta.input.height, meta.input.width, spec.sensor, spec.input_height, spec.input_width
+            )));
+        }
+        let shapes = spec.param_shapes();
+        if shapes != meta.params {
+            return Err(not_policy("declared parameters do not match the architecture".into()));
+        }
+        let device = Device::Cpu;
+        let mut vars = BTreeMap::new();
+        for t in tensors {
+            match shapes.get(&t.name) {
+                Some(s) if *s == t.shape => {
+                    vars.insert(t.name.clone(), Var::from_vec(t.data, t.shape, &device)?);
+                }
+                _ => return Err(not_policy(format!("tensor `{}` {:?} is not a parameter of the architecture", t.name, t.shape))),
+            }
+        }
+        if vars.len() != shapes.len() {
+            return Err(not_policy("tensors missing for some declared parameters".into()));
+        }
+        let frozen = meta.frozen.clone();
+        Ok((Self { spec, norm, vars, frozen, device }, meta))
+    }
+
+    /// Writes the policy with `fil_formats::write_model` (atomic, f32, tensors sorted by name).
+    /// `meta` supplies the identity fields (model id, role, provenance); this fills
+    /// `format_version`, `sensor`, `input`, `architecture`, `params`, `normalisation` and `output`,
+    /// and `frozen` with the names frozen in the last [`crate::train`] call (or the loaded file's).
+    pub fn save(&self, path: &Path, mut meta: ModelMeta) -> Result<(), TrainError> {
+        meta.format_version = fil_formats::MODEL_FORMAT_VERSION;
+        meta.sensor = self.spec.sensor;
+        meta.input = self.input_spec();
+        meta.architecture = self.spec.to_json();
+        meta.params = self.spec.param_shapes();
+        meta.normalisation = self.norm.to_json();
+        meta.output = output_json();
+        meta.frozen = self.frozen.clone();
+        let tensors = self.tensors()?;
+        fil_formats::write_model(path, &meta, &tensors, StoreDtype::F32)?;
+        Ok(())
+    }
+
+    /// A complete [`ModelMeta`] for this policy with the given identity; [`Policy::save`] accepts it
+    /// as is (frozen names included).
+    pub fn meta(&self, model_id: &str, role: Role, provenance: serde_json::Value) -> ModelMeta {
+        ModelMeta {
+            format_version: fil_formats::MODEL_FORMAT_VERSION,
+            model_id: model_id.to_string(),
+            role,
+            sensor: self.spec.sensor,
+            input: self.input_spec(),
+            architecture: self.spec.to_json(),
+            params: self.spec.param_shapes(),
+            normalisation: self.norm.to_json(),
+            output: output_json(),
+            provenance,
+            frozen: self.frozen.clone(),
+        }
+    }
+
+    /// The architecture.
+    pub fn spec(&self) -> &PolicySpec {
+        &self.spec
+    }
+
+    /// The sensor this policy reads.
+    pub fn sensor(&self) -> Sensor {
+        self.spec.sensor
+    }
+
+    /// The input normalisation.
+    pub fn normaliser(&self) -> &Normaliser {
+        &self.norm
+    }
+
+    /// The raw image this policy eats (sensor, height, width).
+    pub fn input_spec(&self) -> ImageSpec {
+        ImageSpec::new(self.spec.sensor, self.spec.input_height, self.spec.input_width)
+    }
+
+    /// Names frozen by the last training (or recorded in the loaded file).
+    pub fn frozen(&self) -> &[String] {
+        &self.frozen
+    }
+
+    pub(crate) fn set_frozen(&mut self, names: Vec<String>) {
+        self.frozen = names;
+    }
+
+    /// Parameters by name.
+    pub(crate) fn vars(&self) -> &BTreeMap<String, Var> {
+        &self.vars
+    }
+
+    pub(crate) fn device(&self) -> &Device {
+        &self.device
+    }
+
+    /// Floats per encoded, cropped input (`C * crop.height * crop.width`).
+    pub fn encoded_len(&self) -> usize {
+        self.spec.in_channels as usize * self.spec.crop.height as usize * self.spec.crop.width as usize
+    }
+
+    /// Bytes per raw input image.
+    pub fn raw_len(&self) -> usize {
+        self.spec.input_height as usize * self.spec.input_width as usize * self.spec.sensor.bytes_per_pixel()
+    }
+
+    /// Encodes one raw image (normalise, then crop) into `out` (`encoded_len()` floats). This is the
+    /// single preprocessing path of training, batch inference and closed-loop inference.
+    pub fn encode_into(&self, raw: &[u8], out: &mut [f32]) -> Result<(), TrainError> {
+        encode_checked(&self.spec, &self.norm, raw, out)
+    }
+
+    /// A `Send` copy of the preprocessing (for loader threads).
+    pub(crate) fn encoder(&self) -> Encoder {
+        Encoder { spec: self.spec.clone(), norm: self.norm.clone() }
+    }
+
+    /// Forward pass on encoded inputs `[N, C, h, w]` -> `[N]` steering. Parameters named in
+    /// `trainable` are tracked for gradients; all others enter detached (no gradient is computed
+    /// for them, nor for the layers below the lowest trainable one).
+    pub(crate) fn forward(&self, x: &Tensor, trainable: &BTreeSet<String>) -> candle_core::Result<Tensor> {
+        let p = |name: String| -> candle_core::Result<Tensor> {
+            let v = self.vars.get(&name).ok_or_else(|| candle_core::Error::Msg(format!("missing parameter {name}")))?;
+            Ok(if trainable.contains(&name) { v.as_tensor().clone() } else { v.as_detached_tensor() })
+        };
+        let mut h = x.clone();
+        for (i, l) in self.spec.conv.iter().enumerate() {
+            h = layers::conv2d(&h, &p(format!("conv{i}.weight"))?, &p(format!("conv{i}.bias"))?, l.stride, l.padding)?;
+            h = layers::elu(&h)?;
+        }
+        h = h.flatten_from(1)?;
+        let last = self.spec.fc.len() - 1;
+        for i in 0..=last {
+            h = layers::linear(&h, &p(format!("fc{i}.weight"))?, &p(format!("fc{i}.bias"))?)?;
+            h = if i == last { h.tanh()? } else { layers::elu(&h)? };
+        }
+        h.flatten_all()
+    }
+
+    /// Batch inference on raw sensor images (each in the `ImageSpec` byte layout, all of this
+    /// policy's input size) -> steering in [-1, 1], one per image.
+    pub fn predict_raw(&self, raw_images: &[&[u8]]) -> Result<Vec<f32>, TrainError> {
+        if raw_images.is_empty() {
+            return Ok(Vec::new());
+        }
+        let n = self.encoded_len();
+        let mut buf = vec![0f32; n * raw_images.len()];
+        for (raw, out) in raw_images.iter().zip(buf.chunks_exact_mut(n)) {
+            self.encode_into(raw, out)?;
+        }
+        self.predict_encoded(buf, raw_images.len())
+    }
+
+    /// Inference on already encoded inputs (`count * encoded_len()` floats).
+    pub(crate) fn predict_encoded(&self, buf: Vec<f32>, count: usize) -> Result<Vec<f32>, TrainError> {
+        let s = &self.spec;
+        let x = Tensor::from_vec(buf, (count, s.in_channels as usize, s.crop.height as usize, s.crop.width as usize), &self.device)?;
+        Ok(self.forward(&x, &BTreeSet::new())?.to_vec1::<f32>()?)
+    }
+
+    /// One frame, for closed-loop driving: the same preprocessing and forward pass as training.
+    pub fn predict_one(&self, raw: &[u8]) -> Result<f32, TrainError> {
+        Ok(self.predict_raw(&[raw])?[0])
+    }
+
+    /// All parameters as named f32 tensors, sorted by name.
+    pub fn tensors(&self) -> Result<Vec<NamedTensor>, TrainError> {
+        self.vars
+            .iter()
+            .map(|(name, v)| {
+                Ok(NamedTensor {
+                    name: name.clone(),
+                    shape: v.dims().to_vec(),
+                    data: v.as_tensor().flatten_all()?.to_vec1::<f32>()?,
+                })
+            })
+            .collect()
+    }
+
+    /// Overwrites parameters from named tensors (e.g. the best epoch's snapshot).
+    pub(crate) fn set_tensors(&self, tensors: &[NamedTensor]) -> Result<(), TrainError> {
+        for t in tensors {
+            if let Some(v) = self.vars.get(&t.name) {
+                v.set(&Tensor::from_slice(&t.data, t.shape.as_slice(), &self.device)?.to_dtype(DType::F32)?)?;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The `output` metadata every policy file carries.
+pub fn output_json() -> serde_json::Value {
+    serde_json::json!({"name": "steering", "activation": "tanh", "range": [-1.0, 1.0]})
+}
+
+fn check_norm(spec: &PolicySpec, norm: &Normaliser) -> Result<(), TrainError> {
+    if norm.sensor != spec.sensor || norm.encoding != spec.encoding {
+        return Err(TrainError::Normaliser(format!(
+            "normaliser for {} ({}) does not fit a {} network ({})",
+            norm.sensor, norm.encoding, spec.sensor, spec.encoding
+        )));
+    }
+    Ok(())
+}
+
+fn encode_checked(spec: &PolicySpec, norm: &Normaliser, raw: &[u8], out: &mut [f32]) -> Result<(), TrainError> {
+    let bpp = spec.sensor.bytes_per_pixel();
+    let expected = spec.input_height as usize * spec.input_width as usize * bpp;
+    if raw.len() != expected {
+        return Err(TrainError::RawLength {
+            sensor: spec.sensor,
+            expected,
+            found: raw.len(),
+            bpp,
+            h: spec.input_height,
+            w: spec.input_width,
+        });
+    }
+    norm.encode_window(raw, spec.input_width, &spec.crop, out);
+    Ok(())
+}
+
+/// The preprocessing of one policy, detached from its parameters so a loader thread can own it.
+#[derive(Clone, Debug)]
+pub(crate) struct Encoder {
+    pub spec: PolicySpec,
+    pub norm: Normaliser,
+}
+
+impl Encoder {
+    pub fn encoded_len(&self) -> usize {
+        self.spec.in_channels as usize * self.spec.crop.height as usize * self.spec.crop.width as usize
+    }
+
+    pub fn encode_into(&self, raw: &[u8], out: &mut [f32]) -> Result<(), TrainError> {
+        encode_checked(&self.spec, &self.norm, raw, out)
+    }
+}
+
+/// Checks that `reader`'s dataset holds images for `spec`'s sensor at `spec`'s input size.
+pub fn check_dataset(spec: &PolicySpec, reader: &FrameReader) -> Result<(), TrainError> {
+    let info = reader.info();
+    let Some(img) = info.images.iter().find(|i| i.sensor == spec.sensor) else {
+        return Err(TrainError::MissingSensor {
+            path: reader.path().to_path_buf(),
+            sensor: spec.sensor,
+            available: info.images.iter().map(|i| i.sensor.name().to_string()).collect(),
+        });
+    };
+    if (img.height, img.width) != (spec.input_height, spec.input_width) {
+        return Err(TrainError::InputShape {
+            path: reader.path().to_path_buf(),
+            sensor: spec.sensor,
+            expected: (spec.input_height, spec.input_width),
+            found: (img.height, img.width),
+        });
+    }
+    Ok(())
+}
+
+/// Batch inference over a whole dataset, row group by row group: `(scene_id, steering)` in row order.
+pub fn predict_dataset(policy: &Policy, reader: &FrameReader, batch: usize) -> Result<Vec<(String, f32)>, TrainError> {
+    check_dataset(policy.spec(), reader)?;
+    let batch = batch.max(1);
+    let sensor = policy.sensor();
+    let mut out = Vec::with_capacity(reader.info().rows as usize);
+    for g in 0..reader.num_row_groups() {
+        let frames = reader.read_row_group(g, &[sensor])?;
+        for chunk in frames.chunks(batch) {
+            let mut raws = Vec::with_capacity(chunk.len());
+            for f in chunk {
+                let raw = f.images.get(&sensor).ok_or_else(|| TrainError::MissingSensor {
+                    path: reader.path().to_path_buf(),
+                    sensor,
+                    available: f.images.keys().map(|s| s.name().to_string()).collect(),
+                })?;
+                raws.push(raw.as_slice());
+            }
+            let preds = policy.predict_raw(&raws)?;
+            out.extend(chunk.iter().map(|f| f.meta.scene_id.clone()).zip(preds));
+        }
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testdata::{write, Synth};
+
+    fn rgb_policy(seed: u64) -> Policy {
+        let spec = PolicySpec::pilotnet(Sensor::Rgb, 32, 64).unwrap();
+        Policy::new(spec, Normaliser::standard(Sensor::Rgb), seed).unwrap()
+    }
+
+    #[test]
+    fn init_is_seeded_and_pytorch_bounded() {
+        let (a, b, c) = (rgb_policy(1).tensors().unwrap(), rgb_policy(1).tensors().unwrap(), rgb_policy(2).tensors().unwrap());
+        assert_eq!(a, b);
+        assert_ne!(a, c);
+        for t in &a {
+            let fan_in: usize = if t.name.ends_with("weight") { t.shape[1..].iter().product() } else { 0 };
+            if fan_in > 0 {
+                let bound = 1.0 / (fan_in as f32).sqrt();
+                assert!(t.data.iter().all(|v| v.abs() <= bound), "{}", t.name);
+            }
+        }
+    }
+
+    #[test]
+    fn save_load_roundtrip_predicts_identically() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = rgb_policy(3);
+        let path = dir.path().join("m.safetensors");
+        p.save(&path, p.meta("m1", Role::Private, serde_json::json!({"seed": 3}))).unwrap();
+        let (q, meta) = Policy::load(&path).unwrap();
+        assert_eq!(meta.model_id, "m1");
+        assert_eq!(q.spec(), p.spec());
+        assert_eq!(q.tensors().unwrap(), p.tensors().unwrap());
+        let raw: Vec<u8> = (0..32 * 64 * 3).map(|i| (i * 7 % 256) as u8).collect();
+        let one = p.predict_one(&raw).unwrap();
+        assert_eq!(one, q.predict_one(&raw).unwrap());
+        assert!((-1.0..=1.0).contains(&one));
+        // Batch and one-frame inference agree.
+        let batch = p.predict_raw(&[&raw, &raw]).unwrap();
+        assert!((batch[0] - one).abs() < 1e-6 && (batch[1] - one).abs() < 1e-6);
+    }
+
+    #[test]
+    fn bad_raw_input_is_rejected() {
+        let p = rgb_policy(0);
+        assert!(matches!(p.predict_one(&[0u8; 10]), Err(TrainError::RawLength { expected: 6144, found: 10, .. })));
+    }
+
+    #[test]
+    fn model_without_our_architecture_is_rejected() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = rgb_policy(0);
+        let path = dir.path().join("foreign.safetensors");
+        let mut meta = p.meta("x", Role::Private, serde_json::Value::Null);
+        meta.architecture = serde_json::json!({"family": "resnet"});
+        fil_formats::write_model(&path, &meta, &p.tensors().unwrap(), StoreDtype::F32).unwrap();
+        let err = Policy::load(&path).unwrap_err();
+        assert!(matches!(err, TrainError::NotAPolicy { .. }), "{err}");
+        assert!(err.to_string().contains("foreign.safetensors"));
+    }
+
+    #[test]
+    fn dataset_checks_sensor_and_shape() {
+        let dir = tempfile::tempdir().unwrap();
+        let (path, _) = write(dir.path(), "d.parquet", &Synth { sensors: vec![Sensor::Depth], episodes: 1, frames_per_episode: 4, ..Synth::default() });
+        let reader = FrameReader::open(&path).unwrap();
+        let err = predict_dataset(&rgb_policy(0), &reader, 4).unwrap_err();
+        assert!(matches!(err, TrainError::MissingSensor { sensor: Sensor::Rgb, .. }), "{err}");
+        let spec = PolicySpec::pilotnet(Sensor::Depth, 48, 64).unwrap();
+        let depth = Policy::new(spec, Normaliser::standard(Sensor::Depth), 0).unwrap();
+        let err = predict_dataset(&depth, &reader, 4).unwrap_err();
+        assert!(matches!(err, TrainError::InputShape { expected: (48, 64), found: (32, 64), .. }), "{err}");
+        let spec = PolicySpec::pilotnet(Sensor::Depth, 32, 64).unwrap();
+        let norm = Normaliser::from_dataset(reader.info(), Sensor::Depth);
+        assert!(norm.depth_scale_m > 1.0);
+        let depth = Policy::new(spec, norm, 0).unwrap();
+        let preds = predict_dataset(&depth, &reader, 3).unwrap();
+        assert_eq!(preds.len(), 4);
+        assert_eq!(preds[0].0, "syn-e000-f00000");
+    }
+
+    #[test]
+    fn new_rejects_normaliser_for_another_sensor() {
+        let spec = PolicySpec::pilotnet(Sensor::Rgb, 32, 64).unwrap();
+        assert!(matches!(Policy::new(spec, Normaliser::standard(Sensor::Depth), 0), Err(TrainError::Normaliser(_))));
+    }
+}

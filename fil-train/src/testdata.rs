@@ -1,0 +1,85 @@
+//! Synthetic frame datasets for tests: steering is a known function of the image.
+//!
+//! Each frame has a left-half brightness `a` and a right-half brightness `b` (uniform in [0, 1],
+//! plus small pixel noise) and steering `a - b`. A network must read the image to predict it; the
+//! predict-the-mean baseline's MAE is about 1/3.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use fil_formats::{Frame, FrameLabels, FrameMeta, FrameWriter, ImageSpec, Sensor};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// Parameters of a synthetic dataset.
+pub struct Synth {
+    pub sensors: Vec<Sensor>,
+    pub height: u32,
+    pub width: u32,
+    pub episodes: u32,
+    pub frames_per_episode: u32,
+    pub labelled: bool,
+    pub seed: u64,
+}
+
+impl Default for Synth {
+    fn default() -> Self {
+        Self { sensors: vec![Sensor::Rgb], height: 32, width: 64, episodes: 6, frames_per_episode: 60, labelled: true, seed: 7 }
+    }
+}
+
+fn image(sensor: Sensor, h: u32, w: u32, a: f32, b: f32, rng: &mut ChaCha8Rng) -> Vec<u8> {
+    let mut out = Vec::with_capacity(h as usize * w as usize * sensor.bytes_per_pixel());
+    for _y in 0..h {
+        for x in 0..w {
+            let v = if x < w / 2 { a } else { b };
+            let noisy = (v + rng.random_range(-0.05..0.05)).clamp(0.0, 1.0);
+            match sensor {
+                Sensor::Rgb => {
+                    let p = (noisy * 255.0) as u8;
+                    out.extend_from_slice(&[p, p / 2, 255 - p]);
+                }
+                Sensor::Depth => out.extend_from_slice(&(1.0 + 40.0 * noisy).to_le_bytes()),
+                Sensor::Semantic => out.push((noisy * 10.0).round() as u8),
+            }
+        }
+    }
+    out
+}
+
+/// Writes the dataset to `dir/name` and returns its path and the steering of every row in order.
+pub fn write(dir: &Path, name: &str, s: &Synth) -> (PathBuf, Vec<(String, f32)>) {
+    let path = dir.join(name);
+    let images = s.sensors.iter().map(|&x| ImageSpec::new(x, s.height, s.width)).collect();
+    let mut w = FrameWriter::create(&path, images, s.labelled, serde_json::json!({"synthetic": true})).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(s.seed);
+    let mut truth = Vec::new();
+    for e in 0..s.episodes {
+        for f in 0..s.frames_per_episode {
+            let (a, b): (f32, f32) = (rng.random(), rng.random());
+            let steer = a - b;
+            let scene_id = format!("syn-e{e:03}-f{f:05}");
+            let mut imgs = BTreeMap::new();
+            for &sensor in &s.sensors {
+                imgs.insert(sensor, image(sensor, s.height, s.width, a, b, &mut rng));
+            }
+            let frame = Frame {
+                meta: FrameMeta {
+                    scene_id: scene_id.clone(),
+                    episode_index: e,
+                    frame_index: f,
+                    timestamp_ns: f as u64 * 50_000_000,
+                    style: "synthetic".into(),
+                    world_seed: s.seed,
+                    weather: "clear".into(),
+                },
+                labels: s.labelled.then(|| FrameLabels { steering: steer, throttle: 0.5, speed: 6.0, challenge: None }),
+                images: imgs,
+            };
+            w.push(&frame).unwrap();
+            truth.push((scene_id, steer));
+        }
+    }
+    w.finish().unwrap();
+    (path, truth)
+}
