@@ -4,11 +4,18 @@
 //! it parses arguments, opens the input artifacts, calls the library and writes the output artifacts.
 //! Logs go to stderr, data to files or stdout.
 
+mod args;
+mod cmd;
 mod pipeline;
+mod plot;
+mod preview;
+mod progress;
+mod stats;
 
 use clap::{Parser, Subcommand};
 
-/// Federated Imitation Learning toolkit.
+/// Federated Imitation Learning toolkit: robots with different sensors learn from each other
+/// without sharing raw data.
 #[derive(Parser, Debug)]
 #[command(name = "fil", version, about, long_about = None)]
 struct Cli {
@@ -18,14 +25,47 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
+    /// Drive the expert through a generated world and write an MCAP episode log.
+    Record(cmd::record::RecordArgs),
+    /// Re-render recorded moments into a Parquet frame dataset (one or several sensors).
+    Render(cmd::render::RenderArgs),
+    /// Behavioural cloning on a robot's private data (role `private`).
+    TrainLocal(cmd::train::TrainLocalArgs),
+    /// Keep only the parameters that leave the robot (the upload to the cloud).
+    ExportWeights(cmd::export::ExportArgs),
+    /// Label the cloud's scenes with the fused (median) outputs of the uploaded models.
+    FuseLabel(cmd::fuse::FuseArgs),
+    /// Train the cloud's guide policy for one sensor on fused labels (role `guide`).
+    TrainGuide(cmd::train::TrainGuideArgs),
+    /// Layer transfer from a guide (conv frozen), or the from-scratch baseline.
+    Transfer(cmd::train::TransferArgs),
+    /// Closed-loop drives scored challenge by challenge.
+    Evaluate(cmd::evaluate::EvaluateArgs),
+    /// The paper's tables and figures from a folder of results.
+    Report(cmd::report::ReportArgs),
+    /// Describe any FIL artifact.
+    Inspect(cmd::inspect::InspectArgs),
     /// Run a pipeline file make-style, with a content-hash cache.
     Run(pipeline::RunArgs),
+    /// Throughput benchmarks.
+    Bench(cmd::bench::BenchArgs),
 }
 
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let result = match &cli.command {
-        Command::Run(args) => pipeline::run(args),
+        Command::Record(a) => cmd::record::run(a),
+        Command::Render(a) => cmd::render::run(a),
+        Command::TrainLocal(a) => cmd::train::train_local(a),
+        Command::ExportWeights(a) => cmd::export::run(a),
+        Command::FuseLabel(a) => cmd::fuse::run(a),
+        Command::TrainGuide(a) => cmd::train::train_guide(a),
+        Command::Transfer(a) => cmd::train::transfer(a),
+        Command::Evaluate(a) => cmd::evaluate::run(a),
+        Command::Report(a) => cmd::report::run(a),
+        Command::Inspect(a) => cmd::inspect::run(a),
+        Command::Run(a) => pipeline::run(a),
+        Command::Bench(a) => cmd::bench::run(a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -46,14 +46,18 @@ impl TempFile {
     pub fn try_clone_file(&self) -> Result<File> {
         match &self.file {
             Some(f) => f.try_clone().map_err(|e| FormatError::io(&self.target, e)),
-            None => Err(FormatError::invalid(&self.target, "temporary file already closed")),
+            None => Err(FormatError::invalid(
+                &self.target,
+                "temporary file already closed",
+            )),
         }
     }
 
     /// Flushes the file to disk and renames it onto the destination.
     pub fn commit(mut self) -> Result<()> {
         if let Some(file) = self.file.take() {
-            file.sync_all().map_err(|e| FormatError::io(&self.target, e))?;
+            file.sync_all()
+                .map_err(|e| FormatError::io(&self.target, e))?;
         }
         std::fs::rename(&self.temp, &self.target).map_err(|e| FormatError::io(&self.target, e))?;
         // The rename consumed the temporary; make drop a no-op.
@@ -102,7 +106,9 @@ where
 
 /// Writes `bytes` to `path` atomically (see [`write_atomic`]).
 pub fn write_bytes_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    write_atomic(path, |w| w.write_all(bytes).map_err(|e| FormatError::io(path, e)))
+    write_atomic(path, |w| {
+        w.write_all(bytes).map_err(|e| FormatError::io(path, e))
+    })
 }
 
 #[cfg(test)]

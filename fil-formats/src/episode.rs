@@ -222,10 +222,18 @@ impl EpisodeWriter {
         let mut writer = options.create(BufWriter::new(file)).map_err(err)?;
         let no_meta = BTreeMap::new();
         let state_schema = writer
-            .add_schema(VEHICLE_STATE_NAME, "jsonschema", VEHICLE_STATE_SCHEMA.as_bytes())
+            .add_schema(
+                VEHICLE_STATE_NAME,
+                "jsonschema",
+                VEHICLE_STATE_SCHEMA.as_bytes(),
+            )
             .map_err(err)?;
         let control_schema = writer
-            .add_schema(CONTROL_COMMAND_NAME, "jsonschema", CONTROL_COMMAND_SCHEMA.as_bytes())
+            .add_schema(
+                CONTROL_COMMAND_NAME,
+                "jsonschema",
+                CONTROL_COMMAND_SCHEMA.as_bytes(),
+            )
             .map_err(err)?;
         let tf_schema = writer
             .add_schema(
@@ -379,7 +387,12 @@ impl EpisodeWriter {
                     FormatError::invalid(&self.path, "episode writer already finished")
                 })?;
                 let c = writer
-                    .add_channel(self.image_schema, f.sensor.topic(), "json", &BTreeMap::new())
+                    .add_channel(
+                        self.image_schema,
+                        f.sensor.topic(),
+                        "json",
+                        &BTreeMap::new(),
+                    )
                     .map_err(|e| mcap_err(&self.path, e))?;
                 self.camera_channels.insert(f.sensor, c);
                 c
@@ -469,7 +482,9 @@ fn open_mcap(path: &Path) -> Result<McapFile> {
     let has_state = file.summary.channels.values().any(|c| {
         c.topic == STATE_TOPIC
             && c.message_encoding == "json"
-            && c.schema.as_ref().is_some_and(|s| s.name == VEHICLE_STATE_NAME)
+            && c.schema
+                .as_ref()
+                .is_some_and(|s| s.name == VEHICLE_STATE_NAME)
     });
     if !has_state {
         return Err(FormatError::MissingChannel {
@@ -661,9 +676,15 @@ mod tests {
             .unwrap();
         let topic = if with_state { STATE_TOPIC } else { "/other" };
         let schema = w
-            .add_schema(VEHICLE_STATE_NAME, "jsonschema", VEHICLE_STATE_SCHEMA.as_bytes())
+            .add_schema(
+                VEHICLE_STATE_NAME,
+                "jsonschema",
+                VEHICLE_STATE_SCHEMA.as_bytes(),
+            )
             .unwrap();
-        let ch = w.add_channel(schema, topic, "json", &BTreeMap::new()).unwrap();
+        let ch = w
+            .add_channel(schema, topic, "json", &BTreeMap::new())
+            .unwrap();
         let mut metadata = BTreeMap::new();
         metadata.insert("schema_version".to_string(), version.to_string());
         for k in ["world", "recording", "challenges"] {
@@ -711,7 +732,10 @@ mod tests {
             ]
         );
         let rgb = read_camera_frames(&p, Sensor::Rgb).unwrap();
-        assert_eq!(rgb, (0..12).map(|i| camera(i, Sensor::Rgb)).collect::<Vec<_>>());
+        assert_eq!(
+            rgb,
+            (0..12).map(|i| camera(i, Sensor::Rgb)).collect::<Vec<_>>()
+        );
         let depth = read_camera_frames(&p, Sensor::Depth).unwrap();
         assert_eq!(depth[5], camera(5, Sensor::Depth));
         assert!(read_camera_frames(&p, Sensor::Semantic).unwrap().is_empty());
@@ -725,10 +749,17 @@ mod tests {
         let bytes = std::fs::read(&p).unwrap();
         let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
         assert!(!summary.chunk_indexes.is_empty());
-        assert!(summary.chunk_indexes.iter().all(|c| c.compression == "zstd"));
-        assert_eq!(summary.stats.as_ref().unwrap().message_count, 16);
+        assert!(summary
+            .chunk_indexes
+            .iter()
+            .all(|c| c.compression == "zstd"));
+        assert_eq!(summary.stats.as_ref().unwrap().message_count, 20);
         assert_eq!(summary.metadata_indexes.len(), 1);
-        let tf = summary.channels.values().find(|c| c.topic == TF_TOPIC).unwrap();
+        let tf = summary
+            .channels
+            .values()
+            .find(|c| c.topic == TF_TOPIC)
+            .unwrap();
         let schema = tf.schema.as_ref().unwrap();
         assert_eq!(schema.name, "foxglove.FrameTransform");
         assert_eq!(schema.encoding, "jsonschema");
@@ -760,10 +791,16 @@ mod tests {
         let mut w = EpisodeWriter::create(&p, &testutil::header()).unwrap();
         let mut s = testutil::state(0);
         s.speed = f32::NAN;
-        assert!(matches!(w.write_state(&s), Err(FormatError::Invalid { .. })));
+        assert!(matches!(
+            w.write_state(&s),
+            Err(FormatError::Invalid { .. })
+        ));
         let mut c = camera(0, Sensor::Rgb);
         c.data.pop();
-        assert!(matches!(w.write_camera(&c), Err(FormatError::Invalid { .. })));
+        assert!(matches!(
+            w.write_camera(&c),
+            Err(FormatError::Invalid { .. })
+        ));
         drop(w);
         assert!(dir.entries().is_empty());
     }
@@ -799,7 +836,8 @@ mod tests {
         let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
         let chunk = &summary.chunk_indexes[0];
         // Flip a byte in the middle of the chunk's compressed records.
-        let start = (chunk.chunk_start_offset + chunk.chunk_length - chunk.compressed_size) as usize;
+        let start =
+            (chunk.chunk_start_offset + chunk.chunk_length - chunk.compressed_size) as usize;
         let at = start + chunk.compressed_size as usize / 2;
         bytes[at] ^= 0x55;
         std::fs::write(&p, &bytes).unwrap();
@@ -828,7 +866,14 @@ mod tests {
         write_raw(&p, "2", true);
         let e = read_episode(&p).unwrap_err();
         assert!(
-            matches!(e, FormatError::SchemaVersion { found: 2, expected: 1, .. }),
+            matches!(
+                e,
+                FormatError::SchemaVersion {
+                    found: 2,
+                    expected: 1,
+                    ..
+                }
+            ),
             "{e}"
         );
         // The same hand-written file with the right version reads fine.

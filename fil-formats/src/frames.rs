@@ -361,8 +361,9 @@ impl FrameWriter {
         let schema = frame_schema(&images, labelled);
         let temp = TempFile::create(path)?;
         let file = BufWriter::new(temp.try_clone_file()?);
-        let writer = ArrowWriter::try_new(file, schema.clone(), Some(pq::writer_properties(vec![])))
-            .map_err(|e| pq::parquet_err(path, e))?;
+        let writer =
+            ArrowWriter::try_new(file, schema.clone(), Some(pq::writer_properties(vec![])))
+                .map_err(|e| pq::parquet_err(path, e))?;
         let stats = images
             .iter()
             .map(|s| StatsAcc::new(s.sensor.channels()))
@@ -396,7 +397,10 @@ impl FrameWriter {
         if declared != given {
             return Err(FormatError::invalid(
                 path,
-                format!("row {}: images for {given:?}, dataset declares {declared:?}", self.rows),
+                format!(
+                    "row {}: images for {given:?}, dataset declares {declared:?}",
+                    self.rows
+                ),
             ));
         }
         for spec in &self.images {
@@ -609,16 +613,16 @@ impl FrameReader {
     /// its columns (names and types).
     pub fn open(path: &Path) -> Result<Self> {
         let (file, meta) = pq::open(path)?;
-        let json = pq::kv_value(&meta, DATASET_METADATA_KEY).ok_or_else(|| {
-            FormatError::NoMetadata {
+        let json =
+            pq::kv_value(&meta, DATASET_METADATA_KEY).ok_or_else(|| FormatError::NoMetadata {
                 path: path.to_path_buf(),
-            }
-        })?;
+            })?;
         let info: DatasetInfo =
             parse_versioned(path, json, "schema_version", DATASET_SCHEMA_VERSION)?;
         let mut seen = BTreeSet::new();
         for spec in &info.images {
-            spec.check().map_err(|d| FormatError::bad_metadata(path, d))?;
+            spec.check()
+                .map_err(|d| FormatError::bad_metadata(path, d))?;
             if !seen.insert(spec.sensor) {
                 return Err(FormatError::bad_metadata(
                     path,
@@ -682,7 +686,10 @@ impl FrameReader {
         if i >= self.num_row_groups() {
             return Err(FormatError::invalid(
                 &self.path,
-                format!("row group {i} out of range (file has {})", self.num_row_groups()),
+                format!(
+                    "row group {i} out of range (file has {})",
+                    self.num_row_groups()
+                ),
             ));
         }
         let mut wanted: Vec<&ImageSpec> = Vec::new();
@@ -702,10 +709,13 @@ impl FrameReader {
         }
         let mut indices = Vec::with_capacity(names.len());
         for n in &names {
-            let (idx, _) = schema.column_with_name(n).ok_or_else(|| FormatError::MissingColumn {
-                path: self.path.clone(),
-                column: n.to_string(),
-            })?;
+            let (idx, _) =
+                schema
+                    .column_with_name(n)
+                    .ok_or_else(|| FormatError::MissingColumn {
+                        path: self.path.clone(),
+                        column: n.to_string(),
+                    })?;
             indices.push(idx);
         }
         let file = self
@@ -739,7 +749,10 @@ impl FrameReader {
             let weather = cols.get::<StringArray>("weather", "Utf8")?;
             let mut images = Vec::new();
             for spec in &wanted {
-                images.push((*spec, cols.get::<BinaryArray>(spec.sensor.column(), "Binary")?));
+                images.push((
+                    *spec,
+                    cols.get::<BinaryArray>(spec.sensor.column(), "Binary")?,
+                ));
             }
             let labels = if self.info.labelled {
                 for (n, _, nullable) in LABEL_COLUMNS.iter() {
@@ -759,7 +772,11 @@ impl FrameReader {
             for r in 0..batch.num_rows() {
                 let mut imgs = BTreeMap::new();
                 for (spec, col) in &images {
-                    let found = if col.is_null(r) { 0 } else { col.value(r).len() };
+                    let found = if col.is_null(r) {
+                        0
+                    } else {
+                        col.value(r).len()
+                    };
                     if col.is_null(r) || found != spec.byte_len() {
                         return Err(FormatError::ImageShape {
                             path: self.path.clone(),
@@ -811,5 +828,359 @@ impl FrameReader {
             .into_iter()
             .map(|f| (f.meta, f.labels))
             .collect())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testutil::{self, TestDir};
+    use serde_json::json;
+
+    fn specs() -> Vec<ImageSpec> {
+        vec![
+            ImageSpec::new(Sensor::Semantic, 4, 6),
+            ImageSpec::new(Sensor::Rgb, 4, 6),
+            ImageSpec::new(Sensor::Depth, 4, 6),
+        ]
+    }
+
+    fn write(path: &Path, n: u32, specs: &[ImageSpec], labelled: bool) -> DatasetInfo {
+        let mut w =
+            FrameWriter::create(path, specs.to_vec(), labelled, json!({"src": "test"})).unwrap();
+        for i in 0..n {
+            w.push(&testutil::frame(i, specs, labelled)).unwrap();
+        }
+        w.finish().unwrap()
+    }
+
+    /// Copies `src` to `dst` through arrow, letting `edit` change the batch, with `kv` as the
+    /// `fil.dataset` value (`None`: no metadata).
+    fn rewrite(
+        src: &Path,
+        dst: &Path,
+        edit: impl Fn(RecordBatch) -> RecordBatch,
+        kv: Option<String>,
+    ) {
+        let file = File::open(src).unwrap();
+        let reader = ParquetRecordBatchReaderBuilder::try_new(file)
+            .unwrap()
+            .build()
+            .unwrap();
+        let batches: Vec<RecordBatch> = reader.map(|b| edit(b.unwrap())).collect();
+        let kvs = kv
+            .map(|v| vec![KeyValue::new(DATASET_METADATA_KEY.to_string(), v)])
+            .unwrap_or_default();
+        let out = File::create(dst).unwrap();
+        let mut w =
+            ArrowWriter::try_new(out, batches[0].schema(), Some(pq::writer_properties(kvs)))
+                .unwrap();
+        for b in &batches {
+            w.write(b).unwrap();
+        }
+        w.close().unwrap();
+    }
+
+    fn kv_of(path: &Path) -> String {
+        let (_, meta) = pq::open(path).unwrap();
+        pq::kv_value(&meta, DATASET_METADATA_KEY)
+            .unwrap()
+            .to_string()
+    }
+
+    fn replace_column(
+        b: RecordBatch,
+        name: &str,
+        field: arrow_schema::Field,
+        col: ArrayRef,
+    ) -> RecordBatch {
+        let schema = b.schema();
+        let mut fields: Vec<arrow_schema::Field> = Vec::new();
+        let mut cols = Vec::new();
+        for (i, f) in schema.fields().iter().enumerate() {
+            if f.name() == name {
+                fields.push(field.clone());
+                cols.push(col.clone());
+            } else {
+                fields.push(f.as_ref().clone());
+                cols.push(b.column(i).clone());
+            }
+        }
+        RecordBatch::try_new(Arc::new(Schema::new(fields)), cols).unwrap()
+    }
+
+    #[test]
+    fn round_trip_labelled_multi_sensor() {
+        let dir = TestDir::new("fr-rt");
+        let p = dir.path().join("frames.parquet");
+        let info = write(&p, 600, &specs(), true);
+        assert_eq!(dir.entries(), vec!["frames.parquet".to_string()]);
+        assert_eq!(info.rows, 600);
+        assert_eq!(info.episodes, 6);
+        assert_eq!(
+            info.sensors(),
+            vec![Sensor::Rgb, Sensor::Depth, Sensor::Semantic]
+        );
+        let r = FrameReader::open(&p).unwrap();
+        assert_eq!(r.info(), &info);
+        assert_eq!(r.num_row_groups(), 3);
+        let sorted: Vec<ImageSpec> = info.images.clone();
+        let all = r.read_all(&Sensor::ALL).unwrap();
+        let expected: Vec<Frame> = (0..600)
+            .map(|i| testutil::frame(i, &sorted, true))
+            .collect();
+        assert_eq!(all, expected);
+        let part = r.read_row_group(2, &[Sensor::Depth]).unwrap();
+        assert_eq!(part.len(), 600 - 512);
+        assert_eq!(
+            part[0].images.keys().copied().collect::<Vec<_>>(),
+            vec![Sensor::Depth]
+        );
+        assert_eq!(part[0].meta, expected[512].meta);
+        let meta = r.read_meta().unwrap();
+        assert_eq!(
+            meta[599],
+            (expected[599].meta.clone(), expected[599].labels.clone())
+        );
+        assert!(r.read_row_group(3, &[]).is_err());
+    }
+
+    #[test]
+    fn round_trip_unlabelled_single_sensor() {
+        let dir = TestDir::new("fr-unl");
+        let p = dir.path().join("cloud.parquet");
+        let specs = vec![ImageSpec::new(Sensor::Semantic, 2, 3)];
+        let info = write(&p, 10, &specs, false);
+        assert!(!info.labelled);
+        let r = FrameReader::open(&p).unwrap();
+        let all = r.read_all(&[Sensor::Semantic]).unwrap();
+        assert_eq!(all[3], testutil::frame(3, &specs, false));
+        let e = r.read_all(&[Sensor::Rgb]).unwrap_err();
+        assert!(e.to_string().contains("no rgb images"), "{e}");
+    }
+
+    #[test]
+    fn empty_dataset_round_trips() {
+        let dir = TestDir::new("fr-empty");
+        let p = dir.path().join("e.parquet");
+        write(&p, 0, &specs(), true);
+        let r = FrameReader::open(&p).unwrap();
+        assert!(r.read_all(&Sensor::ALL).unwrap().is_empty());
+    }
+
+    #[test]
+    fn stats_per_channel() {
+        let dir = TestDir::new("fr-stats");
+        let p = dir.path().join("s.parquet");
+        let specs = vec![
+            ImageSpec::new(Sensor::Rgb, 1, 2),
+            ImageSpec::new(Sensor::Depth, 1, 2),
+        ];
+        let mut w = FrameWriter::create(&p, specs.clone(), false, json!(null)).unwrap();
+        for (rgb, depth) in [
+            (vec![0u8, 10, 100, 2, 10, 200], [1.0f32, f32::INFINITY]),
+            (vec![4u8, 10, 100, 6, 10, 200], [3.0f32, f32::NAN]),
+        ] {
+            let mut f = testutil::frame(0, &specs, false);
+            f.images.insert(Sensor::Rgb, rgb);
+            f.images.insert(
+                Sensor::Depth,
+                depth.iter().flat_map(|v| v.to_le_bytes()).collect(),
+            );
+            w.push(&f).unwrap();
+        }
+        let info = w.finish().unwrap();
+        let rgb = &info.stats["rgb"];
+        assert_eq!(rgb.mean, vec![3.0, 10.0, 150.0]);
+        assert!((rgb.std[0] - 5f64.sqrt()).abs() < 1e-12);
+        assert_eq!(rgb.std[1], 0.0);
+        assert_eq!(rgb.std[2], 50.0);
+        let depth = &info.stats["depth"];
+        assert_eq!(depth.mean, vec![2.0]);
+        assert_eq!(depth.std, vec![1.0]);
+    }
+
+    #[test]
+    fn deterministic_bytes_and_content_hash() {
+        let dir = TestDir::new("fr-det");
+        let (a, b, c) = (
+            dir.path().join("a.parquet"),
+            dir.path().join("b.parquet"),
+            dir.path().join("c.parquet"),
+        );
+        let ia = write(&a, 300, &specs(), true);
+        let ib = write(&b, 300, &specs(), true);
+        assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
+        assert_eq!(ia.content_hash, ib.content_hash);
+        let ic = write(&c, 299, &specs(), true);
+        assert_ne!(ia.content_hash, ic.content_hash);
+        // Row groups are bounded and the codec is ZSTD.
+        let (_, meta) = pq::open(&a).unwrap();
+        for rg in meta.metadata().row_groups() {
+            assert!(rg.num_rows() as usize <= MAX_ROW_GROUP_ROWS);
+            for col in rg.columns() {
+                assert!(matches!(
+                    col.compression(),
+                    parquet::basic::Compression::ZSTD(_)
+                ));
+            }
+        }
+    }
+
+    #[test]
+    fn push_rejects_bad_rows_and_failed_write_leaves_nothing() {
+        let dir = TestDir::new("fr-push");
+        let p = dir.path().join("f.parquet");
+        let specs = specs();
+        let mut w = FrameWriter::create(&p, specs.clone(), true, json!({})).unwrap();
+        let mut f = testutil::frame(0, &specs, true);
+        f.images.get_mut(&Sensor::Rgb).unwrap().pop();
+        assert!(matches!(w.push(&f), Err(FormatError::ImageShape { .. })));
+        let mut f = testutil::frame(0, &specs, true);
+        f.labels = None;
+        assert!(matches!(w.push(&f), Err(FormatError::Invalid { .. })));
+        let mut f = testutil::frame(0, &specs, true);
+        f.images.remove(&Sensor::Depth);
+        assert!(w.push(&f).is_err());
+        let mut f = testutil::frame(0, &specs, true);
+        f.labels.as_mut().unwrap().steering = 1.5;
+        assert!(w.push(&f).is_err());
+        drop(w);
+        assert!(dir.entries().is_empty());
+        let dup = vec![
+            ImageSpec::new(Sensor::Rgb, 2, 2),
+            ImageSpec::new(Sensor::Rgb, 2, 2),
+        ];
+        assert!(FrameWriter::create(&p, dup, true, json!({})).is_err());
+        assert!(dir.entries().is_empty());
+    }
+
+    #[test]
+    fn rejects_missing_column() {
+        let dir = TestDir::new("fr-nocol");
+        let (p, q) = (dir.path().join("a.parquet"), dir.path().join("bad.parquet"));
+        write(&p, 5, &specs(), true);
+        rewrite(
+            &p,
+            &q,
+            |b| {
+                let i = b.schema().index_of("weather").unwrap();
+                let mut b = b;
+                b.remove_column(i);
+                b
+            },
+            Some(kv_of(&p)),
+        );
+        let e = FrameReader::open(&q).err().unwrap();
+        assert!(
+            matches!(&e, FormatError::MissingColumn { column, .. } if column == "weather"),
+            "{e}"
+        );
+        assert!(e.to_string().contains("bad.parquet"));
+    }
+
+    #[test]
+    fn rejects_wrong_type() {
+        let dir = TestDir::new("fr-type");
+        let (p, q) = (dir.path().join("a.parquet"), dir.path().join("bad.parquet"));
+        write(&p, 5, &specs(), true);
+        rewrite(
+            &p,
+            &q,
+            |b| {
+                let n = b.num_rows();
+                let col: ArrayRef = Arc::new(arrow_array::Int64Array::from(vec![1i64; n]));
+                let field = arrow_schema::Field::new("frame_index", DataType::Int64, false);
+                replace_column(b, "frame_index", field, col)
+            },
+            Some(kv_of(&p)),
+        );
+        let e = FrameReader::open(&q).err().unwrap();
+        assert!(
+            matches!(&e, FormatError::WrongType { column, .. } if column == "frame_index"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn rejects_image_bytes_not_matching_shape() {
+        let dir = TestDir::new("fr-img");
+        let (p, q) = (dir.path().join("a.parquet"), dir.path().join("bad.parquet"));
+        write(&p, 5, &specs(), true);
+        rewrite(
+            &p,
+            &q,
+            |b| {
+                let n = b.num_rows();
+                let short = vec![0u8; 10];
+                let col: ArrayRef = Arc::new(BinaryArray::from_vec(vec![short.as_slice(); n]));
+                let field = arrow_schema::Field::new(Sensor::Rgb.column(), DataType::Binary, false);
+                replace_column(b, Sensor::Rgb.column(), field, col)
+            },
+            Some(kv_of(&p)),
+        );
+        let r = FrameReader::open(&q).unwrap();
+        // Reading without the bad column works; with it, it fails naming row and column.
+        assert_eq!(r.read_all(&[Sensor::Depth]).unwrap().len(), 5);
+        let e = r.read_all(&[Sensor::Rgb]).unwrap_err();
+        match &e {
+            FormatError::ImageShape {
+                row,
+                column,
+                expected,
+                found,
+                ..
+            } => {
+                assert_eq!(
+                    (*row, column.as_str(), *expected, *found),
+                    (0, Sensor::Rgb.column(), 72, 10)
+                );
+            }
+            other => panic!("unexpected {other}"),
+        }
+    }
+
+    #[test]
+    fn rejects_wrong_schema_version_and_missing_metadata() {
+        let dir = TestDir::new("fr-ver");
+        let (p, q) = (dir.path().join("a.parquet"), dir.path().join("bad.parquet"));
+        write(&p, 3, &specs(), true);
+        let kv = kv_of(&p).replace("\"schema_version\":1", "\"schema_version\":7");
+        rewrite(&p, &q, |b| b, Some(kv));
+        let e = FrameReader::open(&q).err().unwrap();
+        assert!(
+            matches!(
+                e,
+                FormatError::SchemaVersion {
+                    found: 7,
+                    expected: 1,
+                    ..
+                }
+            ),
+            "{e}"
+        );
+        rewrite(&p, &q, |b| b, None);
+        let e = FrameReader::open(&q).err().unwrap();
+        assert!(matches!(e, FormatError::NoMetadata { .. }), "{e}");
+        rewrite(&p, &q, |b| b, Some("{not json".into()));
+        let e = FrameReader::open(&q).err().unwrap();
+        assert!(matches!(e, FormatError::BadMetadata { .. }), "{e}");
+    }
+
+    #[test]
+    fn rejects_non_parquet_and_truncated() {
+        let dir = TestDir::new("fr-notpq");
+        let p = dir.path().join("a.parquet");
+        std::fs::write(&p, b"hello world, this is not parquet").unwrap();
+        assert!(matches!(
+            FrameReader::open(&p).err().unwrap(),
+            FormatError::Corrupt { .. }
+        ));
+        write(&p, 3, &specs(), true);
+        let bytes = std::fs::read(&p).unwrap();
+        std::fs::write(&p, &bytes[..bytes.len() - 100]).unwrap();
+        let e = FrameReader::open(&p).err().unwrap();
+        assert!(matches!(e, FormatError::Corrupt { .. }), "{e}");
+        assert!(e.to_string().contains("a.parquet"));
     }
 }

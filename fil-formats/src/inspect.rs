@@ -117,7 +117,11 @@ pub fn inspect(path: &Path) -> Result<Inspection> {
                     EVAL_KIND => "eval",
                     _ => "train-log",
                 };
-                (kind, crate::tables::TABLE_SCHEMA_VERSION, Value::Object(obj))
+                (
+                    kind,
+                    crate::tables::TABLE_SCHEMA_VERSION,
+                    Value::Object(obj),
+                )
             } else {
                 return Err(FormatError::NoMetadata {
                     path: path.to_path_buf(),
@@ -171,5 +175,65 @@ impl Inspection {
             }
         }
         s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testutil::{self, TestDir};
+
+    #[test]
+    fn inspects_every_kind() {
+        let dir = TestDir::new("inspect");
+        let d = dir.path();
+
+        let ep = d.join("run.mcap");
+        let mut w = crate::episode::EpisodeWriter::create(&ep, &testutil::header()).unwrap();
+        for i in 0..3 {
+            w.write_state(&testutil::state(i)).unwrap();
+        }
+        w.finish().unwrap();
+        let i = inspect(&ep).unwrap();
+        assert_eq!(i.kind, "episode");
+        assert_eq!(i.counts["messages:/vehicle/state"], 3);
+        assert_eq!(i.counts["messages:/tf"], 3);
+        assert_eq!(i.metadata["world"]["seed"], 7);
+        assert!(i.to_text().contains("messages:/vehicle/state: 3"));
+
+        let ds = d.join("frames.parquet");
+        let specs = vec![crate::frames::ImageSpec::new(crate::Sensor::Rgb, 2, 2)];
+        let mut w =
+            crate::frames::FrameWriter::create(&ds, specs.clone(), true, json!({"by": "t"}))
+                .unwrap();
+        for k in 0..4 {
+            w.push(&testutil::frame(k, &specs, true)).unwrap();
+        }
+        w.finish().unwrap();
+        let i = inspect(&ds).unwrap();
+        assert_eq!((i.kind.as_str(), i.counts["rows"]), ("dataset", 4));
+        assert_eq!(i.metadata["provenance"]["by"], "t");
+
+        let m = d.join("m.safetensors");
+        let (meta, tensors) = testutil::model();
+        crate::model::write_model(&m, &meta, &tensors, crate::model::StoreDtype::F32).unwrap();
+        let i = inspect(&m).unwrap();
+        assert_eq!(i.kind, "model");
+        assert_eq!((i.counts["tensors"], i.counts["parameters"]), (3, 12));
+        assert_eq!(i.metadata["model_hash"], model_hash(&tensors));
+        assert!(i.to_text().contains("parameters: 12"));
+
+        let t = d.join("log.parquet");
+        crate::tables::write_train_log(&t, &[], Value::Null).unwrap();
+        assert_eq!(inspect(&t).unwrap().kind, "train-log");
+        let t = d.join("eval.parquet");
+        crate::tables::write_eval(&t, &[], Value::Null).unwrap();
+        assert_eq!(inspect(&t).unwrap().kind, "eval");
+
+        let g = d.join("junk.bin");
+        std::fs::write(&g, b"junk").unwrap();
+        let e = inspect(&g).unwrap_err();
+        assert!(e.to_string().contains("junk.bin"));
+        assert!(inspect(&d.join("missing")).is_err());
     }
 }

@@ -32,11 +32,11 @@ pub use episode::{
     EpisodeWriter, VehicleState, EPISODE_SCHEMA_VERSION,
 };
 pub use error::{FormatError, Result};
-pub use hash::{file_sha256, sha256_hex};
 pub use frames::{
     ChannelStats, DatasetInfo, Frame, FrameLabels, FrameMeta, FrameReader, FrameWriter, ImageSpec,
     DATASET_SCHEMA_VERSION,
 };
+pub use hash::{file_sha256, sha256_hex};
 pub use inspect::{inspect, Inspection};
 pub use model::{
     model_hash, read_model, write_model, ModelMeta, NamedTensor, Role, StoreDtype,

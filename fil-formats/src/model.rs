@@ -42,7 +42,12 @@ pub enum Role {
 
 impl Role {
     /// Every role.
-    pub const ALL: [Role; 4] = [Role::Private, Role::Guide, Role::Transferred, Role::Standard];
+    pub const ALL: [Role; 4] = [
+        Role::Private,
+        Role::Guide,
+        Role::Transferred,
+        Role::Standard,
+    ];
 
     /// Lower-case name.
     pub fn name(self) -> &'static str {
@@ -142,7 +147,13 @@ pub fn f32_to_f16(value: f32) -> u16 {
     let mant = x & 0x007f_ffff;
     if exp == 0xff {
         // inf or NaN (keep NaN quiet and non-zero).
-        return sign | 0x7c00 | if mant != 0 { 0x0200 | (mant >> 13) as u16 } else { 0 };
+        return sign
+            | 0x7c00
+            | if mant != 0 {
+                0x0200 | (mant >> 13) as u16
+            } else {
+                0
+            };
     }
     let e = exp - 127 + 15;
     if e >= 0x1f {
@@ -196,7 +207,10 @@ fn check_tensors(path: &Path, meta: &ModelMeta, tensors: &[NamedTensor]) -> Resu
     let mut seen = BTreeSet::new();
     for t in tensors {
         if !seen.insert(t.name.as_str()) {
-            return Err(FormatError::invalid(path, format!("tensor {} given twice", t.name)));
+            return Err(FormatError::invalid(
+                path,
+                format!("tensor {} given twice", t.name),
+            ));
         }
         let n: usize = t.shape.iter().product();
         if n != t.data.len() {
@@ -247,10 +261,15 @@ fn check_meta(path: &Path, meta: &ModelMeta) -> Result<()> {
     if meta.input.sensor != meta.sensor {
         return Err(FormatError::bad_metadata(
             path,
-            format!("input sensor {} differs from sensor {}", meta.input.sensor, meta.sensor),
+            format!(
+                "input sensor {} differs from sensor {}",
+                meta.input.sensor, meta.sensor
+            ),
         ));
     }
-    meta.input.check().map_err(|d| FormatError::bad_metadata(path, d))?;
+    meta.input
+        .check()
+        .map_err(|d| FormatError::bad_metadata(path, d))?;
     for f in &meta.frozen {
         if !meta.params.contains_key(f) {
             return Err(FormatError::bad_metadata(
@@ -324,12 +343,17 @@ pub(crate) fn read_model_bytes(path: &Path, buf: &[u8]) -> Result<(ModelMeta, Ve
         .map_err(|e| FormatError::corrupt(path, format!("not a valid safetensors file: {e}")))?;
     let (_, header) = SafeTensors::read_metadata(buf)
         .map_err(|e| FormatError::corrupt(path, format!("not a valid safetensors file: {e}")))?;
-    let md = header.metadata().as_ref().ok_or_else(|| FormatError::NoMetadata {
-        path: path.to_path_buf(),
-    })?;
-    let json = md.get(MODEL_METADATA_KEY).ok_or_else(|| FormatError::NoMetadata {
-        path: path.to_path_buf(),
-    })?;
+    let md = header
+        .metadata()
+        .as_ref()
+        .ok_or_else(|| FormatError::NoMetadata {
+            path: path.to_path_buf(),
+        })?;
+    let json = md
+        .get(MODEL_METADATA_KEY)
+        .ok_or_else(|| FormatError::NoMetadata {
+            path: path.to_path_buf(),
+        })?;
     if md.len() != 1 {
         let mut keys: Vec<&String> = md.keys().collect();
         keys.sort();
@@ -391,4 +415,280 @@ pub fn model_hash(tensors: &[NamedTensor]) -> String {
         }
     }
     crate::hash::hex(&h.finalize())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testutil::{self, TestDir};
+
+    fn raw_safetensors(
+        path: &Path,
+        tensors: &[(&str, Vec<usize>, Vec<f32>)],
+        md: Option<HashMap<String, String>>,
+    ) {
+        let bytes: Vec<Vec<u8>> = tensors
+            .iter()
+            .map(|(_, _, d)| d.iter().flat_map(|v| v.to_le_bytes()).collect())
+            .collect();
+        let views: Vec<(String, TensorView<'_>)> = tensors
+            .iter()
+            .zip(&bytes)
+            .map(|((n, s, _), b)| {
+                (
+                    n.to_string(),
+                    TensorView::new(Dtype::F32, s.clone(), b).unwrap(),
+                )
+            })
+            .collect();
+        std::fs::write(path, safetensors::tensor::serialize(views, md).unwrap()).unwrap();
+    }
+
+    fn fil_md(meta: &ModelMeta) -> Option<HashMap<String, String>> {
+        let mut m = HashMap::new();
+        m.insert("fil".to_string(), to_canonical_string(meta).unwrap());
+        Some(m)
+    }
+
+    fn as_raw(tensors: &[NamedTensor]) -> Vec<(&str, Vec<usize>, Vec<f32>)> {
+        tensors
+            .iter()
+            .map(|t| (t.name.as_str(), t.shape.clone(), t.data.clone()))
+            .collect()
+    }
+
+    #[test]
+    fn round_trip_f32_sorted_one_metadata_key() {
+        let dir = TestDir::new("m-rt");
+        let p = dir.path().join("m.safetensors");
+        let (meta, tensors) = testutil::model();
+        write_model(&p, &meta, &tensors, StoreDtype::F32).unwrap();
+        let (m2, t2) = read_model(&p).unwrap();
+        assert_eq!(m2, meta);
+        let mut sorted = tensors.clone();
+        sorted.sort_by(|a, b| a.name.cmp(&b.name));
+        assert_eq!(t2, sorted);
+        let buf = std::fs::read(&p).unwrap();
+        let (_, header) = SafeTensors::read_metadata(&buf).unwrap();
+        let md = header.metadata().as_ref().unwrap();
+        assert_eq!(md.keys().collect::<Vec<_>>(), vec!["fil"]);
+        // Canonical JSON: keys sorted at every level.
+        let fil = &md["fil"];
+        assert!(fil.find("\"a_first\"").unwrap() < fil.find("\"z_last\"").unwrap());
+        assert!(fil.starts_with("{\"architecture\""));
+        assert_eq!(
+            header.offset_keys(),
+            vec!["conv1.weight", "fc.bias", "fc.weight"]
+        );
+    }
+
+    #[test]
+    fn round_trip_f16() {
+        let dir = TestDir::new("m-f16");
+        let p = dir.path().join("m.safetensors");
+        let (meta, tensors) = testutil::model();
+        write_model(&p, &meta, &tensors, StoreDtype::F16).unwrap();
+        let (_, t2) = read_model(&p).unwrap();
+        // Every sample value is exactly representable in f16.
+        for t in &t2 {
+            let orig = tensors.iter().find(|o| o.name == t.name).unwrap();
+            assert_eq!(t, orig);
+        }
+        let st = std::fs::read(&p).unwrap();
+        let s = SafeTensors::deserialize(&st).unwrap();
+        assert_eq!(s.tensor("fc.weight").unwrap().dtype(), Dtype::F16);
+    }
+
+    #[test]
+    fn deterministic_bytes() {
+        let dir = TestDir::new("m-det");
+        let (a, b) = (
+            dir.path().join("a.safetensors"),
+            dir.path().join("b.safetensors"),
+        );
+        let (meta, mut tensors) = testutil::model();
+        write_model(&a, &meta, &tensors, StoreDtype::F32).unwrap();
+        tensors.reverse();
+        write_model(&b, &meta, &tensors, StoreDtype::F32).unwrap();
+        assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
+    }
+
+    #[test]
+    fn hash_is_order_independent_and_value_sensitive() {
+        let (_, mut t) = testutil::model();
+        let h = model_hash(&t);
+        t.reverse();
+        assert_eq!(model_hash(&t), h);
+        t[0].data[0] += 1.0;
+        assert_ne!(model_hash(&t), h);
+        assert_eq!(h.len(), 64);
+    }
+
+    #[test]
+    fn writer_rejects_tensors_contradicting_params() {
+        let dir = TestDir::new("m-wbad");
+        let p = dir.path().join("m.safetensors");
+        let (meta, mut tensors) = testutil::model();
+        tensors[0].shape = vec![3, 2];
+        assert!(matches!(
+            write_model(&p, &meta, &tensors, StoreDtype::F32),
+            Err(FormatError::TensorShape { .. })
+        ));
+        let (meta, mut tensors) = testutil::model();
+        tensors.pop();
+        assert!(write_model(&p, &meta, &tensors, StoreDtype::F32).is_err());
+        let (meta, mut tensors) = testutil::model();
+        tensors[0].data.pop();
+        assert!(write_model(&p, &meta, &tensors, StoreDtype::F32).is_err());
+        assert!(dir.entries().is_empty());
+    }
+
+    #[test]
+    fn rejects_file_without_our_metadata() {
+        let dir = TestDir::new("m-nomd");
+        let p = dir.path().join("m.safetensors");
+        let (_, tensors) = testutil::model();
+        raw_safetensors(&p, &as_raw(&tensors), None);
+        let e = read_model(&p).unwrap_err();
+        assert!(matches!(e, FormatError::NoMetadata { .. }), "{e}");
+        assert!(e.to_string().contains("m.safetensors"));
+        let mut other = HashMap::new();
+        other.insert("format".to_string(), "pt".to_string());
+        raw_safetensors(&p, &as_raw(&tensors), Some(other));
+        assert!(matches!(
+            read_model(&p).unwrap_err(),
+            FormatError::NoMetadata { .. }
+        ));
+    }
+
+    #[test]
+    fn rejects_invalid_metadata_and_extra_keys() {
+        let dir = TestDir::new("m-badmd");
+        let p = dir.path().join("m.safetensors");
+        let (meta, tensors) = testutil::model();
+        let mut md = HashMap::new();
+        md.insert(
+            "fil".to_string(),
+            "{\"format_version\":1,\"model_id\":3}".to_string(),
+        );
+        raw_safetensors(&p, &as_raw(&tensors), Some(md));
+        assert!(matches!(
+            read_model(&p).unwrap_err(),
+            FormatError::BadMetadata { .. }
+        ));
+        let mut md = fil_md(&meta).unwrap();
+        md.insert("extra".to_string(), "x".to_string());
+        raw_safetensors(&p, &as_raw(&tensors), Some(md));
+        assert!(matches!(
+            read_model(&p).unwrap_err(),
+            FormatError::BadMetadata { .. }
+        ));
+    }
+
+    #[test]
+    fn rejects_wrong_format_version() {
+        let dir = TestDir::new("m-ver");
+        let p = dir.path().join("m.safetensors");
+        let (mut meta, tensors) = testutil::model();
+        meta.format_version = 9;
+        raw_safetensors(&p, &as_raw(&tensors), fil_md(&meta));
+        let e = read_model(&p).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                FormatError::SchemaVersion {
+                    found: 9,
+                    expected: 1,
+                    ..
+                }
+            ),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn rejects_tensor_shape_contradicting_params() {
+        let dir = TestDir::new("m-shape");
+        let p = dir.path().join("m.safetensors");
+        let (meta, tensors) = testutil::model();
+        let mut raw = as_raw(&tensors);
+        raw[0].1 = vec![3, 2];
+        raw_safetensors(&p, &raw, fil_md(&meta));
+        match read_model(&p).unwrap_err() {
+            FormatError::TensorShape {
+                tensor,
+                expected,
+                found,
+                ..
+            } => {
+                assert_eq!(
+                    (tensor.as_str(), expected, found),
+                    ("fc.weight", vec![2, 3], vec![3, 2])
+                );
+            }
+            other => panic!("unexpected {other}"),
+        }
+        let mut raw = as_raw(&tensors);
+        raw.pop();
+        raw_safetensors(&p, &raw, fil_md(&meta));
+        match read_model(&p).unwrap_err() {
+            FormatError::TensorShape { tensor, found, .. } => {
+                assert_eq!((tensor.as_str(), found), ("fc.bias", vec![]));
+            }
+            other => panic!("unexpected {other}"),
+        }
+    }
+
+    #[test]
+    fn rejects_garbage_and_truncated() {
+        let dir = TestDir::new("m-garbage");
+        let p = dir.path().join("m.safetensors");
+        std::fs::write(&p, b"\x10\x00\x00\x00\x00\x00\x00\x00{oops").unwrap();
+        assert!(matches!(
+            read_model(&p).unwrap_err(),
+            FormatError::Corrupt { .. }
+        ));
+        let (meta, tensors) = testutil::model();
+        write_model(&p, &meta, &tensors, StoreDtype::F32).unwrap();
+        let bytes = std::fs::read(&p).unwrap();
+        std::fs::write(&p, &bytes[..bytes.len() - 3]).unwrap();
+        assert!(matches!(
+            read_model(&p).unwrap_err(),
+            FormatError::Corrupt { .. }
+        ));
+    }
+
+    #[test]
+    fn f16_conversion() {
+        assert_eq!(f32_to_f16(1.0), 0x3c00);
+        assert_eq!(f32_to_f16(-2.0), 0xc000);
+        assert_eq!(f32_to_f16(65504.0), 0x7bff);
+        assert_eq!(f32_to_f16(65520.0), 0x7c00);
+        assert_eq!(f32_to_f16(f32::NEG_INFINITY), 0xfc00);
+        assert!(f16_to_f32(f32_to_f16(f32::NAN)).is_nan());
+        assert_eq!(f32_to_f16(2f32.powi(-24)), 0x0001);
+        assert_eq!(f32_to_f16(2f32.powi(-26)), 0x0000);
+        assert_eq!(f32_to_f16(2f32.powi(-14)), 0x0400);
+        // 1 + 2^-11 is a tie between 1 and 1 + 2^-10: rounds to even (1).
+        assert_eq!(f32_to_f16(1.0 + 2f32.powi(-11)), 0x3c00);
+        assert_eq!(f32_to_f16(1.0 + 3.0 * 2f32.powi(-11)), 0x3c02);
+        for h in 0..=u16::MAX {
+            let f = f16_to_f32(h);
+            if !f.is_nan() {
+                assert_eq!(f32_to_f16(f), h, "{h:#06x}");
+            }
+        }
+    }
+
+    #[test]
+    fn role_names() {
+        for r in Role::ALL {
+            assert_eq!(r.to_string().parse::<Role>().unwrap(), r);
+        }
+        assert!("cloud"
+            .parse::<Role>()
+            .unwrap_err()
+            .to_string()
+            .contains("guide"));
+    }
 }

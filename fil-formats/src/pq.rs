@@ -43,7 +43,10 @@ pub(crate) fn open(path: &Path) -> Result<(File, ArrowReaderMetadata)> {
         use std::io::Read;
         let mut f = &file;
         if f.read_exact(&mut magic).is_err() || &magic != b"PAR1" {
-            return Err(FormatError::corrupt(path, "not a Parquet file (bad magic bytes)"));
+            return Err(FormatError::corrupt(
+                path,
+                "not a Parquet file (bad magic bytes)",
+            ));
         }
     }
     let meta = ArrowReaderMetadata::load(&file, ArrowReaderOptions::new())

@@ -123,7 +123,10 @@ mod tests {
             assert_eq!(s.name().parse::<Sensor>().unwrap(), s);
             assert_eq!(s.to_string(), s.name());
             assert_eq!(s.column(), format!("observation.images.{}", s.name()));
-            assert_eq!(serde_json::to_string(&s).unwrap(), format!("\"{}\"", s.name()));
+            assert_eq!(
+                serde_json::to_string(&s).unwrap(),
+                format!("\"{}\"", s.name())
+            );
         }
     }
 

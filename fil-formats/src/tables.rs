@@ -168,9 +168,7 @@ fn write_table(
         )]);
         let mut writer =
             ArrowWriter::try_new(w, schema, Some(props)).map_err(|e| pq::parquet_err(path, e))?;
-        writer
-            .write(&batch)
-            .map_err(|e| pq::parquet_err(path, e))?;
+        writer.write(&batch).map_err(|e| pq::parquet_err(path, e))?;
         writer.close().map_err(|e| pq::parquet_err(path, e))?;
         Ok(())
     })
@@ -213,7 +211,10 @@ fn read_table(
 pub(crate) fn parse_table_json(path: &Path, json: &str) -> Result<Map<String, Value>> {
     let v: Value = serde_json::from_str(json).map_err(|e| FormatError::bad_metadata(path, e))?;
     let Value::Object(obj) = v else {
-        return Err(FormatError::bad_metadata(path, "fil.table is not a JSON object"));
+        return Err(FormatError::bad_metadata(
+            path,
+            "fil.table is not a JSON object",
+        ));
     };
     let version = obj
         .get("schema_version")
@@ -342,7 +343,8 @@ pub fn read_fusion(path: &Path) -> Result<FusionTable> {
         let label = c.get::<Float32Array>("label", "Float32")?;
         let spread = c.get::<Float32Array>("spread", "Float32")?;
         let n = c.get::<UInt32Array>("n_models", "UInt32")?;
-        let opt = |a: &Float32Array, r: usize| (!arrow_array::Array::is_null(a, r)).then(|| a.value(r));
+        let opt =
+            |a: &Float32Array, r: usize| (!arrow_array::Array::is_null(a, r)).then(|| a.value(r));
         for r in 0..batch.num_rows() {
             rows.push(FusionRow {
                 scene_id: scene.value(r).to_string(),
@@ -383,7 +385,9 @@ fn owned(cols: &[(&str, DataType, bool)]) -> Vec<(String, DataType, bool)> {
 }
 
 fn spec_of(cols: &[(&str, DataType, bool)]) -> Vec<(String, DataType)> {
-    cols.iter().map(|(n, t, _)| (n.to_string(), t.clone())).collect()
+    cols.iter()
+        .map(|(n, t, _)| (n.to_string(), t.clone()))
+        .collect()
 }
 
 fn check_nulls(c: &Columns<'_>, cols: &[(&str, DataType, bool)]) -> Result<()> {
@@ -512,7 +516,12 @@ pub fn read_train_log(path: &Path) -> Result<(Vec<TrainLogRow>, Value)> {
         let step = c.get::<UInt64Array>("step", "UInt64")?;
         let seen = c.get::<UInt64Array>("samples_seen", "UInt64")?;
         let f = |n: &str| c.get::<Float64Array>(n, "Float64");
-        let (tl, vl, vm, ws) = (f("train_loss")?, f("val_loss")?, f("val_mae")?, f("wall_s")?);
+        let (tl, vl, vm, ws) = (
+            f("train_loss")?,
+            f("val_loss")?,
+            f("val_mae")?,
+            f("wall_s")?,
+        );
         for r in 0..batch.num_rows() {
             rows.push(TrainLogRow {
                 epoch: epoch.value(r),
@@ -526,4 +535,129 @@ pub fn read_train_log(path: &Path) -> Result<(Vec<TrainLogRow>, Value)> {
         }
     }
     Ok((rows, extra_of(obj, &[])))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testutil::TestDir;
+    use serde_json::json;
+
+    fn fusion() -> FusionTable {
+        FusionTable {
+            model_ids: vec!["private_rgb".into(), "private_depth".into()],
+            method: "median".into(),
+            rows: (0..5)
+                .map(|i| FusionRow {
+                    scene_id: format!("s{i}"),
+                    predictions: vec![Some(0.1 * i as f32), (i != 2).then_some(-0.2)],
+                    fused: (i != 4).then_some(0.05),
+                    spread: Some(0.3),
+                    n_models: if i == 2 { 1 } else { 2 },
+                })
+                .collect(),
+            extra: json!({"cloud_dataset_hash": "abc"}),
+        }
+    }
+
+    fn evals() -> Vec<EvalRow> {
+        (0..4)
+            .map(|i| EvalRow {
+                model_id: "guide_rgb".into(),
+                sensor: "rgb".into(),
+                role: "guide".into(),
+                style: "town".into(),
+                seed: 11,
+                weather: "rain".into(),
+                lap: i / 2,
+                challenge_kind: "turn".into(),
+                challenge_id: i,
+                passed: i % 2 == 0,
+                failure_reason: (i % 2 == 1).then(|| "off_road".into()),
+                distance_m: 12.5 * f64::from(i),
+            })
+            .collect()
+    }
+
+    fn log() -> Vec<TrainLogRow> {
+        (0..3)
+            .map(|i| TrainLogRow {
+                epoch: i,
+                step: u64::from(i) * 10,
+                samples_seen: u64::from(i) * 320,
+                train_loss: 1.0 / f64::from(i + 1),
+                val_loss: 0.5,
+                val_mae: 0.25,
+                wall_s: 1.5,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn fusion_round_trip_and_determinism() {
+        let dir = TestDir::new("t-fusion");
+        let (a, b) = (dir.path().join("a.parquet"), dir.path().join("b.parquet"));
+        write_fusion(&a, &fusion()).unwrap();
+        write_fusion(&b, &fusion()).unwrap();
+        assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
+        assert_eq!(read_fusion(&a).unwrap(), fusion());
+    }
+
+    #[test]
+    fn eval_and_log_round_trip() {
+        let dir = TestDir::new("t-eval");
+        let p = dir.path().join("results.parquet");
+        write_eval(&p, &evals(), json!({"episodes": 2})).unwrap();
+        assert_eq!(read_eval(&p).unwrap(), (evals(), json!({"episodes": 2})));
+        let q = dir.path().join("log.parquet");
+        write_train_log(&q, &log(), Value::Null).unwrap();
+        assert_eq!(read_train_log(&q).unwrap(), (log(), Value::Null));
+        write_eval(&p, &[], Value::Null).unwrap();
+        assert!(read_eval(&p).unwrap().0.is_empty());
+    }
+
+    #[test]
+    fn rejects_wrong_kind_and_bad_input() {
+        let dir = TestDir::new("t-kind");
+        let p = dir.path().join("log.parquet");
+        write_train_log(&p, &log(), Value::Null).unwrap();
+        let e = read_eval(&p).unwrap_err();
+        assert!(matches!(e, FormatError::BadMetadata { .. }), "{e}");
+        assert!(e.to_string().contains("log.parquet"));
+        assert!(write_eval(&p, &evals(), json!({"kind": "x"})).is_err());
+        assert!(write_eval(&p, &evals(), json!([1])).is_err());
+        let mut f = fusion();
+        f.rows[1].predictions.pop();
+        let q = dir.path().join("f.parquet");
+        assert!(write_fusion(&q, &f).is_err());
+        assert_eq!(dir.entries(), vec!["log.parquet".to_string()]);
+    }
+
+    #[test]
+    fn rejects_missing_column() {
+        let dir = TestDir::new("t-nocol");
+        let p = dir.path().join("f.parquet");
+        // A fusion table whose metadata names a model that has no column.
+        let mut f = fusion();
+        f.model_ids.pop();
+        for r in &mut f.rows {
+            r.predictions.pop();
+        }
+        write_fusion(&p, &f).unwrap();
+        let bytes = std::fs::read(&p).unwrap();
+        let needle = b"[\"private_rgb\"]";
+        let pos = bytes
+            .windows(needle.len())
+            .position(|w| w == needle)
+            .unwrap();
+        // Same length replacement keeps the footer valid: rename the model in the metadata only.
+        let mut bad = bytes.clone();
+        bad[pos..pos + needle.len()].copy_from_slice(b"[\"private_xyz\"]");
+        std::fs::write(&p, &bad).unwrap();
+        let e = read_fusion(&p).unwrap_err();
+        assert!(
+            matches!(&e, FormatError::MissingColumn { column, .. } if column == "pred.private_xyz"),
+            "{e}"
+        );
+    }
 }

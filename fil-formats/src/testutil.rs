@@ -77,8 +77,8 @@ pub fn state(i: u32) -> VehicleState {
         route_s: 1.5 * f64::from(i),
         lap: i / 5,
         lateral_offset: 0.1,
-        challenge: (i % 3 == 0).then(|| format!("turn:{}", i / 3)),
-        noise_active: i % 2 == 0,
+        challenge: i.is_multiple_of(3).then(|| format!("turn:{}", i / 3)),
+        noise_active: i.is_multiple_of(2),
         collision: false,
     }
 }
@@ -87,7 +87,9 @@ pub fn state(i: u32) -> VehicleState {
 pub fn image(spec: &ImageSpec, seed: u32) -> Vec<u8> {
     let n = spec.height as usize * spec.width as usize;
     match spec.sensor {
-        Sensor::Rgb => (0..n * 3).map(|k| ((k as u32 * 7 + seed * 13) % 256) as u8).collect(),
+        Sensor::Rgb => (0..n * 3)
+            .map(|k| ((k as u32 * 7 + seed * 13) % 256) as u8)
+            .collect(),
         Sensor::Semantic => (0..n).map(|k| ((k as u32 + seed) % 23) as u8).collect(),
         Sensor::Depth => (0..n)
             .flat_map(|k| {
@@ -112,13 +114,17 @@ pub fn frame(i: u32, specs: &[ImageSpec], labelled: bool) -> Frame {
             timestamp_ns: u64::from(i) * 100_000_000,
             style: "town".into(),
             world_seed: 7,
-            weather: if i % 2 == 0 { "clear".into() } else { "rain".into() },
+            weather: if i.is_multiple_of(2) {
+                "clear".into()
+            } else {
+                "rain".into()
+            },
         },
         labels: labelled.then(|| FrameLabels {
             steering: ((i % 21) as f32 - 10.0) / 10.0,
             throttle: 0.5,
             speed: 3.0 + (i % 7) as f32,
-            challenge: (i % 4 == 0).then(|| format!("turn:{}", i / 4)),
+            challenge: i.is_multiple_of(4).then(|| format!("turn:{}", i / 4)),
         }),
         images: specs.iter().map(|s| (s.sensor, image(s, i))).collect(),
     }
@@ -143,8 +149,10 @@ pub fn model() -> (ModelMeta, Vec<NamedTensor>) {
             data: vec![0.0, -0.5],
         },
     ];
-    let params: BTreeMap<String, Vec<usize>> =
-        tensors.iter().map(|t| (t.name.clone(), t.shape.clone())).collect();
+    let params: BTreeMap<String, Vec<usize>> = tensors
+        .iter()
+        .map(|t| (t.name.clone(), t.shape.clone()))
+        .collect();
     let meta = ModelMeta {
         format_version: MODEL_FORMAT_VERSION,
         model_id: "private_rgb_r0".into(),

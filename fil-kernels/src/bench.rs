@@ -35,7 +35,8 @@ pub enum ConvImpl {
 }
 
 /// Conv layers: (out channels, kernel, stride).
-pub const PILOTNET_CONVS: [(usize, usize, usize); 5] = [(24, 5, 2), (36, 5, 2), (48, 5, 2), (64, 3, 1), (64, 3, 1)];
+pub const PILOTNET_CONVS: [(usize, usize, usize); 5] =
+    [(24, 5, 2), (36, 5, 2), (48, 5, 2), (64, 3, 1), (64, 3, 1)];
 /// Dense layer widths after the flattened conv features.
 pub const PILOTNET_FCS: [usize; 4] = [100, 50, 10, 1];
 
@@ -98,7 +99,10 @@ impl PilotNet {
         let mut param = |shape: &[usize], fan_in: usize| -> candle_core::Result<Var> {
             seed += 1;
             let bound = 1.0 / (fan_in as f32).sqrt();
-            let v: Vec<f32> = noise(shape.iter().product(), seed).into_iter().map(|v| v * bound).collect();
+            let v: Vec<f32> = noise(shape.iter().product(), seed)
+                .into_iter()
+                .map(|v| v * bound)
+                .collect();
             Var::from_vec(v, shape, &dev)
         };
         let mut convs = Vec::new();
@@ -107,7 +111,9 @@ impl PilotNet {
             let b = param(&[g.o], g.ckk())?;
             convs.push((w, b, g.stride, g.padding));
         }
-        let last = geoms.last().ok_or_else(|| KernelError::Bench("no layers".into()))?;
+        let last = geoms
+            .last()
+            .ok_or_else(|| KernelError::Bench("no layers".into()))?;
         let mut fan_in = last.o * last.oh * last.ow;
         let mut fcs = Vec::new();
         for &out in &PILOTNET_FCS {
@@ -118,13 +124,23 @@ impl PilotNet {
     }
 
     fn vars(&self) -> Vec<Var> {
-        let c = self.convs.iter().flat_map(|(w, b, _, _)| [w.clone(), b.clone()]);
-        c.chain(self.fcs.iter().flat_map(|(w, b)| [w.clone(), b.clone()])).collect()
+        let c = self
+            .convs
+            .iter()
+            .flat_map(|(w, b, _, _)| [w.clone(), b.clone()]);
+        c.chain(self.fcs.iter().flat_map(|(w, b)| [w.clone(), b.clone()]))
+            .collect()
     }
 
     /// Forward pass; `track` false runs on detached parameters (no graph, inference).
     fn forward(&self, x: &Tensor, imp: ConvImpl, track: bool) -> candle_core::Result<Tensor> {
-        let t = |v: &Var| if track { v.as_tensor().clone() } else { v.as_tensor().detach() };
+        let t = |v: &Var| {
+            if track {
+                v.as_tensor().clone()
+            } else {
+                v.as_tensor().detach()
+            }
+        };
         let mut h = x.clone();
         for (w, b, s, p) in &self.convs {
             let (w, b) = (t(w), t(b));
@@ -150,7 +166,10 @@ impl PilotNet {
 
 /// Runs `step` until `seconds` have passed (at least twice, after one warm-up call) and returns
 /// calls per second.
-fn rate(seconds: f64, mut step: impl FnMut() -> candle_core::Result<()>) -> candle_core::Result<f64> {
+fn rate(
+    seconds: f64,
+    mut step: impl FnMut() -> candle_core::Result<()>,
+) -> candle_core::Result<f64> {
     step()?;
     let budget = Duration::from_secs_f64(seconds.max(0.0));
     let start = Instant::now();
@@ -162,15 +181,36 @@ fn rate(seconds: f64, mut step: impl FnMut() -> candle_core::Result<()>) -> cand
     Ok(calls as f64 / start.elapsed().as_secs_f64())
 }
 
-fn random_input(batch: usize, height: usize, width: usize, seed: u64) -> candle_core::Result<Tensor> {
-    Tensor::from_vec(noise(batch * 3 * height * width, seed), (batch, 3, height, width), &Device::Cpu)
+fn random_input(
+    batch: usize,
+    height: usize,
+    width: usize,
+    seed: u64,
+) -> candle_core::Result<Tensor> {
+    Tensor::from_vec(
+        noise(batch * 3 * height * width, seed),
+        (batch, 3, height, width),
+        &Device::Cpu,
+    )
 }
 
 /// Training samples per second of the PilotNet-shaped network on a 3-channel `height x width`
 /// input: forward, MSE loss, backward and an AdamW step per batch, for about `seconds`.
-pub fn bench_train(height: usize, width: usize, batch: usize, seconds: f64, imp: ConvImpl) -> candle_core::Result<f64> {
+pub fn bench_train(
+    height: usize,
+    width: usize,
+    batch: usize,
+    seconds: f64,
+    imp: ConvImpl,
+) -> candle_core::Result<f64> {
     let net = PilotNet::new(3, height, width)?;
-    let mut opt = AdamW::new(net.vars(), ParamsAdamW { lr: 1e-4, ..Default::default() })?;
+    let mut opt = AdamW::new(
+        net.vars(),
+        ParamsAdamW {
+            lr: 1e-4,
+            ..Default::default()
+        },
+    )?;
     let x = random_input(batch, height, width, 11)?;
     let y = Tensor::from_vec(noise(batch, 12), (batch, 1), &Device::Cpu)?;
     let steps = rate(seconds, || {
@@ -181,7 +221,13 @@ pub fn bench_train(height: usize, width: usize, batch: usize, seconds: f64, imp:
 }
 
 /// Inference samples per second at batch size `batch` (1 gives the one-frame-at-a-time rate).
-pub fn bench_infer(height: usize, width: usize, batch: usize, seconds: f64, imp: ConvImpl) -> candle_core::Result<f64> {
+pub fn bench_infer(
+    height: usize,
+    width: usize,
+    batch: usize,
+    seconds: f64,
+    imp: ConvImpl,
+) -> candle_core::Result<f64> {
     let net = PilotNet::new(3, height, width)?;
     let x = random_input(batch, height, width, 13)?;
     let calls = rate(seconds, || {
@@ -192,7 +238,12 @@ pub fn bench_infer(height: usize, width: usize, batch: usize, seconds: f64, imp:
 }
 
 /// All three figures for the fast kernels; `seconds` is spent on each.
-pub fn bench_pilotnet(height: usize, width: usize, batch: usize, seconds: f64) -> candle_core::Result<BenchResult> {
+pub fn bench_pilotnet(
+    height: usize,
+    width: usize,
+    batch: usize,
+    seconds: f64,
+) -> candle_core::Result<BenchResult> {
     bench_pilotnet_with(height, width, batch, seconds, ConvImpl::Fil)
 }
 
@@ -226,13 +277,21 @@ pub struct LayerProfile {
 
 /// Profiles each conv layer's forward and backward kernels at the benchmark's shapes, `iters`
 /// calls each.
-pub fn profile_conv_layers(height: usize, width: usize, batch: usize, iters: usize) -> Result<Vec<LayerProfile>, KernelError> {
+pub fn profile_conv_layers(
+    height: usize,
+    width: usize,
+    batch: usize,
+    iters: usize,
+) -> Result<Vec<LayerProfile>, KernelError> {
     let iters = iters.max(1);
     let geoms = pilotnet_geometries(batch, 3, height, width)?;
     let mut out = Vec::new();
     for (i, g) in geoms.iter().enumerate() {
         let x = noise(g.n * g.c * g.hw(), 20 + i as u64);
-        let w: Vec<f32> = noise(g.o * g.ckk(), 30 + i as u64).into_iter().map(|v| v * 0.1).collect();
+        let w: Vec<f32> = noise(g.o * g.ckk(), 30 + i as u64)
+            .into_iter()
+            .map(|v| v * 0.1)
+            .collect();
         let b = noise(g.o, 40 + i as u64);
         let y = conv2d_forward(g, &x, &w, Some(&b), Activation::Elu);
         let t = Instant::now();
@@ -240,14 +299,23 @@ pub fn profile_conv_layers(height: usize, width: usize, batch: usize, iters: usi
             std::hint::black_box(conv2d_forward(g, &x, &w, Some(&b), Activation::Elu));
         }
         let forward_ms = t.elapsed().as_secs_f64() * 1e3 / iters as f64;
-        let needs = Needs { input: i > 0, weight: true, bias: true };
+        let needs = Needs {
+            input: i > 0,
+            weight: true,
+            bias: true,
+        };
         let t = Instant::now();
         for _ in 0..iters {
             std::hint::black_box(conv2d_backward(g, &x, &w, &y, &y, Activation::Elu, needs));
         }
         let backward_ms = t.elapsed().as_secs_f64() * 1e3 / iters as f64;
         let forward_gflops = 2.0 * g.macs() as f64 / (forward_ms * 1e6);
-        out.push(LayerProfile { geometry: *g, forward_ms, backward_ms, forward_gflops });
+        out.push(LayerProfile {
+            geometry: *g,
+            forward_ms,
+            backward_ms,
+            forward_gflops,
+        });
     }
     Ok(out)
 }
@@ -270,13 +338,24 @@ mod tests {
         let x = random_input(2, 64, 72, 5).unwrap();
         let a = net.forward(&x, ConvImpl::Fil, false).unwrap();
         let b = net.forward(&x, ConvImpl::CandleStock, false).unwrap();
-        let d = (a - b).unwrap().abs().unwrap().max_all().unwrap().to_scalar::<f32>().unwrap();
+        let d = (a - b)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .max_all()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
         assert!(d < 1e-4, "{d}");
     }
 
     #[test]
     fn a_short_benchmark_reports_positive_rates() {
         let r = bench_pilotnet(32, 40, 4, 0.0).unwrap();
-        assert!(r.train_samples_per_s > 0.0 && r.infer_samples_per_s > 0.0 && r.infer1_frames_per_s > 0.0);
+        assert!(
+            r.train_samples_per_s > 0.0
+                && r.infer_samples_per_s > 0.0
+                && r.infer1_frames_per_s > 0.0
+        );
     }
 }

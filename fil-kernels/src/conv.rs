@@ -15,11 +15,17 @@ struct Conv2dOp {
 }
 
 /// The f32 data of a contiguous CPU storage.
-fn cpu_f32<'a>(s: &'a CpuStorage, l: &Layout, what: &'static str) -> Result<&'a [f32], KernelError> {
+fn cpu_f32<'a>(
+    s: &'a CpuStorage,
+    l: &Layout,
+    what: &'static str,
+) -> Result<&'a [f32], KernelError> {
     let CpuStorage::F32(v) = s else {
         return Err(KernelError::DType(format!("{:?}", s.dtype())));
     };
-    let (start, end) = l.contiguous_offsets().ok_or(KernelError::NotContiguous(what))?;
+    let (start, end) = l
+        .contiguous_offsets()
+        .ok_or(KernelError::NotContiguous(what))?;
     Ok(&v[start..end])
 }
 
@@ -89,7 +95,8 @@ impl CustomOp3 for Conv2dOp {
         })?;
         let dev = Device::Cpu;
         let wrap = |v: Option<Vec<f32>>, shape: &Shape| -> candle_core::Result<Option<Tensor>> {
-            v.map(|v| Tensor::from_vec(v, shape.clone(), &dev)).transpose()
+            v.map(|v| Tensor::from_vec(v, shape.clone(), &dev))
+                .transpose()
         };
         Ok((
             wrap(grads.input, x.shape())?,
@@ -100,7 +107,11 @@ impl CustomOp3 for Conv2dOp {
 }
 
 /// Checks dtypes and devices and makes the arguments contiguous.
-fn prepare(x: &Tensor, w: &Tensor, b: Option<&Tensor>) -> candle_core::Result<(Tensor, Tensor, Tensor)> {
+fn prepare(
+    x: &Tensor,
+    w: &Tensor,
+    b: Option<&Tensor>,
+) -> candle_core::Result<(Tensor, Tensor, Tensor)> {
     for t in [Some(x), Some(w), b].into_iter().flatten() {
         if t.dtype() != DType::F32 {
             return Err(KernelError::DType(format!("{:?}", t.dtype())).into());
@@ -146,7 +157,15 @@ pub fn conv2d_act(
     let (x, w, b) = prepare(x, w, b)?;
     // Validate here too, so shape errors surface before candle touches the storages.
     ConvGeometry::new(x.dims(), w.dims(), stride, padding)?;
-    x.apply_op3(&w, &b, Conv2dOp { stride, padding, act })
+    x.apply_op3(
+        &w,
+        &b,
+        Conv2dOp {
+            stride,
+            padding,
+            act,
+        },
+    )
 }
 
 /// conv2d on NCHW f32 CPU tensors with weight `[out, in, k, k]`, optional bias `[out]`, stride,

@@ -26,16 +26,33 @@ fn tensor(shape: &[usize], seed: u64) -> Tensor {
 }
 
 /// candle reference: zero-pad, crop to the reachable extent, conv2d, bias, activation.
-fn reference(x: &Tensor, w: &Tensor, b: Option<&Tensor>, s: usize, p: usize, act: Activation) -> Tensor {
+fn reference(
+    x: &Tensor,
+    w: &Tensor,
+    b: Option<&Tensor>,
+    s: usize,
+    p: usize,
+    act: Activation,
+) -> Tensor {
     let (_, _, h, wd) = x.dims4().unwrap();
     let k = w.dims()[2];
     let oh = (h + 2 * p - k) / s + 1;
     let ow = (wd + 2 * p - k) / s + 1;
-    let xp = x.pad_with_zeros(2, p, p).unwrap().pad_with_zeros(3, p, p).unwrap();
-    let xp = xp.narrow(2, 0, (oh - 1) * s + k).unwrap().narrow(3, 0, (ow - 1) * s + k).unwrap();
+    let xp = x
+        .pad_with_zeros(2, p, p)
+        .unwrap()
+        .pad_with_zeros(3, p, p)
+        .unwrap();
+    let xp = xp
+        .narrow(2, 0, (oh - 1) * s + k)
+        .unwrap()
+        .narrow(3, 0, (ow - 1) * s + k)
+        .unwrap();
     let mut y = xp.conv2d(w, 0, s, 1, 1).unwrap();
     if let Some(b) = b {
-        y = y.broadcast_add(&b.reshape((1, b.dims()[0], 1, 1)).unwrap()).unwrap();
+        y = y
+            .broadcast_add(&b.reshape((1, b.dims()[0], 1, 1)).unwrap())
+            .unwrap();
     }
     match act {
         Activation::Identity => y,
@@ -49,7 +66,10 @@ fn rel_err(a: &Tensor, b: &Tensor) -> f32 {
     let a = a.flatten_all().unwrap().to_vec1::<f32>().unwrap();
     let b = b.flatten_all().unwrap().to_vec1::<f32>().unwrap();
     let scale = b.iter().fold(1e-3f32, |m, v| m.max(v.abs()));
-    let diff = a.iter().zip(&b).fold(0.0f32, |m, (x, y)| m.max((x - y).abs()));
+    let diff = a
+        .iter()
+        .zip(&b)
+        .fold(0.0f32, |m, (x, y)| m.max((x - y).abs()));
     diff / scale
 }
 
@@ -62,7 +82,11 @@ fn check(case: Case, act: Activation, bias: bool, track_input: bool) {
     let x = Var::from_tensor(&tensor(&[n, c, h, wd], seed)).unwrap();
     let w = Var::from_tensor(&(tensor(&[o, c, k, k], seed + 1) * 0.3).unwrap()).unwrap();
     let b = Var::from_tensor(&tensor(&[o], seed + 2)).unwrap();
-    let xin: Tensor = if track_input { x.as_tensor().clone() } else { x.as_tensor().detach() };
+    let xin: Tensor = if track_input {
+        x.as_tensor().clone()
+    } else {
+        x.as_tensor().detach()
+    };
     let bopt = bias.then(|| b.as_tensor());
     let ours = conv2d_act(&xin, &w, bopt, s, p, act).unwrap();
     let refr = reference(&xin, &w, bopt, s, p, act);
@@ -131,7 +155,12 @@ fn candle_bug_shape_works_forward_and_backward() {
     // (66 - 5) % 2 != 0 and (200 - 5) % 2 != 0: candle 0.11's own backward fails here.
     check((2, 3, 66, 200, 8, 5, 2, 0), Activation::Elu, true, true);
     check((1, 3, 66, 200, 8, 5, 2, 0), Activation::Elu, true, false);
-    check((32, 3, 66, 200, 4, 5, 2, 0), Activation::Identity, true, false);
+    check(
+        (32, 3, 66, 200, 4, 5, 2, 0),
+        Activation::Identity,
+        true,
+        false,
+    );
 }
 
 #[test]
@@ -142,7 +171,14 @@ fn chained_layers_propagate_gradients() {
     let w1 = Var::from_tensor(&(tensor(&[5, 3, 5, 5], 8) * 0.2).unwrap()).unwrap();
     let w2 = Var::from_tensor(&(tensor(&[6, 5, 3, 3], 9) * 0.2).unwrap()).unwrap();
     let b1 = Var::from_tensor(&tensor(&[5], 10)).unwrap();
-    let ours = crate::conv2d_elu(&crate::conv2d_elu(&x, &w1, Some(&b1), 2, 0).unwrap(), &w2, None, 1, 1).unwrap();
+    let ours = crate::conv2d_elu(
+        &crate::conv2d_elu(&x, &w1, Some(&b1), 2, 0).unwrap(),
+        &w2,
+        None,
+        1,
+        1,
+    )
+    .unwrap();
     let refr = reference(
         &reference(&x, &w1, Some(&b1), 2, 0, Activation::Elu),
         &w2,
@@ -172,6 +208,13 @@ fn rejects_bad_arguments() {
     // Non-contiguous input is fine: it is made contiguous first.
     let xt = x.transpose(2, 3).unwrap();
     let y = crate::conv2d(&xt, &w, None, 1, 1).unwrap();
-    let r = reference(&xt.contiguous().unwrap(), &w, None, 1, 1, Activation::Identity);
+    let r = reference(
+        &xt.contiguous().unwrap(),
+        &w,
+        None,
+        1,
+        1,
+        Activation::Identity,
+    );
     assert!(rel_err(&y, &r) <= 1e-4);
 }

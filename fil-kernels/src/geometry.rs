@@ -110,7 +110,13 @@ impl ConvGeometry {
 }
 
 /// Output indices `o` in `0..out` with `0 <= o*stride + kpos - padding < size`, as `lo..hi`.
-fn valid_range(size: usize, out: usize, stride: usize, padding: usize, kpos: usize) -> (usize, usize) {
+fn valid_range(
+    size: usize,
+    out: usize,
+    stride: usize,
+    padding: usize,
+    kpos: usize,
+) -> (usize, usize) {
     // o*stride + kpos >= padding  <=>  o >= ceil((padding - kpos) / stride)
     let lo = if padding > kpos {
         (padding - kpos).div_ceil(stride)
@@ -152,7 +158,11 @@ mod tests {
                             for o in 0..out {
                                 let i = (o * stride + kpos) as isize - padding as isize;
                                 let inside = i >= 0 && i < size as isize;
-                                assert_eq!(inside, o >= lo && o < hi, "{size} {k} {stride} {padding} {kpos} {o}");
+                                assert_eq!(
+                                    inside,
+                                    o >= lo && o < hi,
+                                    "{size} {k} {stride} {padding} {kpos} {o}"
+                                );
                             }
                         }
                     }

@@ -9,7 +9,13 @@ use crate::geometry::ConvGeometry;
 /// Calls `f(row, dst_offset, ih, ow_lo, ow_hi, len)` for every run of one output row inside the
 /// pixel range `p0..p1`, for kernel row `ki`.
 #[inline(always)]
-fn for_each_run(g: &ConvGeometry, ki: usize, p0: usize, p1: usize, mut f: impl FnMut(usize, Option<usize>, usize, usize)) {
+fn for_each_run(
+    g: &ConvGeometry,
+    ki: usize,
+    p0: usize,
+    p1: usize,
+    mut f: impl FnMut(usize, Option<usize>, usize, usize),
+) {
     let mut p = p0;
     while p < p1 {
         let oh = p / g.ow;
@@ -122,7 +128,13 @@ mod tests {
 
     #[test]
     fn im2col_matches_brute_force_on_every_range() {
-        for &(h, w, k, s, pad) in &[(5, 7, 3, 1, 1), (9, 8, 5, 2, 0), (6, 11, 5, 2, 2), (4, 4, 3, 3, 1), (7, 5, 1, 2, 0)] {
+        for &(h, w, k, s, pad) in &[
+            (5, 7, 3, 1, 1),
+            (9, 8, 5, 2, 0),
+            (6, 11, 5, 2, 2),
+            (4, 4, 3, 3, 1),
+            (7, 5, 1, 2, 0),
+        ] {
             let g = ConvGeometry::new(&[1, 2, h, w], &[1, 2, k, k], s, pad).unwrap();
             let x: Vec<f32> = (0..2 * h * w).map(|i| i as f32 + 1.0).collect();
             let np = g.ohw();
@@ -131,7 +143,11 @@ mod tests {
                 im2col(&g, &x, p0, p1, &mut col);
                 for r in 0..g.ckk() {
                     for p in p0..p1 {
-                        assert_eq!(col[r * (p1 - p0) + p - p0], tap(&g, &x, r, p), "{g:?} r={r} p={p}");
+                        assert_eq!(
+                            col[r * (p1 - p0) + p - p0],
+                            tap(&g, &x, r, p),
+                            "{g:?} r={r} p={p}"
+                        );
                     }
                 }
             }
@@ -141,10 +157,19 @@ mod tests {
     #[test]
     fn col2im_is_the_adjoint_of_im2col() {
         // <im2col(x), c> == <x, col2im(c)> for all x, c.
-        for &(h, w, k, s, pad) in &[(5, 7, 3, 1, 1), (9, 8, 5, 2, 0), (6, 11, 5, 2, 2), (4, 4, 3, 3, 1)] {
+        for &(h, w, k, s, pad) in &[
+            (5, 7, 3, 1, 1),
+            (9, 8, 5, 2, 0),
+            (6, 11, 5, 2, 2),
+            (4, 4, 3, 3, 1),
+        ] {
             let g = ConvGeometry::new(&[1, 2, h, w], &[1, 2, k, k], s, pad).unwrap();
-            let x: Vec<f32> = (0..2 * h * w).map(|i| ((i * 7) % 13) as f32 - 6.0).collect();
-            let c: Vec<f32> = (0..g.ckk() * g.ohw()).map(|i| ((i * 5) % 11) as f32 - 5.0).collect();
+            let x: Vec<f32> = (0..2 * h * w)
+                .map(|i| ((i * 7) % 13) as f32 - 6.0)
+                .collect();
+            let c: Vec<f32> = (0..g.ckk() * g.ohw())
+                .map(|i| ((i * 5) % 11) as f32 - 5.0)
+                .collect();
             let mut col = vec![0.0; c.len()];
             im2col(&g, &x, 0, g.ohw(), &mut col);
             let lhs: f32 = col.iter().zip(&c).map(|(a, b)| a * b).sum();

@@ -65,12 +65,24 @@ pub fn conv2d_forward(
         with_scratch(scratch, |col| {
             let rhs = if identity {
                 // SAFETY: p0 < ohw = h*w, rows of length h*w.
-                View { ptr: unsafe { xi.as_ptr().add(p0) }, rs: ohw as isize, cs: 1 }
+                View {
+                    ptr: unsafe { xi.as_ptr().add(p0) },
+                    rs: ohw as isize,
+                    cs: 1,
+                }
             } else {
                 im2col(g, xi, p0, p1, col);
-                View { ptr: col.as_ptr(), rs: np as isize, cs: 1 }
+                View {
+                    ptr: col.as_ptr(),
+                    rs: np as isize,
+                    cs: 1,
+                }
             };
-            let lhs = View { ptr: w.as_ptr(), rs: ckk as isize, cs: 1 };
+            let lhs = View {
+                ptr: w.as_ptr(),
+                rs: ckk as isize,
+                cs: 1,
+            };
             // SAFETY: this task alone writes out[img, :, p0..p1]; all views are in bounds.
             unsafe {
                 let dst = out_ptr.get().add(img * g.o * ohw + p0);
@@ -139,7 +151,11 @@ pub fn conv2d_backward(
     // A few more groups than threads lets rayon balance when the machine is busy; each group owns a
     // partial weight gradient, summed at the end.
     let groups = g.n.min(2 * threads).max(1);
-    let mut dx = if needs.input { vec![0.0f32; g.n * chw] } else { Vec::new() };
+    let mut dx = if needs.input {
+        vec![0.0f32; g.n * chw]
+    } else {
+        Vec::new()
+    };
     let dx_ptr = SendPtr(dx.as_mut_ptr());
     let identity = lowering_is_identity(g);
     let group = |gi: usize| -> (Vec<f32>, Vec<f32>) {
@@ -147,7 +163,11 @@ pub fn conv2d_backward(
         let mut dw = vec![0.0f32; if needs.weight { g.o * ckk } else { 0 }];
         let mut db = vec![0.0f32; if needs.bias { g.o } else { 0 }];
         let gz_len = if act == Activation::Elu { oohw } else { 0 };
-        let col_len = if identity && !needs.input { 0 } else { ckk * ohw };
+        let col_len = if identity && !needs.input {
+            0
+        } else {
+            ckk * ohw
+        };
         with_scratch(gz_len + col_len, |buf| {
             let (gz_buf, col) = buf.split_at_mut(gz_len);
             for img in i0..i1 {
@@ -165,14 +185,26 @@ pub fn conv2d_backward(
                     }
                 }
                 let xi = &x[img * chw..(img + 1) * chw];
-                let gz_view = View { ptr: gz.as_ptr(), rs: ohw as isize, cs: 1 };
+                let gz_view = View {
+                    ptr: gz.as_ptr(),
+                    rs: ohw as isize,
+                    cs: 1,
+                };
                 if needs.weight {
                     // dW[o, r] += sum_p gz[o, p] * col[r, p]
                     let colt = if identity {
-                        View { ptr: xi.as_ptr(), rs: 1, cs: ohw as isize }
+                        View {
+                            ptr: xi.as_ptr(),
+                            rs: 1,
+                            cs: ohw as isize,
+                        }
                     } else {
                         im2col(g, xi, 0, ohw, col);
-                        View { ptr: col.as_ptr(), rs: 1, cs: ohw as isize }
+                        View {
+                            ptr: col.as_ptr(),
+                            rs: 1,
+                            cs: ohw as isize,
+                        }
                     };
                     // SAFETY: dw is this group's own buffer of o*ckk floats.
                     unsafe {
@@ -181,7 +213,11 @@ pub fn conv2d_backward(
                 }
                 if needs.input {
                     // dcol[r, p] = sum_o w[o, r] * gz[o, p], then scatter back onto dx.
-                    let wt = View { ptr: w.as_ptr(), rs: 1, cs: ckk as isize };
+                    let wt = View {
+                        ptr: w.as_ptr(),
+                        rs: 1,
+                        cs: ckk as isize,
+                    };
                     // SAFETY: col holds ckk*ohw floats; this task alone owns image `img` of dx.
                     unsafe {
                         gemm_into(ckk, ohw, g.o, col.as_mut_ptr(), ohw, false, wt, gz_view);

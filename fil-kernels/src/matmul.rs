@@ -15,6 +15,7 @@ pub(crate) struct View {
 /// # Safety
 /// Every element the views and `dst` (row stride `dst_rs`, column stride 1) address must be valid,
 /// and `dst` must not overlap the inputs nor be written by anyone else meanwhile.
+#[allow(clippy::too_many_arguments)] // mirrors gemm's own signature
 pub(crate) unsafe fn gemm_into(
     m: usize,
     n: usize,
@@ -102,8 +103,16 @@ mod tests {
         let a = [1.0f32, 2.0, 3.0, 4.0, 5.0, 6.0];
         let bt = [1.0f32, 0.0, 2.0, 0.0, 1.0, 1.0];
         let mut c = [10.0f32; 4];
-        let av = View { ptr: a.as_ptr(), rs: 3, cs: 1 };
-        let bv = View { ptr: bt.as_ptr(), rs: 1, cs: 3 };
+        let av = View {
+            ptr: a.as_ptr(),
+            rs: 3,
+            cs: 1,
+        };
+        let bv = View {
+            ptr: bt.as_ptr(),
+            rs: 1,
+            cs: 3,
+        };
         unsafe { gemm_into(2, 2, 3, c.as_mut_ptr(), 2, false, av, bv) };
         assert_eq!(c, [7.0, 5.0, 16.0, 11.0]);
         unsafe { gemm_into(2, 2, 3, c.as_mut_ptr(), 2, true, av, bv) };

@@ -154,11 +154,18 @@ mod tests {
     #[test]
     fn elu_matches_libm() {
         let mut worst = 0.0f32;
-        let xs: Vec<f32> = (-20000..=2000).map(|i| i as f32 * 1e-3).chain([-100.0, -87.5, -1e-8, 0.0, 1e-8]).collect();
+        let xs: Vec<f32> = (-20000..=2000)
+            .map(|i| i as f32 * 1e-3)
+            .chain([-100.0, -87.5, -1e-8, 0.0, 1e-8])
+            .collect();
         let mut v = xs.clone();
         bias_elu(&mut v, 0.0);
         for (&x, &y) in xs.iter().zip(&v) {
-            let want = if x > 0.0 { x as f64 } else { (x as f64).exp_m1() };
+            let want = if x > 0.0 {
+                x as f64
+            } else {
+                (x as f64).exp_m1()
+            };
             worst = worst.max(((y as f64 - want).abs() / want.abs().max(1e-3)) as f32);
         }
         assert!(worst < 1e-6, "worst relative error {worst}");

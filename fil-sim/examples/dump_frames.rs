@@ -14,7 +14,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let cam = CameraConfig::new(h, w)?;
     let weathers: Vec<Weather> = WeatherKind::ALL.iter().map(|k| Weather::new(*k)).collect();
     for style in Style::ALL {
-        let (sw, sh, px) = contact_sheet(&[WorldSpec::new(style, 1)], &weathers, cam, Degradation::SensorPlausible)?;
+        let (sw, sh, px) = contact_sheet(
+            &[WorldSpec::new(style, 1)],
+            &weathers,
+            cam,
+            Degradation::SensorPlausible,
+        )?;
         let path = format!("{out}/{style}.png");
         let mut enc = png::Encoder::new(BufWriter::new(File::create(&path)?), sw, sh);
         enc.set_color(png::ColorType::Rgb);

@@ -25,15 +25,20 @@ pub struct SimBench {
 /// Spends about `seconds` (half physics, half rendering) on a town world and reports throughput.
 pub fn bench(seconds: f64) -> Result<SimBench, SimError> {
     if !(seconds.is_finite() && seconds > 0.0) {
-        return Err(SimError::Config(format!("bench time {seconds} s must be positive")));
+        return Err(SimError::Config(format!(
+            "bench time {seconds} s must be positive"
+        )));
     }
     let world = World::generate(&WorldSpec::new(Style::Town, 1))?;
     let half = seconds / 2.0;
     // Physics + expert.
-    let mut sim = Sim::new(&world, 1_000_000, CONTROL_DT);
+    let mut sim = Sim::new(&world, 50, CONTROL_DT);
     let start = Instant::now();
     let mut steps = 0u64;
     while start.elapsed().as_secs_f64() < half {
+        if sim.done() {
+            sim = Sim::new(&world, 50, CONTROL_DT);
+        }
         for _ in 0..256 {
             let s = expert_steer(&world, &sim.car, true);
             sim.step(s);
@@ -50,11 +55,20 @@ pub fn bench(seconds: f64) -> Result<SimBench, SimError> {
     while start.elapsed().as_secs_f64() < half {
         let s = (frames as f64 * 0.6) % world.route_length();
         let pose = world.pose_at(s, world.ego_lane_offset());
-        let f = r.render(&pose, &all, &Weather::CLEAR, Degradation::SensorPlausible, frames);
+        let f = r.render(
+            &pose,
+            &all,
+            &Weather::CLEAR,
+            Degradation::SensorPlausible,
+            frames,
+        );
         sink = sink.wrapping_add(f.rgb.map(|v| v[v.len() / 2] as u64).unwrap_or(0));
         frames += 1;
     }
     let render_frames_per_s = frames as f64 / start.elapsed().as_secs_f64();
     std::hint::black_box(sink);
-    Ok(SimBench { physics_steps_per_s, render_frames_per_s })
+    Ok(SimBench {
+        physics_steps_per_s,
+        render_frames_per_s,
+    })
 }

@@ -29,7 +29,10 @@ pub struct ExpertDriver<'w> {
 impl<'w> ExpertDriver<'w> {
     /// The expert of `world`.
     pub fn new(world: &'w World) -> Self {
-        ExpertDriver { world, avoid_obstacles: true }
+        ExpertDriver {
+            world,
+            avoid_obstacles: true,
+        }
     }
 }
 
@@ -144,7 +147,11 @@ impl<'w> Sim<'w> {
 
     /// One physics step with steering `steer`; resets the car after a failure.
     pub fn step(&mut self, steer: f64) {
-        let steer = if steer.is_finite() { steer.clamp(-1.0, 1.0) } else { 0.0 };
+        let steer = if steer.is_finite() {
+            steer.clamp(-1.0, 1.0)
+        } else {
+            0.0
+        };
         self.car.step(steer, self.dt);
         self.t += self.dt;
         self.distance += self.car.v * self.dt;
@@ -155,7 +162,10 @@ impl<'w> Sim<'w> {
         self.lat = p.lat;
         self.judge.track(p.s);
         if let Some(next) = self.judge.update(self.t, self.dt, p.lat, &contacts.started) {
-            let pose = self.world.pose_at(next.rem_euclid(self.world.route_length()), self.world.ego_lane_offset());
+            let pose = self.world.pose_at(
+                next.rem_euclid(self.world.route_length()),
+                self.world.ego_lane_offset(),
+            );
             self.car = Car::at(&pose, TARGET_SPEED);
             self.phys.teleport(&pose);
             self.judge.place(next, self.t);
@@ -166,12 +176,20 @@ impl<'w> Sim<'w> {
 
 /// Drives `cfg.laps` laps of `world` with `driver`, rendering `cfg.modality` at every control step,
 /// and returns the judge's report.
-pub fn drive(world: &World, driver: &mut dyn Driver, cfg: &DriveConfig) -> Result<DriveReport, SimError> {
+pub fn drive(
+    world: &World,
+    driver: &mut dyn Driver,
+    cfg: &DriveConfig,
+) -> Result<DriveReport, SimError> {
     if cfg.laps == 0 {
         return Err(SimError::Config("laps must be at least 1".into()));
     }
     if !(cfg.control_hz > 0.0 && cfg.control_hz <= 1.0 / CONTROL_DT) {
-        return Err(SimError::Config(format!("control rate {} Hz is outside (0, {}]", cfg.control_hz, 1.0 / CONTROL_DT)));
+        return Err(SimError::Config(format!(
+            "control rate {} Hz is outside (0, {}]",
+            cfg.control_hz,
+            1.0 / CONTROL_DT
+        )));
     }
     CameraConfig::new(cfg.camera.height, cfg.camera.width)?;
     let every = ((1.0 / (cfg.control_hz * CONTROL_DT)).round() as u64).max(1);
@@ -182,12 +200,22 @@ pub fn drive(world: &World, driver: &mut dyn Driver, cfg: &DriveConfig) -> Resul
     let mut steer = 0.0f64;
     let mut k: u64 = 0;
     while !sim.done() && sim.t < cap {
-        if k % every == 0 {
+        if k.is_multiple_of(every) {
             let state = sim.state();
             let key = hash::hash3(cfg.seed, k, 0xD21E);
-            let frame = renderer.render(&state.pose, &[cfg.modality], &cfg.weather, cfg.degradation, key);
+            let frame = renderer.render(
+                &state.pose,
+                &[cfg.modality],
+                &cfg.weather,
+                cfg.degradation,
+                key,
+            );
             let s = driver.steer(&frame, &state)?;
-            steer = if s.is_finite() { s.clamp(-1.0, 1.0) as f64 } else { 0.0 };
+            steer = if s.is_finite() {
+                s.clamp(-1.0, 1.0) as f64
+            } else {
+                0.0
+            };
             let expert = expert_steer(world, &sim.car, true) as f32;
             trace.push((sim.t, steer as f32, expert));
         }
@@ -197,7 +225,13 @@ pub fn drive(world: &World, driver: &mut dyn Driver, cfg: &DriveConfig) -> Resul
     let distance_m = sim.distance;
     let sim_time_s = sim.t;
     let (outcomes, interventions) = sim.judge.finish(true);
-    Ok(DriveReport { outcomes, interventions, distance_m, sim_time_s, trace })
+    Ok(DriveReport {
+        outcomes,
+        interventions,
+        distance_m,
+        sim_time_s,
+        trace,
+    })
 }
 
 #[cfg(test)]
@@ -246,9 +280,17 @@ mod tests {
         let world = World::generate(&WorldSpec::new(Style::Town, 3)).unwrap();
         let r = drive(&world, &mut Constant(0.35), &cfg(Weather::CLEAR, 1)).unwrap();
         assert!(r.interventions > 3, "{}", r.interventions);
-        let straights_failed = r.outcomes.iter().filter(|o| o.kind == ChallengeKind::Straight && !o.passed).count();
+        let straights_failed = r
+            .outcomes
+            .iter()
+            .filter(|o| o.kind == ChallengeKind::Straight && !o.passed)
+            .count();
         assert!(straights_failed > 0);
-        assert!(r.outcomes.iter().filter(|o| !o.passed).all(|o| o.reason.is_some()));
+        assert!(r
+            .outcomes
+            .iter()
+            .filter(|o| !o.passed)
+            .all(|o| o.reason.is_some()));
     }
 
     #[test]

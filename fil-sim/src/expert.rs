@@ -18,7 +18,11 @@ const K_DAMP: f64 = 0.08;
 pub(crate) fn expert_steer(world: &World, car: &Car, avoid: bool) -> f64 {
     let (fx, fy) = car.front();
     let p = world.route.project(fx, fy);
-    let (lt, dlt) = if avoid { world.target_lateral(p.s) } else { (world.ego_lane_offset(), 0.0) };
+    let (lt, dlt) = if avoid {
+        world.target_lateral(p.s)
+    } else {
+        (world.ego_lane_offset(), 0.0)
+    };
     let (_, _, h_route) = world.route.point(p.s);
     let kappa = world.route.curvature(p.s);
     let stretch = 1.0 - kappa * lt;
@@ -27,6 +31,7 @@ pub(crate) fn expert_steer(world: &World, car: &Car, avoid: bool) -> f64 {
     let heading_err = wrap_angle(h_ref - car.yaw);
     // Yaw rate the reference path asks for at this speed.
     let ref_rate = car.v * kappa / stretch;
-    let delta = heading_err + (K_CROSS * e).atan2(car.v + K_SOFT) - K_DAMP * (car.yaw_rate - ref_rate);
+    let delta =
+        heading_err + (K_CROSS * e).atan2(car.v + K_SOFT) - K_DAMP * (car.yaw_rate - ref_rate);
     (delta / MAX_STEER_RAD).clamp(-1.0, 1.0)
 }

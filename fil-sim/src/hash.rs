@@ -32,7 +32,11 @@ pub(crate) fn normal(h: u64) -> f32 {
 /// Value noise on an integer lattice in [0, 1): cheap texture for surfaces.
 #[inline]
 pub(crate) fn lattice(seed: u64, x: f32, y: f32) -> f32 {
-    unit(hash3(seed, x.floor() as i64 as u64, y.floor() as i64 as u64))
+    unit(hash3(
+        seed,
+        x.floor() as i64 as u64,
+        y.floor() as i64 as u64,
+    ))
 }
 
 #[cfg(test)]

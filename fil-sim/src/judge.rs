@@ -28,12 +28,15 @@ struct Inst {
     end: f64,
     entered: Option<f64>,
     failed: Option<&'static str>,
-    done: bool,
+    /// Its outcome has been pushed.
+    reported: bool,
 }
 
 pub(crate) struct Judge<'w> {
     world: &'w World,
     insts: Vec<Inst>,
+    /// Every instance before this index is finished (sorted by start).
+    lo: usize,
     boundaries: Vec<f64>,
     pub s_total: f64,
     s_lap: f64,
@@ -53,7 +56,15 @@ impl<'w> Judge<'w> {
         for lap in 0..laps {
             for (ch, c) in world.challenges().iter().enumerate() {
                 let off = lap as f64 * l;
-                insts.push(Inst { ch, lap, start: off + c.start_s, end: off + c.end_s, entered: None, failed: None, done: false });
+                insts.push(Inst {
+                    ch,
+                    lap,
+                    start: off + c.start_s,
+                    end: off + c.end_s,
+                    entered: None,
+                    failed: None,
+                    reported: false,
+                });
             }
         }
         let windows: Vec<(f64, f64)> = insts
@@ -71,6 +82,7 @@ impl<'w> Judge<'w> {
         Judge {
             world,
             insts,
+            lo: 0,
             boundaries,
             s_total: s0,
             s_lap: s0,
@@ -83,6 +95,15 @@ impl<'w> Judge<'w> {
         }
     }
 
+    /// Indices of the instances that may contain `s`.
+    fn open(&self, s: f64) -> std::ops::Range<usize> {
+        let mut hi = self.lo;
+        while hi < self.insts.len() && self.insts[hi].start <= s {
+            hi += 1;
+        }
+        self.lo..hi
+    }
+
     /// Lap the car is on.
     pub fn lap(&self) -> u32 {
         (self.s_total / self.world.route_length()).floor().max(0.0) as u32
@@ -91,7 +112,7 @@ impl<'w> Judge<'w> {
     /// Label of the most specific challenge the car is in (obstacle before turn/straight).
     pub fn current_label(&self) -> Option<String> {
         let mut best: Option<&Inst> = None;
-        for i in &self.insts {
+        for i in &self.insts[self.open(self.s_total)] {
             if i.start <= self.s_total && self.s_total < i.end {
                 let k = self.world.challenges()[i.ch].kind;
                 if best.is_none() || k == ChallengeKind::Obstacle {
@@ -104,8 +125,10 @@ impl<'w> Judge<'w> {
 
     /// True inside any obstacle window.
     pub fn in_obstacle_window(&self) -> bool {
-        self.insts.iter().any(|i| {
-            self.world.challenges()[i.ch].kind == ChallengeKind::Obstacle && i.start <= self.s_total && self.s_total < i.end
+        self.insts[self.open(self.s_total)].iter().any(|i| {
+            self.world.challenges()[i.ch].kind == ChallengeKind::Obstacle
+                && i.start <= self.s_total
+                && self.s_total < i.end
         })
     }
 
@@ -138,9 +161,19 @@ impl<'w> Judge<'w> {
         let s = self.s_total;
         let mut failed_any = false;
         let off_road = lat.abs() > world.road_half || started.contains(&ColliderKind::Kerb);
-        let other_hit = started.iter().any(|k| !matches!(k, ColliderKind::Kerb | ColliderKind::Obstacle(_)));
-        let obstacle_hits: Vec<u32> =
-            started.iter().filter_map(|k| if let ColliderKind::Obstacle(i) = k { Some(*i) } else { None }).collect();
+        let other_hit = started
+            .iter()
+            .any(|k| !matches!(k, ColliderKind::Kerb | ColliderKind::Obstacle(_)));
+        let obstacle_hits: Vec<u32> = started
+            .iter()
+            .filter_map(|k| {
+                if let ColliderKind::Obstacle(i) = k {
+                    Some(*i)
+                } else {
+                    None
+                }
+            })
+            .collect();
         let in_window = self.in_obstacle_window();
         let lane_limit = world.road_half / 2.0 - HALF_WIDTH;
         let lane_out = (lat - world.ego_lane_offset()).abs() > lane_limit;
@@ -154,8 +187,9 @@ impl<'w> Judge<'w> {
             self.best_t = t;
         }
         let stuck = t - self.best_t > STUCK_S;
-        for inst in self.insts.iter_mut() {
-            if inst.done || !(inst.start <= s && s < inst.end) {
+        let range = self.open(s);
+        for inst in self.insts[range].iter_mut() {
+            if !(inst.start <= s && s < inst.end) {
                 continue;
             }
             let c = &world.challenges()[inst.ch];
@@ -197,32 +231,45 @@ impl<'w> Judge<'w> {
                 reason = Some("timeout");
             }
             if let Some(r) = reason {
-                inst.failed = Some(r);
-                inst.done = true;
                 failed_any = true;
-                self.outcomes.push(ChallengeOutcome {
-                    challenge_id: c.id,
-                    kind: c.kind,
-                    lap: inst.lap,
-                    passed: false,
-                    reason: Some(r.to_string()),
-                });
+                if inst.failed.is_none() {
+                    inst.failed = Some(r);
+                    inst.reported = true;
+                    self.outcomes.push(ChallengeOutcome {
+                        challenge_id: c.id,
+                        kind: c.kind,
+                        lap: inst.lap,
+                        passed: false,
+                        reason: Some(r.to_string()),
+                    });
+                }
             }
+        }
+        // Failing again where the challenges are already lost (or before the first one) still
+        // needs a reset.
+        if off_road || other_hit || !obstacle_hits.is_empty() || stuck {
+            failed_any = true;
         }
         self.complete(s);
         if !failed_any {
             return None;
         }
         self.interventions += 1;
-        let next = self.boundaries.iter().copied().find(|b| *b > s + 0.5).unwrap_or(self.goal);
+        let next = self
+            .boundaries
+            .iter()
+            .copied()
+            .find(|b| *b > s + 0.5)
+            .unwrap_or(self.goal);
         Some(next)
     }
 
     /// Marks every challenge that ends before `s` as done.
     fn complete(&mut self, s: f64) {
-        for inst in self.insts.iter_mut() {
-            if !inst.done && inst.end <= s {
-                inst.done = true;
+        let range = self.open(s);
+        for inst in self.insts[range].iter_mut() {
+            if !inst.reported && inst.end <= s {
+                inst.reported = true;
                 let c = &self.world.challenges()[inst.ch];
                 self.outcomes.push(ChallengeOutcome {
                     challenge_id: c.id,
@@ -233,6 +280,12 @@ impl<'w> Judge<'w> {
                 });
             }
         }
+        while self.lo < self.insts.len()
+            && self.insts[self.lo].reported
+            && self.insts[self.lo].end <= s
+        {
+            self.lo += 1;
+        }
     }
 
     /// Finishes the drive. With `strict`, challenges not completed fail with "timeout"; otherwise
@@ -240,7 +293,7 @@ impl<'w> Judge<'w> {
     pub fn finish(mut self, strict: bool) -> (Vec<ChallengeOutcome>, u32) {
         let s = self.s_total;
         self.complete(s);
-        for inst in self.insts.iter_mut().filter(|i| strict && !i.done) {
+        for inst in self.insts.iter_mut().filter(|i| strict && !i.reported) {
             let c = &self.world.challenges()[inst.ch];
             self.outcomes.push(ChallengeOutcome {
                 challenge_id: c.id,

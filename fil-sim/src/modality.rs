@@ -41,10 +41,13 @@ impl FromStr for Modality {
     type Err = SimError;
     fn from_str(s: &str) -> Result<Self, SimError> {
         let t = s.trim().to_ascii_lowercase();
-        Modality::ALL.into_iter().find(|m| m.name() == t).ok_or_else(|| SimError::Parse {
-            what: "modality",
-            value: s.to_string(),
-            choices: "rgb, depth, semantic".to_string(),
-        })
+        Modality::ALL
+            .into_iter()
+            .find(|m| m.name() == t)
+            .ok_or_else(|| SimError::Parse {
+                what: "modality",
+                value: s.to_string(),
+                choices: "rgb, depth, semantic".to_string(),
+            })
     }
 }

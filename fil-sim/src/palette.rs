@@ -69,7 +69,10 @@ pub const CARLA_TAGS: [(u8, &str, [u8; 3]); 29] = [
 
 /// The CityScapes colour of a CARLA tag (black for unknown ids).
 pub fn semantic_palette(tag: u8) -> [u8; 3] {
-    CARLA_TAGS.get(tag as usize).map(|t| t.2).unwrap_or([0, 0, 0])
+    CARLA_TAGS
+        .get(tag as usize)
+        .map(|t| t.2)
+        .unwrap_or([0, 0, 0])
 }
 
 /// Maps planar depth (metres) to a colour for viewing: near = bright yellow, far = dark blue,
@@ -80,7 +83,11 @@ pub fn depth_colour(d: f32) -> [u8; 3] {
     }
     let t = (d.max(1.0).ln() / crate::camera::DEPTH_FAR_M.ln()).clamp(0.0, 1.0);
     let r = 255.0 * (1.0 - t).powf(0.8);
-    let g = 255.0 * (1.0 - (2.0 * t - 1.0).abs()).max(0.0).max(1.0 - t * 1.2).min(1.0);
+    let g = 255.0
+        * (1.0 - (2.0 * t - 1.0).abs())
+            .max(0.0)
+            .max(1.0 - t * 1.2)
+            .min(1.0);
     let b = 60.0 + 160.0 * t.powf(0.7);
     [r as u8, g as u8, b as u8]
 }

@@ -94,7 +94,12 @@ impl Car {
     /// Body-centre pose.
     pub fn pose(&self) -> Pose {
         let (s, c) = self.yaw.sin_cos();
-        Pose { x: self.x + REAR_TO_CENTRE * c, y: self.y + REAR_TO_CENTRE * s, z: 0.0, yaw: self.yaw }
+        Pose {
+            x: self.x + REAR_TO_CENTRE * c,
+            y: self.y + REAR_TO_CENTRE * s,
+            z: 0.0,
+            yaw: self.yaw,
+        }
     }
 
     /// Front axle position.
@@ -119,7 +124,11 @@ impl Car {
         let u = 0.9 * e + 0.4 * self.integ + ff;
         self.throttle = u.clamp(0.0, 1.0);
         self.brake = (-u).clamp(0.0, 1.0);
-        let resist = if self.v > 0.0 { ROLL + DRAG * self.v * self.v } else { 0.0 };
+        let resist = if self.v > 0.0 {
+            ROLL + DRAG * self.v * self.v
+        } else {
+            0.0
+        };
         let a = self.throttle * A_MAX - self.brake * B_MAX - resist;
         let v0 = self.v;
         self.v = (self.v + a * dt).max(0.0);
@@ -158,7 +167,10 @@ pub(crate) struct Physics {
 }
 
 fn iso(x: f64, y: f64, z: f64, yaw: f64) -> rapier3d::math::Pose {
-    rapier3d::math::Pose::new(Vector::new(x as f32, y as f32, z as f32), Vector::new(0.0, 0.0, yaw as f32))
+    rapier3d::math::Pose::new(
+        Vector::new(x as f32, y as f32, z as f32),
+        Vector::new(0.0, 0.0, yaw as f32),
+    )
 }
 
 impl Physics {
@@ -167,18 +179,27 @@ impl Physics {
         let mut colliders = ColliderSet::new();
         let mut kinds = Vec::with_capacity(world.colliders.len());
         for (i, c) in world.colliders.iter().enumerate() {
-            let b = match c.shape {
-                ColShape::Box { cx, cy, hx, hy, yaw, h } => {
-                    ColliderBuilder::cuboid(hx as f32, hy as f32, (h / 2.0) as f32).position(iso(cx, cy, h / 2.0, yaw))
-                }
-                ColShape::Cyl { cx, cy, r, h } => {
-                    // rapier's cylinders stand along y: rotate onto z.
-                    ColliderBuilder::cylinder((h / 2.0) as f32, r as f32).position(rapier3d::math::Pose::new(
-                        Vector::new(cx as f32, cy as f32, (h / 2.0) as f32),
-                        Vector::new(std::f32::consts::FRAC_PI_2, 0.0, 0.0),
-                    ))
-                }
-            };
+            let b =
+                match c.shape {
+                    ColShape::Box {
+                        cx,
+                        cy,
+                        hx,
+                        hy,
+                        yaw,
+                        h,
+                    } => ColliderBuilder::cuboid(hx as f32, hy as f32, (h / 2.0) as f32)
+                        .position(iso(cx, cy, h / 2.0, yaw)),
+                    ColShape::Cyl { cx, cy, r, h } => {
+                        // rapier's cylinders stand along y: rotate onto z.
+                        ColliderBuilder::cylinder((h / 2.0) as f32, r as f32).position(
+                            rapier3d::math::Pose::new(
+                                Vector::new(cx as f32, cy as f32, (h / 2.0) as f32),
+                                Vector::new(std::f32::consts::FRAC_PI_2, 0.0, 0.0),
+                            ),
+                        )
+                    }
+                };
             colliders.insert(b.user_data(i as u128).build());
             kinds.push(c.kind);
         }
@@ -255,7 +276,10 @@ impl Physics {
         }
         self.detect();
         let started = self.started();
-        Contacts { started, touching: !self.touching.is_empty() }
+        Contacts {
+            started,
+            touching: !self.touching.is_empty(),
+        }
     }
 
     /// Teleports the car (after an intervention); contacts at the new place are not reported as new.
@@ -272,7 +296,15 @@ mod tests {
 
     #[test]
     fn speed_controller_holds_six_metres_per_second() {
-        let mut car = Car::at(&Pose { x: 0.0, y: 0.0, z: 0.0, yaw: 0.0 }, 0.0);
+        let mut car = Car::at(
+            &Pose {
+                x: 0.0,
+                y: 0.0,
+                z: 0.0,
+                yaw: 0.0,
+            },
+            0.0,
+        );
         for _ in 0..1500 {
             car.step(0.0, 0.02);
         }
@@ -282,7 +314,15 @@ mod tests {
 
     #[test]
     fn full_lock_turns_on_the_expected_radius() {
-        let mut car = Car::at(&Pose { x: 0.0, y: 0.0, z: 0.0, yaw: 0.0 }, TARGET_SPEED);
+        let mut car = Car::at(
+            &Pose {
+                x: 0.0,
+                y: 0.0,
+                z: 0.0,
+                yaw: 0.0,
+            },
+            TARGET_SPEED,
+        );
         for _ in 0..500 {
             car.step(1.0, 0.02);
         }

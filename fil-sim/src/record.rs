@@ -31,7 +31,14 @@ pub struct RecordConfig {
 
 impl Default for RecordConfig {
     fn default() -> Self {
-        RecordConfig { seed: 0, duration_s: None, laps: Some(1), noise: 0.0, dt: 0.02, frame_hz: 10.0 }
+        RecordConfig {
+            seed: 0,
+            duration_s: None,
+            laps: Some(1),
+            noise: 0.0,
+            dt: 0.02,
+            frame_hz: 10.0,
+        }
     }
 }
 
@@ -78,7 +85,13 @@ impl NoiseSchedule {
     fn new(seed: u64, share: f64) -> Self {
         let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x0015_E5EED);
         let first = rng.random_range(0.5..2.0);
-        let mut n = NoiseSchedule { rng, share, start: first, dur: 1.0, amp: 0.0 };
+        let mut n = NoiseSchedule {
+            rng,
+            share,
+            start: first,
+            dur: 1.0,
+            amp: 0.0,
+        };
         n.draw();
         n
     }
@@ -96,7 +109,11 @@ impl NoiseSchedule {
         }
         while t >= self.start + self.dur {
             let end = self.start + self.dur;
-            let gap = if self.share >= 1.0 { 0.0 } else { self.dur * (1.0 - self.share) / self.share };
+            let gap = if self.share >= 1.0 {
+                0.0
+            } else {
+                self.dur * (1.0 - self.share) / self.share
+            };
             self.draw();
             self.start = end + gap * self.rng.random_range(0.5..1.5);
         }
@@ -116,7 +133,9 @@ pub fn record(
     on_frame: &mut dyn FnMut(&RecordedStep) -> Result<(), SimError>,
 ) -> Result<RecordSummary, SimError> {
     if cfg.duration_s.is_none() && cfg.laps.is_none() {
-        return Err(SimError::Config("give a duration or a number of laps".into()));
+        return Err(SimError::Config(
+            "give a duration or a number of laps".into(),
+        ));
     }
     if let Some(d) = cfg.duration_s {
         if !(d.is_finite() && d > 0.0) {
@@ -127,13 +146,22 @@ pub fn record(
         return Err(SimError::Config("laps must be at least 1".into()));
     }
     if !(cfg.dt > 0.0 && cfg.dt <= 0.05) {
-        return Err(SimError::Config(format!("physics step {} s is outside (0, 0.05]", cfg.dt)));
+        return Err(SimError::Config(format!(
+            "physics step {} s is outside (0, 0.05]",
+            cfg.dt
+        )));
     }
     if !(cfg.frame_hz > 0.0 && cfg.frame_hz <= 1.0 / cfg.dt + 1e-9) {
-        return Err(SimError::Config(format!("frame rate {} Hz is outside (0, 1/dt]", cfg.frame_hz)));
+        return Err(SimError::Config(format!(
+            "frame rate {} Hz is outside (0, 1/dt]",
+            cfg.frame_hz
+        )));
     }
     if !(0.0..=1.0).contains(&cfg.noise) {
-        return Err(SimError::Config(format!("noise share {} is outside [0, 1]", cfg.noise)));
+        return Err(SimError::Config(format!(
+            "noise share {} is outside [0, 1]",
+            cfg.noise
+        )));
     }
     let l = world.route_length();
     let judge_laps = match (cfg.laps, cfg.duration_s) {
@@ -156,7 +184,11 @@ pub fn record(
         let clean = expert_steer(world, &sim.car, true);
         let p = noise.at(sim.t);
         let active = p != 0.0 && !sim.judge.in_obstacle_window();
-        let applied = if active { (clean + p).clamp(-1.0, 1.0) } else { clean };
+        let applied = if active {
+            (clean + p).clamp(-1.0, 1.0)
+        } else {
+            clean
+        };
         if sim.t >= next_frame - 1e-9 {
             let step = RecordedStep {
                 frame_index: frames,
@@ -175,7 +207,12 @@ pub fn record(
     let sim_time_s = sim.t;
     let distance_m = sim.distance;
     let (outcomes, _) = sim.judge.finish(false);
-    Ok(RecordSummary { frames, sim_time_s, distance_m, outcomes })
+    Ok(RecordSummary {
+        frames,
+        sim_time_s,
+        distance_m,
+        outcomes,
+    })
 }
 
 #[cfg(test)]
@@ -197,11 +234,21 @@ mod tests {
     #[test]
     fn same_seed_same_recording() {
         let world = World::generate(&WorldSpec::new(Style::Town, 9)).unwrap();
-        let cfg = RecordConfig { seed: 3, duration_s: Some(30.0), laps: None, noise: 0.3, dt: 0.01, frame_hz: 10.0 };
+        let cfg = RecordConfig {
+            seed: 3,
+            duration_s: Some(30.0),
+            laps: None,
+            noise: 0.3,
+            dt: 0.01,
+            frame_hz: 10.0,
+        };
         let (a, sa) = run(&world, &cfg);
         let (b, sb) = run(&world, &cfg);
         assert_eq!(a, b);
-        assert_eq!(serde_json::to_string(&sa).unwrap(), serde_json::to_string(&sb).unwrap());
+        assert_eq!(
+            serde_json::to_string(&sa).unwrap(),
+            serde_json::to_string(&sb).unwrap()
+        );
         assert_eq!(a.frames, 300);
         let c = RecordConfig { seed: 4, ..cfg };
         let (_, sc) = run(&world, &c);
@@ -211,7 +258,14 @@ mod tests {
     #[test]
     fn noise_perturbs_the_command_not_the_label() {
         let world = World::generate(&WorldSpec::new(Style::Suburb, 1)).unwrap();
-        let cfg = RecordConfig { seed: 1, duration_s: None, laps: Some(1), noise: 0.25, dt: 0.02, frame_hz: 10.0 };
+        let cfg = RecordConfig {
+            seed: 1,
+            duration_s: None,
+            laps: Some(1),
+            noise: 0.25,
+            dt: 0.02,
+            frame_hz: 10.0,
+        };
         let (s, steps) = run(&world, &cfg);
         let active = steps.iter().filter(|s| s.noise_active).count() as f64 / steps.len() as f64;
         assert!(active > 0.1 && active < 0.35, "share {active}");
@@ -222,7 +276,11 @@ mod tests {
             assert_eq!(st.applied_steer, st.expert_steer);
         }
         // The expert recovers from every perturbation.
-        assert!(s.outcomes.iter().all(|o| o.passed), "{:?}", s.outcomes.iter().filter(|o| !o.passed).collect::<Vec<_>>());
+        assert!(
+            s.outcomes.iter().all(|o| o.passed),
+            "{:?}",
+            s.outcomes.iter().filter(|o| !o.passed).collect::<Vec<_>>()
+        );
         assert_eq!(s.outcomes.len(), world.challenges().len());
     }
 
@@ -231,12 +289,22 @@ mod tests {
         for style in Style::ALL {
             for seed in [21, 22] {
                 let world = World::generate(&WorldSpec::new(style, seed)).unwrap();
-                let cfg = RecordConfig { seed, duration_s: None, laps: Some(3), noise: 0.0, dt: 0.02, frame_hz: 5.0 };
+                let cfg = RecordConfig {
+                    seed,
+                    duration_s: None,
+                    laps: Some(3),
+                    noise: 0.0,
+                    dt: 0.02,
+                    frame_hz: 5.0,
+                };
                 let (s, steps) = run(&world, &cfg);
                 let failed: Vec<_> = s.outcomes.iter().filter(|o| !o.passed).collect();
                 assert!(failed.is_empty(), "{style} {seed}: {failed:?}");
                 assert_eq!(s.outcomes.len(), 3 * world.challenges().len());
-                let max_dev = steps.iter().map(|s| s.state.speed).fold(0.0f32, |m, v| m.max((v - 6.0).abs()));
+                let max_dev = steps
+                    .iter()
+                    .map(|s| s.state.speed)
+                    .fold(0.0f32, |m, v| m.max((v - 6.0).abs()));
                 assert!(max_dev < 0.2, "speed deviates by {max_dev}");
             }
         }
@@ -246,10 +314,23 @@ mod tests {
     fn bad_configs_are_rejected() {
         let world = World::generate(&WorldSpec::new(Style::Town, 1)).unwrap();
         let bad = [
-            RecordConfig { laps: None, duration_s: None, ..Default::default() },
-            RecordConfig { dt: 0.0, ..Default::default() },
-            RecordConfig { frame_hz: 1000.0, ..Default::default() },
-            RecordConfig { noise: 1.5, ..Default::default() },
+            RecordConfig {
+                laps: None,
+                duration_s: None,
+                ..Default::default()
+            },
+            RecordConfig {
+                dt: 0.0,
+                ..Default::default()
+            },
+            RecordConfig {
+                frame_hz: 1000.0,
+                ..Default::default()
+            },
+            RecordConfig {
+                noise: 1.5,
+                ..Default::default()
+            },
         ];
         for c in bad {
             assert!(record(&world, &c, &mut |_| Ok(())).is_err(), "{c:?}");

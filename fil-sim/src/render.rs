@@ -64,12 +64,20 @@ struct Ctx {
 }
 
 fn c3(c: [u8; 3]) -> [f32; 3] {
-    [c[0] as f32 / 255.0, c[1] as f32 / 255.0, c[2] as f32 / 255.0]
+    [
+        c[0] as f32 / 255.0,
+        c[1] as f32 / 255.0,
+        c[2] as f32 / 255.0,
+    ]
 }
 
 #[inline]
 fn mix(a: [f32; 3], b: [f32; 3], t: f32) -> [f32; 3] {
-    [a[0] + (b[0] - a[0]) * t, a[1] + (b[1] - a[1]) * t, a[2] + (b[2] - a[2]) * t]
+    [
+        a[0] + (b[0] - a[0]) * t,
+        a[1] + (b[1] - a[1]) * t,
+        a[2] + (b[2] - a[2]) * t,
+    ]
 }
 
 #[inline]
@@ -133,8 +141,16 @@ impl<'w> Renderer<'w> {
         let (w, h) = (self.cam.width as usize, self.cam.height as usize);
         let (sy, cy) = (pose.yaw.sin() as f32, pose.yaw.cos() as f32);
         let sev = weather.severity.clamp(0.0, 1.0);
-        let kind = if sev <= 0.0 { WeatherKind::Clear } else { weather.kind };
-        let vis = if kind == WeatherKind::Clear { f32::INFINITY } else { weather.visibility_m() };
+        let kind = if sev <= 0.0 {
+            WeatherKind::Clear
+        } else {
+            weather.kind
+        };
+        let vis = if kind == WeatherKind::Clear {
+            f32::INFINITY
+        } else {
+            weather.visibility_m()
+        };
         let airlight = match kind {
             WeatherKind::Fog => [0.74, 0.76, 0.78],
             WeatherKind::Dust => [0.70, 0.56, 0.38],
@@ -150,7 +166,11 @@ impl<'w> Renderer<'w> {
             sy,
             kind,
             sev,
-            beta: if vis.is_finite() { 3.912 / vis } else { 1.0 / 900.0 },
+            beta: if vis.is_finite() {
+                3.912 / vis
+            } else {
+                1.0 / 900.0
+            },
             vis,
             airlight,
             degrade: degradation == Degradation::SensorPlausible && kind != WeatherKind::Clear,
@@ -170,7 +190,11 @@ impl<'w> Renderer<'w> {
                 .zip(sem.par_chunks_mut(h * chunk))
                 .enumerate()
                 .for_each_init(
-                    || Scratch { stamp: vec![0; nprims], cur: 0, ivs: Vec::with_capacity(64) },
+                    || Scratch {
+                        stamp: vec![0; nprims],
+                        cur: 0,
+                        ivs: Vec::with_capacity(64),
+                    },
                     |scr, (ci, ((r, d), s))| {
                         let n = d.len() / h;
                         for k in 0..n {
@@ -226,7 +250,15 @@ impl<'w> Renderer<'w> {
         frame
     }
 
-    fn column(&self, ctx: &Ctx, i: usize, scr: &mut Scratch, rgb: &mut [u8], dep: &mut [f32], sem: &mut [u8]) {
+    fn column(
+        &self,
+        ctx: &Ctx,
+        i: usize,
+        scr: &mut Scratch,
+        rgb: &mut [u8],
+        dep: &mut [f32],
+        sem: &mut [u8],
+    ) {
         let world = self.world;
         let u = self.col_u[i];
         let dx = ctx.cy - u * ctx.sy;
@@ -250,7 +282,12 @@ impl<'w> Renderer<'w> {
                     stamp[k] = cur;
                     if let Some((t0, t1, n)) = prims[k].interval(ctx.ox, ctx.oy, dx, dy) {
                         if t1 > NEAR && t0 < ctx.far {
-                            ivs.push(Iv { t0, t1, idx: k as u32, n });
+                            ivs.push(Iv {
+                                t0,
+                                t1,
+                                idx: k as u32,
+                                n,
+                            });
                         }
                     }
                 }
@@ -265,7 +302,11 @@ impl<'w> Renderer<'w> {
             let ray_len = (len_h * len_h + v * v).sqrt();
             let range = hit.t * ray_len;
             // Particles: rain streaks and snow flakes, in image space.
-            let ph = hash::hash3(ctx.key, i as u64, j as u64);
+            let ph = if ctx.kind == WeatherKind::Clear {
+                0
+            } else {
+                hash::hash3(ctx.key, i as u64, j as u64)
+            };
             let particle = match ctx.kind {
                 WeatherKind::Rain => {
                     let len = (h / 9).max(3);
@@ -292,9 +333,7 @@ impl<'w> Renderer<'w> {
                 if particle {
                     d = 0.5 + 2.5 * hash::unit(h2);
                     tag = tags::UNLABELED;
-                } else if range > ctx.vis || hit.sky {
-                    d = ctx.far;
-                } else if hash::unit(h2) < p_drop {
+                } else if range > ctx.vis || hit.sky || hash::unit(h2) < p_drop {
                     d = ctx.far;
                 } else {
                     d = (d * (1.0 + sigma * hash::normal(hash::mix(h2)))).clamp(NEAR, ctx.far);
@@ -318,7 +357,11 @@ impl<'w> Renderer<'w> {
     #[inline]
     fn trace(&self, ctx: &Ctx, dx: f32, dy: f32, v: f32, ivs: &[Iv]) -> Hit {
         let world = self.world;
-        let tg = if v < -1e-6 { ctx.oz / -v } else { f32::INFINITY };
+        let tg = if v < -1e-6 {
+            ctx.oz / -v
+        } else {
+            f32::INFINITY
+        };
         let mut best_t = tg;
         let mut best: Option<(u32, [f32; 3])> = None;
         for iv in ivs {
@@ -341,7 +384,10 @@ impl<'w> Renderer<'w> {
                         if t > NEAR && t < best_t {
                             best_t = t;
                             let inv = 1.0 / r;
-                            best = Some((iv.idx, [(fx + t * dx) * inv, (fy + t * dy) * inv, (fz + t * v) * inv]));
+                            best = Some((
+                                iv.idx,
+                                [(fx + t * dx) * inv, (fy + t * dy) * inv, (fz + t * v) * inv],
+                            ));
                         }
                     }
                 }
@@ -386,30 +432,54 @@ impl<'w> Renderer<'w> {
                         let along = x * -normal[1] + y * normal[0];
                         let fu = (along / 3.1).rem_euclid(1.0);
                         let fz = (z / 3.2).rem_euclid(1.0);
-                        if z > 1.0 && z < p.z1 - 0.6 && (0.22..0.72).contains(&fu) && (0.3..0.78).contains(&fz) {
+                        if z > 1.0
+                            && z < p.z1 - 0.6
+                            && (0.22..0.72).contains(&fu)
+                            && (0.3..0.78).contains(&fz)
+                        {
                             albedo = [0.2, 0.25, 0.32];
                         }
                     }
                     Finish::Leaves => {
-                        let n = hash::lattice(world.texture_seed, x * 2.3 + z * 1.7, y * 2.3 - z * 1.3);
+                        let n =
+                            hash::lattice(world.texture_seed, x * 2.3 + z * 1.7, y * 2.3 - z * 1.3);
                         albedo = scale(albedo, 0.75 + 0.5 * n);
                     }
-                    Finish::Stripes => {
-                        if (z / 0.22).rem_euclid(2.0) < 1.0 && z > 0.1 {
-                            albedo = [0.95, 0.95, 0.95];
-                        }
+                    Finish::Stripes if (z / 0.22).rem_euclid(2.0) < 1.0 && z > 0.1 => {
+                        albedo = [0.95, 0.95, 0.95];
                     }
                     _ => {}
                 }
-                Hit { t: best_t, tag: p.tag, albedo, normal, ground: false, sky: false }
+                Hit {
+                    t: best_t,
+                    tag: p.tag,
+                    albedo,
+                    normal,
+                    ground: false,
+                    sky: false,
+                }
             }
             None if tg.is_finite() => {
                 let x = ctx.ox + tg * dx;
                 let y = ctx.oy + tg * dy;
                 let (tag, albedo) = self.ground(ctx, x, y);
-                Hit { t: tg, tag, albedo, normal: [0.0, 0.0, 1.0], ground: true, sky: false }
+                Hit {
+                    t: tg,
+                    tag,
+                    albedo,
+                    normal: [0.0, 0.0, 1.0],
+                    ground: true,
+                    sky: false,
+                }
             }
-            None => Hit { t: ctx.far, tag: tags::SKY, albedo: [0.0; 3], normal: [0.0; 3], ground: false, sky: true },
+            None => Hit {
+                t: ctx.far,
+                tag: tags::SKY,
+                albedo: [0.0; 3],
+                normal: [0.0; 3],
+                ground: false,
+                sky: true,
+            },
         }
     }
 
@@ -419,7 +489,11 @@ impl<'w> Renderer<'w> {
         let world = self.world;
         let (xd, yd) = (x as f64, y as f64);
         let cands = world.seg_grid.at(xd, yd);
-        let snow = if ctx.kind == WeatherKind::Snow { ctx.sev } else { 0.0 };
+        let snow = if ctx.kind == WeatherKind::Snow {
+            ctx.sev
+        } else {
+            0.0
+        };
         let tex = hash::lattice(world.texture_seed, x * 3.0, y * 3.0);
         if !cands.is_empty() {
             let mut best = world.route.project_on(cands[0] as usize, xd, yd);
@@ -451,7 +525,11 @@ impl<'w> Renderer<'w> {
             if a < rh + sw {
                 let tile = hash::lattice(world.texture_seed ^ 7, x / 1.2, y / 1.2);
                 let kerb = a < rh + 0.2;
-                let base = if kerb { [0.72, 0.72, 0.7] } else { scale(self.sidewalk, 0.9 + 0.15 * tile) };
+                let base = if kerb {
+                    [0.72, 0.72, 0.7]
+                } else {
+                    scale(self.sidewalk, 0.9 + 0.15 * tile)
+                };
                 return (tags::SIDEWALK, mix(base, [0.92, 0.93, 0.96], snow * 0.85));
             }
         }
@@ -464,7 +542,7 @@ impl<'w> Renderer<'w> {
         let el = (v / ray_len).max(0.0);
         let sun = self.world.sun;
         let cos_sun = (dx * sun[0] + dy * sun[1] + v * sun[2]) / ray_len;
-        let mut c = mix([0.75, 0.84, 0.95], [0.32, 0.52, 0.86], el.powf(0.6));
+        let mut c = mix([0.75, 0.84, 0.95], [0.32, 0.52, 0.86], el.sqrt());
         let glow = cos_sun.max(0.0).powi(24) * 0.35 + if cos_sun > 0.9993 { 1.0 } else { 0.0 };
         c = mix(c, [1.0, 0.97, 0.9], glow.min(1.0));
         let overcast = match ctx.kind {
@@ -476,26 +554,46 @@ impl<'w> Renderer<'w> {
     }
 
     #[allow(clippy::too_many_arguments)]
-    fn shade(&self, ctx: &Ctx, hit: &Hit, dx: f32, dy: f32, v: f32, ray_len: f32, range: f32, particle: bool, ph: u64) -> [f32; 3] {
+    fn shade(
+        &self,
+        ctx: &Ctx,
+        hit: &Hit,
+        dx: f32,
+        dy: f32,
+        v: f32,
+        ray_len: f32,
+        range: f32,
+        particle: bool,
+        ph: u64,
+    ) -> [f32; 3] {
         let mut c = if hit.sky {
             self.sky(ctx, dx, dy, v, ray_len)
         } else {
             let sun = self.world.sun;
-            let ndl = (hit.normal[0] * sun[0] + hit.normal[1] * sun[1] + hit.normal[2] * sun[2]).max(0.0);
+            let ndl =
+                (hit.normal[0] * sun[0] + hit.normal[1] * sun[1] + hit.normal[2] * sun[2]).max(0.0);
             let sun_k = match ctx.kind {
                 WeatherKind::Clear => 1.0,
                 WeatherKind::Dust => 1.0 - 0.4 * ctx.sev,
                 _ => 1.0 - 0.7 * ctx.sev,
             };
             let mut albedo = hit.albedo;
-            if ctx.kind == WeatherKind::Snow && !hit.ground && (hit.normal[2] > 0.5 || hit.tag == tags::VEGETATION) {
-                let k = if hit.normal[2] > 0.5 { 0.9 } else { 0.45 * hit.normal[2].max(0.0) + 0.2 };
+            if ctx.kind == WeatherKind::Snow
+                && !hit.ground
+                && (hit.normal[2] > 0.5 || hit.tag == tags::VEGETATION)
+            {
+                let k = if hit.normal[2] > 0.5 {
+                    0.9
+                } else {
+                    0.45 * hit.normal[2].max(0.0) + 0.2
+                };
                 albedo = mix(albedo, [0.92, 0.93, 0.96], ctx.sev * k);
             }
             let mut c = scale(albedo, 0.55 + 0.65 * ndl * sun_k);
             if ctx.kind == WeatherKind::Rain {
                 c = scale(c, 1.0 - 0.35 * ctx.sev);
-                if hit.tag == tags::ROAD || hit.tag == tags::ROAD_LINE || hit.tag == tags::SIDEWALK {
+                if hit.tag == tags::ROAD || hit.tag == tags::ROAD_LINE || hit.tag == tags::SIDEWALK
+                {
                     // Wet surfaces reflect the overcast sky.
                     let refl = self.sky(ctx, dx, dy, -v, ray_len);
                     c = mix(scale(c, 0.7), refl, 0.35 * ctx.sev);
@@ -547,7 +645,14 @@ fn degrade_semantic(img: &mut [u8], w: usize, h: usize, ctx: &Ctx) {
         }
     }
     // Blobs: discs of a wrong label.
-    const CONFUSE: [u8; 6] = [tags::ROAD, tags::SIDEWALK, tags::TERRAIN, tags::BUILDING, tags::VEGETATION, tags::UNLABELED];
+    const CONFUSE: [u8; 6] = [
+        tags::ROAD,
+        tags::SIDEWALK,
+        tags::TERRAIN,
+        tags::BUILDING,
+        tags::VEGETATION,
+        tags::UNLABELED,
+    ];
     let cell = 6usize;
     for bj in 0..h.div_ceil(cell) {
         for bi in 0..w.div_ceil(cell) {
@@ -571,5 +676,239 @@ fn degrade_semantic(img: &mut [u8], w: usize, h: usize, ctx: &Ctx) {
                 }
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::palette::CARLA_TAGS;
+    use crate::style::Style;
+    use crate::world::WorldSpec;
+
+    const ALL: [Modality; 3] = [Modality::Rgb, Modality::Depth, Modality::Semantic];
+
+    fn scene() -> (World, Pose) {
+        let w = World::generate(&WorldSpec::new(Style::Town, 5)).unwrap();
+        let s = w.obstacles()[0].s - 14.0;
+        let p = w.pose_at(s, w.ego_lane_offset());
+        (w, p)
+    }
+
+    fn luma_std(rgb: &[u8]) -> f64 {
+        let l: Vec<f64> = rgb
+            .chunks(3)
+            .map(|c| 0.3 * c[0] as f64 + 0.59 * c[1] as f64 + 0.11 * c[2] as f64)
+            .collect();
+        let m = l.iter().sum::<f64>() / l.len() as f64;
+        (l.iter().map(|x| (x - m).powi(2)).sum::<f64>() / l.len() as f64).sqrt()
+    }
+
+    fn mean(rgb: &[u8], ch: usize) -> f64 {
+        rgb.chunks(3).map(|c| c[ch] as f64).sum::<f64>() / (rgb.len() / 3) as f64
+    }
+
+    #[test]
+    fn same_inputs_same_bytes() {
+        let (w, p) = scene();
+        let mut r = Renderer::new(&w, CameraConfig::default());
+        let rain = Weather::new(WeatherKind::Rain);
+        let a = r.render(&p, &ALL, &rain, Degradation::SensorPlausible, 7);
+        let b = r.render(&p, &ALL, &rain, Degradation::SensorPlausible, 7);
+        assert_eq!(a, b);
+        let mut r2 = Renderer::new(&w, CameraConfig::default());
+        assert_eq!(
+            a,
+            r2.render(&p, &ALL, &rain, Degradation::SensorPlausible, 7)
+        );
+        let c = r.render(&p, &ALL, &rain, Degradation::SensorPlausible, 8);
+        assert_ne!(a.rgb, c.rgb, "particles follow the noise key");
+    }
+
+    #[test]
+    fn every_size_renders_valid_images() {
+        let (w, p) = scene();
+        for (h, wd) in [
+            (32, 64),
+            (33, 65),
+            (48, 97),
+            (66, 200),
+            (120, 320),
+            (200, 64),
+        ] {
+            let cam = CameraConfig::new(h, wd).unwrap();
+            let mut r = Renderer::new(&w, cam);
+            for weather in WeatherKind::ALL.map(Weather::new) {
+                let f = r.render(&p, &ALL, &weather, Degradation::SensorPlausible, 1);
+                let n = (h * wd) as usize;
+                assert_eq!(f.rgb.as_ref().unwrap().len(), 3 * n);
+                let d = f.depth.as_ref().unwrap();
+                assert_eq!(d.len(), n);
+                assert!(d
+                    .iter()
+                    .all(|v| *v > 0.0 && *v <= crate::camera::DEPTH_FAR_M));
+                let s = f.semantic.as_ref().unwrap();
+                assert_eq!(s.len(), n);
+                assert!(s.iter().all(|t| (*t as usize) < CARLA_TAGS.len()));
+            }
+        }
+    }
+
+    #[test]
+    fn scene_holds_road_sky_and_the_obstacle() {
+        let (w, p) = scene();
+        let mut r = Renderer::new(&w, CameraConfig::default());
+        let f = r.render(&p, &ALL, &Weather::CLEAR, Degradation::GroundTruth, 0);
+        let s = f.semantic.unwrap();
+        let count = |t: u8| s.iter().filter(|x| **x == t).count();
+        assert!(count(tags::ROAD) > s.len() / 6);
+        assert!(count(tags::SKY) > 0);
+        assert!(count(tags::ROAD_LINE) > 0);
+        let obstacle_tags = [tags::CAR, tags::PEDESTRIAN, tags::STATIC];
+        assert!(
+            s.iter().any(|t| obstacle_tags.contains(t)),
+            "obstacle 14 m ahead is visible"
+        );
+        // Bottom-centre pixel is road a few metres ahead.
+        let (h, wd) = (66usize, 200usize);
+        assert_eq!(s[(h - 1) * wd + wd / 2], tags::ROAD);
+        let d = f.depth.unwrap();
+        assert!(d[(h - 1) * wd + wd / 2] < 5.0);
+    }
+
+    #[test]
+    fn ground_truth_mode_changes_only_rgb() {
+        let (w, p) = scene();
+        let mut r = Renderer::new(&w, CameraConfig::default());
+        let clear = r.render(&p, &ALL, &Weather::CLEAR, Degradation::GroundTruth, 3);
+        for kind in WeatherKind::ALL.into_iter().skip(1) {
+            let f = r.render(&p, &ALL, &Weather::new(kind), Degradation::GroundTruth, 3);
+            assert_eq!(f.depth, clear.depth, "{kind}");
+            assert_eq!(f.semantic, clear.semantic, "{kind}");
+            assert_ne!(f.rgb, clear.rgb, "{kind}");
+            let g = r.render(
+                &p,
+                &ALL,
+                &Weather::new(kind),
+                Degradation::SensorPlausible,
+                3,
+            );
+            assert_ne!(g.depth, clear.depth, "{kind}: plausible depth degrades");
+            assert_ne!(
+                g.semantic, clear.semantic,
+                "{kind}: plausible semantic degrades"
+            );
+        }
+    }
+
+    #[test]
+    fn weathers_change_image_statistics_the_right_way() {
+        let (w, p) = scene();
+        let mut r = Renderer::new(&w, CameraConfig::default());
+        let gt = Degradation::GroundTruth;
+        let clear = r.render(&p, &ALL, &Weather::CLEAR, gt, 3).rgb.unwrap();
+        let fog_l = r
+            .render(
+                &p,
+                &ALL,
+                &Weather::with_severity(WeatherKind::Fog, 0.3),
+                gt,
+                3,
+            )
+            .rgb
+            .unwrap();
+        let fog_h = r
+            .render(
+                &p,
+                &ALL,
+                &Weather::with_severity(WeatherKind::Fog, 0.9),
+                gt,
+                3,
+            )
+            .rgb
+            .unwrap();
+        assert!(luma_std(&fog_h) < luma_std(&fog_l) && luma_std(&fog_l) < luma_std(&clear));
+        let rain = r
+            .render(
+                &p,
+                &ALL,
+                &Weather::with_severity(WeatherKind::Rain, 0.8),
+                gt,
+                3,
+            )
+            .rgb
+            .unwrap();
+        assert!(mean(&rain, 1) < mean(&clear, 1) * 0.9, "rain darkens");
+        let snow = r
+            .render(
+                &p,
+                &ALL,
+                &Weather::with_severity(WeatherKind::Snow, 0.8),
+                gt,
+                3,
+            )
+            .rgb
+            .unwrap();
+        assert!(mean(&snow, 1) > mean(&clear, 1) * 1.15, "snow brightens");
+        let dust = r
+            .render(
+                &p,
+                &ALL,
+                &Weather::with_severity(WeatherKind::Dust, 0.8),
+                gt,
+                3,
+            )
+            .rgb
+            .unwrap();
+        let ratio = |img: &[u8]| mean(img, 2) / mean(img, 0);
+        assert!(ratio(&dust) < ratio(&clear) * 0.85, "dust tints brown");
+        // Fog contrast falls with distance: far ground is closer to the airlight than near ground.
+        let fd = r.render(
+            &p,
+            &ALL,
+            &Weather::with_severity(WeatherKind::Fog, 0.8),
+            gt,
+            3,
+        );
+        let depth = r.render(&p, &ALL, &Weather::CLEAR, gt, 3).depth.unwrap();
+        let img = fd.rgb.unwrap();
+        let air = [0.74f64 * 255.0, 0.76 * 255.0, 0.78 * 255.0];
+        let dist = |k: usize| {
+            (0..3)
+                .map(|c| (img[k * 3 + c] as f64 - air[c]).abs())
+                .sum::<f64>()
+        };
+        let (mut near, mut far) = ((0.0, 0), (0.0, 0));
+        for (k, d) in depth.iter().enumerate() {
+            if *d < 8.0 {
+                near = (near.0 + dist(k), near.1 + 1);
+            } else if *d > 30.0 && *d < 99.0 {
+                far = (far.0 + dist(k), far.1 + 1);
+            }
+        }
+        assert!(near.1 > 0 && far.1 > 0);
+        assert!(far.0 / (far.1 as f64) < 0.5 * near.0 / (near.1 as f64));
+    }
+
+    #[test]
+    fn plausible_fog_loses_returns_past_visibility() {
+        let (w, p) = scene();
+        let mut r = Renderer::new(&w, CameraConfig::default());
+        let far = |d: &[f32]| {
+            d.iter()
+                .filter(|v| **v >= crate::camera::DEPTH_FAR_M)
+                .count()
+        };
+        let clear = r.render(&p, &ALL, &Weather::CLEAR, Degradation::SensorPlausible, 3);
+        let fog = r.render(
+            &p,
+            &ALL,
+            &Weather::with_severity(WeatherKind::Fog, 0.9),
+            Degradation::SensorPlausible,
+            3,
+        );
+        assert!(far(fog.depth.as_ref().unwrap()) > far(clear.depth.as_ref().unwrap()) + 200);
+        let unl = |s: &[u8]| s.iter().filter(|t| **t == tags::UNLABELED).count();
+        assert!(unl(fog.semantic.as_ref().unwrap()) > unl(clear.semantic.as_ref().unwrap()));
     }
 }

@@ -20,7 +20,12 @@ pub(crate) enum SegKind {
     /// A straight line.
     Line,
     /// A circular arc; `dir` = +1 turns left (counter-clockwise), -1 right.
-    Arc { cx: f64, cy: f64, radius: f64, dir: f64 },
+    Arc {
+        cx: f64,
+        cy: f64,
+        radius: f64,
+        dir: f64,
+    },
 }
 
 /// One route piece starting at arc length `s0`.
@@ -53,7 +58,12 @@ impl Segment {
                 let (s, c) = self.h0.sin_cos();
                 (self.x0 + ds * c, self.y0 + ds * s, self.h0)
             }
-            SegKind::Arc { cx, cy, radius, dir } => {
+            SegKind::Arc {
+                cx,
+                cy,
+                radius,
+                dir,
+            } => {
                 let h = self.h0 + dir * ds / radius;
                 let (s, c) = h.sin_cos();
                 (cx + dir * radius * s, cy - dir * radius * c, h)
@@ -88,11 +98,20 @@ impl Segment {
                     (along, lat, lat.abs())
                 }
             }
-            SegKind::Arc { cx, cy, radius, dir } => {
+            SegKind::Arc {
+                cx,
+                cy,
+                radius,
+                dir,
+            } => {
                 let vx = x - cx;
                 let vy = y - cy;
                 let r = (vx * vx + vy * vy).sqrt();
-                let h = if dir > 0.0 { vx.atan2(-vy) } else { (-vx).atan2(vy) };
+                let h = if dir > 0.0 {
+                    vx.atan2(-vy)
+                } else {
+                    (-vx).atan2(vy)
+                };
                 let mut ang = dir * (h - self.h0);
                 ang = ang.rem_euclid(TAU);
                 let sweep = self.len / radius;
@@ -127,7 +146,10 @@ impl Route {
     /// Index of the segment holding arc length `s` (wrapped into the lap).
     pub fn seg_at(&self, s: f64) -> usize {
         let s = s.rem_euclid(self.length);
-        match self.segs.binary_search_by(|g| g.s0.partial_cmp(&s).unwrap_or(std::cmp::Ordering::Less)) {
+        match self
+            .segs
+            .binary_search_by(|g| g.s0.partial_cmp(&s).unwrap_or(std::cmp::Ordering::Less))
+        {
             Ok(i) => i,
             Err(i) => i.saturating_sub(1),
         }
@@ -156,7 +178,11 @@ impl Route {
     pub fn project_on(&self, i: usize, x: f64, y: f64) -> Projection {
         let g = &self.segs[i];
         let (ds, lat, dist) = g.project(x, y);
-        Projection { s: (g.s0 + ds).rem_euclid(self.length), lat, dist }
+        Projection {
+            s: (g.s0 + ds).rem_euclid(self.length),
+            lat,
+            dist,
+        }
     }
 
     /// Nearest projection over all segments.
@@ -174,12 +200,13 @@ impl Route {
     /// Samples the centreline every `step` metres.
     pub fn samples(&self, step: f64) -> Vec<(f64, f64, f64)> {
         let n = (self.length / step).ceil() as usize;
-        (0..n).map(|i| {
-            let s = i as f64 * self.length / n as f64;
-            let (x, y, _) = self.point(s);
-            (s, x, y)
-        })
-        .collect()
+        (0..n)
+            .map(|i| {
+                let s = i as f64 * self.length / n as f64;
+                let (x, y, _) = self.point(s);
+                (s, x, y)
+            })
+            .collect()
     }
 }
 
@@ -192,7 +219,14 @@ mod tests {
         let mut segs = Vec::new();
         let (mut x, mut y, mut h, mut s) = (0.0, 0.0, 0.0f64, 0.0);
         for _ in 0..4 {
-            let line = Segment { s0: s, len: 20.0, x0: x, y0: y, h0: h, kind: SegKind::Line };
+            let line = Segment {
+                s0: s,
+                len: 20.0,
+                x0: x,
+                y0: y,
+                h0: h,
+                kind: SegKind::Line,
+            };
             let (x1, y1, _) = line.point(20.0);
             segs.push(line);
             s += 20.0;
@@ -203,7 +237,12 @@ mod tests {
                 x0: x1,
                 y0: y1,
                 h0: h,
-                kind: SegKind::Arc { cx: x1 - 10.0 * sn, cy: y1 + 10.0 * cs, radius: 10.0, dir: 1.0 },
+                kind: SegKind::Arc {
+                    cx: x1 - 10.0 * sn,
+                    cy: y1 + 10.0 * cs,
+                    radius: 10.0,
+                    dir: 1.0,
+                },
             };
             let (x2, y2, h2) = arc.point(arc.len);
             s += arc.len;

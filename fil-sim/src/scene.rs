@@ -7,7 +7,14 @@ use crate::route::Route;
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub(crate) enum Shape {
     /// Box rotated about z: centre, half extents along its own axes, (cos, sin) of its yaw.
-    Box { cx: f32, cy: f32, hx: f32, hy: f32, c: f32, s: f32 },
+    Box {
+        cx: f32,
+        cy: f32,
+        hx: f32,
+        hy: f32,
+        c: f32,
+        s: f32,
+    },
     /// Vertical cylinder.
     Cyl { cx: f32, cy: f32, r: f32 },
     /// Sphere centred at (cx, cy, cz) = (cx, cy, (z0 + z1) / 2).
@@ -51,7 +58,14 @@ impl Prim {
     #[inline]
     pub fn interval(&self, ox: f32, oy: f32, dx: f32, dy: f32) -> Option<(f32, f32, [f32; 2])> {
         match self.shape {
-            Shape::Box { cx, cy, hx, hy, c, s } => {
+            Shape::Box {
+                cx,
+                cy,
+                hx,
+                hy,
+                c,
+                s,
+            } => {
                 // Into the box frame.
                 let px = (ox - cx) * c + (oy - cy) * s;
                 let py = -(ox - cx) * s + (oy - cy) * c;
@@ -149,7 +163,15 @@ impl Grid {
             items.extend_from_slice(l);
             start.push(items.len() as u32);
         }
-        Grid { x0, y0, cell, nx, ny, start, items }
+        Grid {
+            x0,
+            y0,
+            cell,
+            nx,
+            ny,
+            start,
+            items,
+        }
     }
 
     /// Items of cell (i, j).
@@ -253,7 +275,14 @@ impl SegGrid {
                 }
             }
         }
-        SegGrid { x0, y0, cell, nx, ny, cells }
+        SegGrid {
+            x0,
+            y0,
+            cell,
+            nx,
+            ny,
+            cells,
+        }
     }
 
     /// Candidate segments near (x, y).
@@ -274,7 +303,14 @@ mod tests {
 
     fn unit_box(cx: f32, cy: f32, yaw: f32) -> Prim {
         Prim {
-            shape: Shape::Box { cx, cy, hx: 1.0, hy: 0.5, c: yaw.cos(), s: yaw.sin() },
+            shape: Shape::Box {
+                cx,
+                cy,
+                hx: 1.0,
+                hy: 0.5,
+                c: yaw.cos(),
+                s: yaw.sin(),
+            },
             z0: 0.0,
             z1: 1.0,
             tag: 3,
@@ -294,7 +330,10 @@ mod tests {
         // Rotated 90 degrees: now 1 m wide along x.
         let q = unit_box(10.0, 0.0, std::f32::consts::FRAC_PI_2);
         let (t0, t1, _) = q.interval(0.0, 0.0, 1.0, 0.0).unwrap();
-        assert!((t0 - 9.5).abs() < 1e-4 && (t1 - 10.5).abs() < 1e-4, "{t0} {t1}");
+        assert!(
+            (t0 - 9.5).abs() < 1e-4 && (t1 - 10.5).abs() < 1e-4,
+            "{t0} {t1}"
+        );
     }
 
     #[test]
@@ -302,12 +341,16 @@ mod tests {
         let prims = vec![unit_box(30.0, 30.0, 0.3), unit_box(-30.0, 10.0, 0.0)];
         let g = Grid::build(&prims, [-50.0, -50.0, 50.0, 50.0], 8.0);
         let mut seen = Vec::new();
-        g.walk(0.0, 0.0, 1.0, 1.0, 100.0, |items| seen.extend_from_slice(items));
+        g.walk(0.0, 0.0, 1.0, 1.0, 100.0, |items| {
+            seen.extend_from_slice(items)
+        });
         assert!(seen.contains(&0));
         assert!(!seen.contains(&1));
         // From outside the grid, pointing in.
         let mut seen = Vec::new();
-        g.walk(-80.0, 10.0, 1.0, 0.0, 200.0, |items| seen.extend_from_slice(items));
+        g.walk(-80.0, 10.0, 1.0, 0.0, 200.0, |items| {
+            seen.extend_from_slice(items)
+        });
         assert!(seen.contains(&1));
     }
 }

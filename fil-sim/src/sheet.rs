@@ -20,7 +20,9 @@ pub fn contact_sheet(
     degradation: Degradation,
 ) -> Result<(u32, u32, Vec<u8>), SimError> {
     if specs.is_empty() || weathers.is_empty() {
-        return Err(SimError::Config("a contact sheet needs at least one world and one weather".into()));
+        return Err(SimError::Config(
+            "a contact sheet needs at least one world and one weather".into(),
+        ));
     }
     let (cw, ch) = (camera.width as usize, camera.height as usize);
     let rows = specs.len() * weathers.len();
@@ -31,7 +33,12 @@ pub fn contact_sheet(
     let mut row = 0;
     for spec in specs {
         let world = World::generate(spec)?;
-        let s = world.obstacles().first().map(|o| o.s - 14.0).unwrap_or(5.0).max(0.0);
+        let s = world
+            .obstacles()
+            .first()
+            .map(|o| o.s - 14.0)
+            .unwrap_or(5.0)
+            .max(0.0);
         let pose = world.pose_at(s, world.ego_lane_offset());
         let mut r = Renderer::new(&world, camera);
         for (wi, w) in weathers.iter().enumerate() {
@@ -43,8 +50,14 @@ pub fn contact_sheet(
                     for i in 0..cw {
                         let k = j * cw + i;
                         let c = match col {
-                            0 => f.rgb.as_ref().map(|v| [v[k * 3], v[k * 3 + 1], v[k * 3 + 2]]),
-                            1 => f.depth.as_ref().map(|v| depth_colour(v[k].min(DEPTH_FAR_M))),
+                            0 => f
+                                .rgb
+                                .as_ref()
+                                .map(|v| [v[k * 3], v[k * 3 + 1], v[k * 3 + 2]]),
+                            1 => f
+                                .depth
+                                .as_ref()
+                                .map(|v| depth_colour(v[k].min(DEPTH_FAR_M))),
                             _ => f.semantic.as_ref().map(|v| semantic_palette(v[k])),
                         }
                         .unwrap_or([0, 0, 0]);

@@ -70,11 +70,14 @@ impl FromStr for Style {
     type Err = SimError;
     fn from_str(s: &str) -> Result<Self, SimError> {
         let t = s.trim().to_ascii_lowercase();
-        Style::ALL.into_iter().find(|st| st.name() == t).ok_or_else(|| SimError::Parse {
-            what: "style",
-            value: s.to_string(),
-            choices: Style::ALL.map(|s| s.name()).join(", "),
-        })
+        Style::ALL
+            .into_iter()
+            .find(|st| st.name() == t)
+            .ok_or_else(|| SimError::Parse {
+                what: "style",
+                value: s.to_string(),
+                choices: Style::ALL.map(|s| s.name()).join(", "),
+            })
     }
 }
 
@@ -141,7 +144,13 @@ const TOWN: StyleParams = StyleParams {
     bld_setback: (0.3, 1.5),
     bld_gap: (0.5, 3.0),
     bld_prob: 0.85,
-    facade: &[[182, 140, 110], [205, 190, 160], [150, 95, 80], [220, 210, 190], [170, 160, 150]],
+    facade: &[
+        [182, 140, 110],
+        [205, 190, 160],
+        [150, 95, 80],
+        [220, 210, 190],
+        [170, 160, 150],
+    ],
     roof: [120, 60, 50],
     windows: true,
     tree_spacing: 22.0,
@@ -174,7 +183,12 @@ const SUBURB: StyleParams = StyleParams {
     bld_setback: (5.0, 9.0),
     bld_gap: (5.0, 10.0),
     bld_prob: 0.8,
-    facade: &[[230, 225, 210], [200, 210, 220], [235, 215, 180], [190, 200, 175]],
+    facade: &[
+        [230, 225, 210],
+        [200, 210, 220],
+        [235, 215, 180],
+        [190, 200, 175],
+    ],
     roof: [90, 70, 65],
     windows: true,
     tree_spacing: 12.0,
@@ -207,7 +221,12 @@ const INDUSTRIAL: StyleParams = StyleParams {
     bld_setback: (4.0, 8.0),
     bld_gap: (4.0, 9.0),
     bld_prob: 0.8,
-    facade: &[[150, 160, 170], [120, 130, 145], [175, 170, 160], [110, 120, 110]],
+    facade: &[
+        [150, 160, 170],
+        [120, 130, 145],
+        [175, 170, 160],
+        [110, 120, 110],
+    ],
     roof: [95, 95, 100],
     windows: false,
     tree_spacing: 40.0,
@@ -273,7 +292,13 @@ const DOWNTOWN: StyleParams = StyleParams {
     bld_setback: (0.0, 0.6),
     bld_gap: (0.4, 2.5),
     bld_prob: 0.95,
-    facade: &[[120, 140, 160], [180, 180, 185], [90, 100, 115], [200, 195, 180], [140, 120, 110]],
+    facade: &[
+        [120, 140, 160],
+        [180, 180, 185],
+        [90, 100, 115],
+        [200, 195, 180],
+        [140, 120, 110],
+    ],
     roof: [70, 70, 75],
     windows: true,
     tree_spacing: 30.0,
@@ -306,7 +331,12 @@ const NEIGHBORHOOD: StyleParams = StyleParams {
     bld_setback: (6.0, 10.0),
     bld_gap: (4.0, 8.0),
     bld_prob: 0.85,
-    facade: &[[240, 235, 225], [215, 190, 160], [180, 195, 210], [230, 205, 200]],
+    facade: &[
+        [240, 235, 225],
+        [215, 190, 160],
+        [180, 195, 210],
+        [230, 205, 200],
+    ],
     roof: [60, 60, 70],
     windows: true,
     tree_spacing: 10.0,

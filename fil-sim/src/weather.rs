@@ -61,11 +61,14 @@ impl FromStr for WeatherKind {
     type Err = SimError;
     fn from_str(s: &str) -> Result<Self, SimError> {
         let t = s.trim().to_ascii_lowercase();
-        WeatherKind::ALL.into_iter().find(|k| k.name() == t).ok_or_else(|| SimError::Parse {
-            what: "weather",
-            value: s.to_string(),
-            choices: WeatherKind::ALL.map(|k| k.name()).join(", "),
-        })
+        WeatherKind::ALL
+            .into_iter()
+            .find(|k| k.name() == t)
+            .ok_or_else(|| SimError::Parse {
+                what: "weather",
+                value: s.to_string(),
+                choices: WeatherKind::ALL.map(|k| k.name()).join(", "),
+            })
     }
 }
 
@@ -80,16 +83,25 @@ pub struct Weather {
 
 impl Weather {
     /// Clear weather.
-    pub const CLEAR: Weather = Weather { kind: WeatherKind::Clear, severity: 0.0 };
+    pub const CLEAR: Weather = Weather {
+        kind: WeatherKind::Clear,
+        severity: 0.0,
+    };
 
     /// A weather of `kind` at its default severity.
     pub fn new(kind: WeatherKind) -> Self {
-        Weather { kind, severity: kind.default_severity() }
+        Weather {
+            kind,
+            severity: kind.default_severity(),
+        }
     }
 
     /// A weather with an explicit severity (clamped to [0, 1]).
     pub fn with_severity(kind: WeatherKind, severity: f32) -> Self {
-        Weather { kind, severity: severity.clamp(0.0, 1.0) }
+        Weather {
+            kind,
+            severity: severity.clamp(0.0, 1.0),
+        }
     }
 
     /// Meteorological visibility in metres (distance at which contrast falls to 2%);
@@ -200,7 +212,13 @@ mod tests {
     #[test]
     fn weather_parses_and_round_trips() {
         let w: Weather = "fog:0.7".parse().unwrap();
-        assert_eq!(w, Weather { kind: WeatherKind::Fog, severity: 0.7 });
+        assert_eq!(
+            w,
+            Weather {
+                kind: WeatherKind::Fog,
+                severity: 0.7
+            }
+        );
         assert_eq!(w.to_string().parse::<Weather>().unwrap(), w);
         let d: Weather = "rain".parse().unwrap();
         assert_eq!(d.severity, 0.6);

@@ -151,8 +151,20 @@ pub(crate) enum ColliderKind {
 /// Shape of a static collider (z from 0 up to `h`).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub(crate) enum ColShape {
-    Box { cx: f64, cy: f64, hx: f64, hy: f64, yaw: f64, h: f64 },
-    Cyl { cx: f64, cy: f64, r: f64, h: f64 },
+    Box {
+        cx: f64,
+        cy: f64,
+        hx: f64,
+        hy: f64,
+        yaw: f64,
+        h: f64,
+    },
+    Cyl {
+        cx: f64,
+        cy: f64,
+        r: f64,
+        h: f64,
+    },
 }
 
 /// A static collider.
@@ -193,7 +205,11 @@ impl std::fmt::Debug for World {
 }
 
 fn col(c: [u8; 3]) -> [f32; 3] {
-    [c[0] as f32 / 255.0, c[1] as f32 / 255.0, c[2] as f32 / 255.0]
+    [
+        c[0] as f32 / 255.0,
+        c[1] as f32 / 255.0,
+        c[2] as f32 / 255.0,
+    ]
 }
 
 fn range(rng: &mut ChaCha8Rng, r: (f64, f64)) -> f64 {
@@ -218,7 +234,10 @@ impl Rect {
     fn corners(&self) -> [(f64, f64); 4] {
         let (s, c) = self.yaw.sin_cos();
         let mut out = [(0.0, 0.0); 4];
-        for (k, (a, b)) in [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)].iter().enumerate() {
+        for (k, (a, b)) in [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)]
+            .iter()
+            .enumerate()
+        {
             let lx = a * self.hx;
             let ly = b * self.hy;
             out[k] = (self.cx + lx * c - ly * s, self.cy + lx * s + ly * c);
@@ -233,8 +252,14 @@ impl Rect {
             let (s, c) = r.yaw.sin_cos();
             for axis in [(c, s), (-s, c)] {
                 let proj = |p: &(f64, f64)| p.0 * axis.0 + p.1 * axis.1;
-                let (amin, amax) = ca.iter().map(proj).fold((f64::MAX, f64::MIN), |m, v| (m.0.min(v), m.1.max(v)));
-                let (bmin, bmax) = cb.iter().map(proj).fold((f64::MAX, f64::MIN), |m, v| (m.0.min(v), m.1.max(v)));
+                let (amin, amax) = ca
+                    .iter()
+                    .map(proj)
+                    .fold((f64::MAX, f64::MIN), |m, v| (m.0.min(v), m.1.max(v)));
+                let (bmin, bmax) = cb
+                    .iter()
+                    .map(proj)
+                    .fold((f64::MAX, f64::MIN), |m, v| (m.0.min(v), m.1.max(v)));
                 if amax < bmin || bmax < amin {
                     return false;
                 }
@@ -254,7 +279,12 @@ impl Rect {
 }
 
 /// Builds a closed route: a star-shaped polygon whose corners are rounded with fillets.
-fn gen_route(p: &StyleParams, rng: &mut ChaCha8Rng, clearance: f64) -> Option<Route> {
+fn gen_route(
+    p: &StyleParams,
+    rng: &mut ChaCha8Rng,
+    clearance: f64,
+    long_straights: usize,
+) -> Option<Route> {
     let n = rng.random_range(p.corners.0..=p.corners.1) as usize;
     let r_mean = range(rng, p.loop_radius);
     let mut verts = Vec::with_capacity(n);
@@ -285,7 +315,9 @@ fn gen_route(p: &StyleParams, rng: &mut ChaCha8Rng, clearance: f64) -> Option<Ro
         return None;
     }
     // Fillet radii, shrunk to fit the edges.
-    let mut rad: Vec<f64> = (0..n).map(|_| p.fillets[rng.random_range(0..p.fillets.len())]).collect();
+    let mut rad: Vec<f64> = (0..n)
+        .map(|_| p.fillets[rng.random_range(0..p.fillets.len())])
+        .collect();
     let min_r = p.fillets.iter().cloned().fold(f64::MAX, f64::min);
     let tan_len = |r: f64, ph: f64| r * (ph.abs() / 2.0).tan();
     for _ in 0..4 {
@@ -312,7 +344,14 @@ fn gen_route(p: &StyleParams, rng: &mut ChaCha8Rng, clearance: f64) -> Option<Ro
         }
         let (vx, vy) = verts[i];
         let h = uy.atan2(ux);
-        let line = Segment { s0: s, len, x0: vx + ti * ux, y0: vy + ti * uy, h0: h, kind: SegKind::Line };
+        let line = Segment {
+            s0: s,
+            len,
+            x0: vx + ti * ux,
+            y0: vy + ti * uy,
+            h0: h,
+            kind: SegKind::Line,
+        };
         let (ex, ey, _) = line.point(len);
         segs.push(line);
         s += len;
@@ -325,12 +364,22 @@ fn gen_route(p: &StyleParams, rng: &mut ChaCha8Rng, clearance: f64) -> Option<Ro
             x0: ex,
             y0: ey,
             h0: h,
-            kind: SegKind::Arc { cx: ex - d * rad[j] * sn, cy: ey + d * rad[j] * cs, radius: rad[j], dir: d },
+            kind: SegKind::Arc {
+                cx: ex - d * rad[j] * sn,
+                cy: ey + d * rad[j] * cs,
+                radius: rad[j],
+                dir: d,
+            },
         });
         s += arc_len;
     }
     let route = Route { segs, length: s };
-    if !(240.0..=560.0).contains(&route.length) {
+    let long = route
+        .segs
+        .iter()
+        .filter(|g| g.kind == SegKind::Line && g.len >= 2.0 * (OBSTACLE_WINDOW + 4.0))
+        .count();
+    if long < long_straights || !(240.0..=560.0).contains(&route.length) {
         return None;
     }
     // Closure.
@@ -357,28 +406,51 @@ fn gen_route(p: &StyleParams, rng: &mut ChaCha8Rng, clearance: f64) -> Option<Ro
 impl World {
     /// Generates the world of `spec`. Same spec, same world, on any machine.
     pub fn generate(spec: &WorldSpec) -> Result<World, SimError> {
-        let fail = |reason: String| SimError::Generation { style: spec.style.to_string(), seed: spec.seed, reason };
+        let fail = |reason: String| SimError::Generation {
+            style: spec.style.to_string(),
+            seed: spec.seed,
+            reason,
+        };
         if (spec.lane_width - LANE_WIDTH).abs() > 1.5 || spec.lane_width <= 0.0 {
-            return Err(fail(format!("lane width {} is outside [2, 5] m", spec.lane_width)));
+            return Err(fail(format!(
+                "lane width {} is outside [2, 5] m",
+                spec.lane_width
+            )));
         }
         if !(0.0..=6.0).contains(&spec.sidewalk_width) {
-            return Err(fail(format!("sidewalk width {} is outside [0, 6] m", spec.sidewalk_width)));
+            return Err(fail(format!(
+                "sidewalk width {} is outside [0, 6] m",
+                spec.sidewalk_width
+            )));
         }
         let p = spec.style.params();
-        let style_idx = Style::ALL.iter().position(|s| *s == spec.style).unwrap_or(0) as u64;
-        let mut rng = ChaCha8Rng::seed_from_u64(hash::hash3(spec.seed, style_idx, 0x5EED_F11));
+        let style_idx = Style::ALL
+            .iter()
+            .position(|s| *s == spec.style)
+            .unwrap_or(0) as u64;
+        let mut rng = ChaCha8Rng::seed_from_u64(hash::hash3(spec.seed, style_idx, 0x05EE_DF11));
         let road_half = spec.lane_width;
         let sidewalk = spec.sidewalk_width;
         let clearance = 2.0 * (road_half + sidewalk) + 12.0;
         let mut route = None;
-        for _ in 0..500 {
-            if let Some(r) = gen_route(p, &mut rng, clearance) {
+        let long_straights = (spec.obstacles_per_lap as usize).min(2);
+        for _ in 0..2000 {
+            if let Some(r) = gen_route(p, &mut rng, clearance, long_straights) {
                 route = Some(r);
                 break;
             }
         }
-        let route = route.ok_or_else(|| fail("no valid closed route in 500 attempts".into()))?;
-        let mut b = Builder { route: &route, p, rng, road_half, sidewalk, prims: Vec::new(), colliders: Vec::new(), rects: Vec::new() };
+        let route = route.ok_or_else(|| fail("no valid closed route in 2000 attempts".into()))?;
+        let mut b = Builder {
+            route: &route,
+            p,
+            rng,
+            road_half,
+            sidewalk,
+            prims: Vec::new(),
+            colliders: Vec::new(),
+            rects: Vec::new(),
+        };
         let (obstacles, challenges) = b.obstacles_and_challenges(spec.obstacles_per_lap);
         b.kerbs();
         b.buildings();
@@ -388,7 +460,9 @@ impl World {
         let sun_az = b.rng.random_range(0.0..TAU);
         let sun_el = b.rng.random_range(0.6..0.95f64);
         let texture_seed = b.rng.random::<u64>();
-        let Builder { prims, colliders, .. } = b;
+        let Builder {
+            prims, colliders, ..
+        } = b;
         // Bounds: route bbox plus scenery.
         let mut bb = [f64::MAX, f64::MAX, f64::MIN, f64::MIN];
         for (_, x, y) in route.samples(2.0) {
@@ -397,13 +471,22 @@ impl World {
         for pr in &prims {
             let (cx, cy, r) = pr.circle();
             let (cx, cy, r) = (cx as f64, cy as f64, r as f64);
-            bb = [bb[0].min(cx - r), bb[1].min(cy - r), bb[2].max(cx + r), bb[3].max(cy + r)];
+            bb = [
+                bb[0].min(cx - r),
+                bb[1].min(cy - r),
+                bb[2].max(cx + r),
+                bb[3].max(cy + r),
+            ];
         }
         let m = 2.0;
         let bounds = [bb[0] - m, bb[1] - m, bb[2] + m, bb[3] + m];
         let grid = Grid::build(&prims, bounds.map(|v| v as f32), 6.0);
         let seg_grid = SegGrid::build(&route, bounds, 4.0, road_half + sidewalk + 0.5);
-        let sun = [(sun_el.cos() * sun_az.cos()) as f32, (sun_el.cos() * sun_az.sin()) as f32, sun_el.sin() as f32];
+        let sun = [
+            (sun_el.cos() * sun_az.cos()) as f32,
+            (sun_el.cos() * sun_az.sin()) as f32,
+            sun_el.sin() as f32,
+        ];
         Ok(World {
             spec: spec.clone(),
             route,
@@ -454,7 +537,12 @@ impl World {
     /// Pose of a car at arc length `s`, `lateral` metres left of the centreline, heading along the route.
     pub fn pose_at(&self, s: f64, lateral: f64) -> crate::camera::Pose {
         let (x, y, h) = self.route.offset_point(s, lateral);
-        crate::camera::Pose { x, y, z: 0.0, yaw: h }
+        crate::camera::Pose {
+            x,
+            y,
+            z: 0.0,
+            yaw: h,
+        }
     }
 
     /// Projects a point: (arc length in [0, length), lateral offset from the centreline, left positive).
@@ -478,16 +566,22 @@ impl World {
             if u > l / 2.0 {
                 u -= l;
             }
-            let (a, da) = if u < -HOLD - RAMP || u > HOLD + RAMP {
+            let (a, da) = if !(-HOLD - RAMP..=HOLD + RAMP).contains(&u) {
                 (0.0, 0.0)
             } else if u < -HOLD {
                 let x = (u + HOLD + RAMP) / RAMP;
-                ((1.0 - (PI * x).cos()) / 2.0, PI * (PI * x).sin() / (2.0 * RAMP))
+                (
+                    (1.0 - (PI * x).cos()) / 2.0,
+                    PI * (PI * x).sin() / (2.0 * RAMP),
+                )
             } else if u <= HOLD {
                 (1.0, 0.0)
             } else {
                 let x = (u - HOLD) / RAMP;
-                ((1.0 + (PI * x).cos()) / 2.0, -PI * (PI * x).sin() / (2.0 * RAMP))
+                (
+                    (1.0 + (PI * x).cos()) / 2.0,
+                    -PI * (PI * x).sin() / (2.0 * RAMP),
+                )
             };
             w += a;
             dw += da;
@@ -498,7 +592,10 @@ impl World {
     /// The expert's target lateral offset at `s` and its derivative d(lat)/ds.
     pub(crate) fn target_lateral(&self, s: f64) -> (f64, f64) {
         let (w, dw) = self.avoidance(s);
-        (self.ego_lane_offset() + self.road_half * w, self.road_half * dw)
+        (
+            self.ego_lane_offset() + self.road_half * w,
+            self.road_half * dw,
+        )
     }
 }
 
@@ -513,11 +610,28 @@ struct Builder<'a> {
     rects: Vec<Rect>,
 }
 
+#[allow(clippy::too_many_arguments)]
 impl Builder<'_> {
-    fn push_box(&mut self, r: Rect, z0: f64, z1: f64, tag: u8, color: [f32; 3], roof: [f32; 3], finish: Finish) {
+    fn push_box(
+        &mut self,
+        r: Rect,
+        z0: f64,
+        z1: f64,
+        tag: u8,
+        color: [f32; 3],
+        roof: [f32; 3],
+        finish: Finish,
+    ) {
         let (s, c) = r.yaw.sin_cos();
         self.prims.push(Prim {
-            shape: Shape::Box { cx: r.cx as f32, cy: r.cy as f32, hx: r.hx as f32, hy: r.hy as f32, c: c as f32, s: s as f32 },
+            shape: Shape::Box {
+                cx: r.cx as f32,
+                cy: r.cy as f32,
+                hx: r.hx as f32,
+                hy: r.hy as f32,
+                c: c as f32,
+                s: s as f32,
+            },
             z0: z0 as f32,
             z1: z1 as f32,
             tag,
@@ -527,9 +641,23 @@ impl Builder<'_> {
         });
     }
 
-    fn push_cyl(&mut self, x: f64, y: f64, r: f64, z0: f64, z1: f64, tag: u8, color: [f32; 3], finish: Finish) {
+    fn push_cyl(
+        &mut self,
+        x: f64,
+        y: f64,
+        r: f64,
+        z0: f64,
+        z1: f64,
+        tag: u8,
+        color: [f32; 3],
+        finish: Finish,
+    ) {
         self.prims.push(Prim {
-            shape: Shape::Cyl { cx: x as f32, cy: y as f32, r: r as f32 },
+            shape: Shape::Cyl {
+                cx: x as f32,
+                cy: y as f32,
+                r: r as f32,
+            },
             z0: z0 as f32,
             z1: z1 as f32,
             tag,
@@ -539,9 +667,22 @@ impl Builder<'_> {
         });
     }
 
-    fn push_sphere(&mut self, x: f64, y: f64, z: f64, r: f64, tag: u8, color: [f32; 3], finish: Finish) {
+    fn push_sphere(
+        &mut self,
+        x: f64,
+        y: f64,
+        z: f64,
+        r: f64,
+        tag: u8,
+        color: [f32; 3],
+        finish: Finish,
+    ) {
         self.prims.push(Prim {
-            shape: Shape::Sphere { cx: x as f32, cy: y as f32, r: r as f32 },
+            shape: Shape::Sphere {
+                cx: x as f32,
+                cy: y as f32,
+                r: r as f32,
+            },
             z0: (z - r) as f32,
             z1: (z + r) as f32,
             tag,
@@ -563,7 +704,8 @@ impl Builder<'_> {
             let (a, b) = (c[k], c[(k + 1) % 4]);
             pts.push(((a.0 + b.0) / 2.0, (a.1 + b.1) / 2.0));
         }
-        pts.iter().all(|&(x, y)| self.route_dist(x, y) >= min_dist) && !self.rects.iter().any(|o| o.overlaps(r))
+        pts.iter().all(|&(x, y)| self.route_dist(x, y) >= min_dist)
+            && !self.rects.iter().any(|o| o.overlaps(r))
     }
 
     fn point_clear(&self, x: f64, y: f64, min_dist: f64, margin: f64) -> bool {
@@ -575,9 +717,11 @@ impl Builder<'_> {
         for g in &self.route.segs {
             let (kind, turn_radius, turn_angle_deg) = match g.kind {
                 SegKind::Line => (ChallengeKind::Straight, None, None),
-                SegKind::Arc { radius, dir, .. } => {
-                    (ChallengeKind::Turn, Some(radius), Some((dir * g.len / radius).to_degrees()))
-                }
+                SegKind::Arc { radius, dir, .. } => (
+                    ChallengeKind::Turn,
+                    Some(radius),
+                    Some((dir * g.len / radius).to_degrees()),
+                ),
             };
             challenges.push(Challenge {
                 id: 0,
@@ -606,7 +750,11 @@ impl Builder<'_> {
             }
             let k = self.rng.random_range(0..slots.len());
             let (a, b) = slots.swap_remove(k);
-            let s = if b > a { self.rng.random_range(a..b) } else { a };
+            let s = if b > a {
+                self.rng.random_range(a..b)
+            } else {
+                a
+            };
             positions.push(s);
             // The rest of the straight stays usable if long enough.
             let gap = 2.0 * OBSTACLE_WINDOW + 2.0;
@@ -624,9 +772,14 @@ impl Builder<'_> {
         for (i, s) in positions.into_iter().enumerate() {
             let mut u = self.rng.random_range(0.0..total);
             let mut kind = ObstacleKind::Car;
-            for (k, w) in [ObstacleKind::Car, ObstacleKind::Pedestrian, ObstacleKind::Cones, ObstacleKind::Barrier]
-                .into_iter()
-                .zip(mix)
+            for (k, w) in [
+                ObstacleKind::Car,
+                ObstacleKind::Pedestrian,
+                ObstacleKind::Cones,
+                ObstacleKind::Barrier,
+            ]
+            .into_iter()
+            .zip(mix)
             {
                 if u < w {
                     kind = k;
@@ -641,7 +794,13 @@ impl Builder<'_> {
                 ObstacleKind::Cones => 0.2,
                 ObstacleKind::Barrier => 0.25,
             };
-            let o = Obstacle { index: i as u32, kind, s, lateral, half_length };
+            let o = Obstacle {
+                index: i as u32,
+                kind,
+                s,
+                lateral,
+                half_length,
+            };
             self.obstacle_geometry(&o);
             challenges.push(Challenge {
                 id: 0,
@@ -655,7 +814,11 @@ impl Builder<'_> {
             });
             obstacles.push(o);
         }
-        challenges.sort_by(|a, b| a.start_s.total_cmp(&b.start_s).then((a.kind as u8).cmp(&(b.kind as u8)).reverse()));
+        challenges.sort_by(|a, b| {
+            a.start_s
+                .total_cmp(&b.start_s)
+                .then((a.kind as u8).cmp(&(b.kind as u8)).reverse())
+        });
         for (i, c) in challenges.iter_mut().enumerate() {
             c.id = i as u32;
         }
@@ -667,33 +830,133 @@ impl Builder<'_> {
         let kind = ColliderKind::Obstacle(o.index);
         match o.kind {
             ObstacleKind::Car => {
-                const PAINT: [[u8; 3]; 6] = [[180, 30, 30], [30, 60, 150], [220, 220, 215], [40, 40, 45], [150, 150, 155], [200, 160, 40]];
+                const PAINT: [[u8; 3]; 6] = [
+                    [180, 30, 30],
+                    [30, 60, 150],
+                    [220, 220, 215],
+                    [40, 40, 45],
+                    [150, 150, 155],
+                    [200, 160, 40],
+                ];
                 let paint = col(PAINT[self.rng.random_range(0..PAINT.len())]);
-                let r = Rect { cx: x, cy: y, hx: 2.2, hy: 0.9, yaw: h };
+                let r = Rect {
+                    cx: x,
+                    cy: y,
+                    hx: 2.2,
+                    hy: 0.9,
+                    yaw: h,
+                };
                 self.push_box(r, 0.25, 1.0, tags::CAR, paint, paint, Finish::Plain);
                 let (s, c) = h.sin_cos();
-                let cab = Rect { cx: x - 0.3 * c, cy: y - 0.3 * s, hx: 1.2, hy: 0.8, yaw: h };
-                self.push_box(cab, 1.0, 1.45, tags::CAR, [0.15, 0.18, 0.22], paint, Finish::Plain);
-                self.colliders.push(StaticCollider { kind, shape: ColShape::Box { cx: x, cy: y, hx: 2.25, hy: 0.9, yaw: h, h: 1.45 } });
+                let cab = Rect {
+                    cx: x - 0.3 * c,
+                    cy: y - 0.3 * s,
+                    hx: 1.2,
+                    hy: 0.8,
+                    yaw: h,
+                };
+                self.push_box(
+                    cab,
+                    1.0,
+                    1.45,
+                    tags::CAR,
+                    [0.15, 0.18, 0.22],
+                    paint,
+                    Finish::Plain,
+                );
+                self.colliders.push(StaticCollider {
+                    kind,
+                    shape: ColShape::Box {
+                        cx: x,
+                        cy: y,
+                        hx: 2.25,
+                        hy: 0.9,
+                        yaw: h,
+                        h: 1.45,
+                    },
+                });
             }
             ObstacleKind::Pedestrian => {
-                const CLOTH: [[u8; 3]; 5] = [[200, 40, 40], [40, 90, 170], [230, 200, 40], [60, 140, 60], [240, 120, 30]];
+                const CLOTH: [[u8; 3]; 5] = [
+                    [200, 40, 40],
+                    [40, 90, 170],
+                    [230, 200, 40],
+                    [60, 140, 60],
+                    [240, 120, 30],
+                ];
                 let cloth = col(CLOTH[self.rng.random_range(0..CLOTH.len())]);
                 self.push_cyl(x, y, 0.24, 0.0, 1.5, tags::PEDESTRIAN, cloth, Finish::Plain);
-                self.push_sphere(x, y, 1.63, 0.14, tags::PEDESTRIAN, [0.85, 0.65, 0.5], Finish::Plain);
-                self.colliders.push(StaticCollider { kind, shape: ColShape::Cyl { cx: x, cy: y, r: 0.3, h: 1.8 } });
+                self.push_sphere(
+                    x,
+                    y,
+                    1.63,
+                    0.14,
+                    tags::PEDESTRIAN,
+                    [0.85, 0.65, 0.5],
+                    Finish::Plain,
+                );
+                self.colliders.push(StaticCollider {
+                    kind,
+                    shape: ColShape::Cyl {
+                        cx: x,
+                        cy: y,
+                        r: 0.3,
+                        h: 1.8,
+                    },
+                });
             }
             ObstacleKind::Cones => {
                 for k in [-1.0, 0.0, 1.0] {
                     let (cx, cy, _) = self.route.offset_point(o.s, o.lateral + k);
-                    self.push_cyl(cx, cy, 0.18, 0.0, 0.75, tags::STATIC, [1.0, 0.45, 0.05], Finish::Stripes);
-                    self.colliders.push(StaticCollider { kind, shape: ColShape::Cyl { cx, cy, r: 0.2, h: 0.75 } });
+                    self.push_cyl(
+                        cx,
+                        cy,
+                        0.18,
+                        0.0,
+                        0.75,
+                        tags::STATIC,
+                        [1.0, 0.45, 0.05],
+                        Finish::Stripes,
+                    );
+                    self.colliders.push(StaticCollider {
+                        kind,
+                        shape: ColShape::Cyl {
+                            cx,
+                            cy,
+                            r: 0.2,
+                            h: 0.75,
+                        },
+                    });
                 }
             }
             ObstacleKind::Barrier => {
-                let r = Rect { cx: x, cy: y, hx: 0.2, hy: 1.3, yaw: h };
-                self.push_box(r, 0.0, 1.0, tags::STATIC, [0.9, 0.1, 0.1], [0.95, 0.95, 0.95], Finish::Stripes);
-                self.colliders.push(StaticCollider { kind, shape: ColShape::Box { cx: x, cy: y, hx: 0.2, hy: 1.3, yaw: h, h: 1.0 } });
+                let r = Rect {
+                    cx: x,
+                    cy: y,
+                    hx: 0.2,
+                    hy: 1.3,
+                    yaw: h,
+                };
+                self.push_box(
+                    r,
+                    0.0,
+                    1.0,
+                    tags::STATIC,
+                    [0.9, 0.1, 0.1],
+                    [0.95, 0.95, 0.95],
+                    Finish::Stripes,
+                );
+                self.colliders.push(StaticCollider {
+                    kind,
+                    shape: ColShape::Box {
+                        cx: x,
+                        cy: y,
+                        hx: 0.2,
+                        hy: 1.3,
+                        yaw: h,
+                        h: 1.0,
+                    },
+                });
             }
         }
     }
@@ -711,7 +974,9 @@ impl Builder<'_> {
                     let a = g.s0 + g.len * k as f64 / pieces as f64;
                     let b = g.s0 + g.len * (k + 1) as f64 / pieces as f64;
                     let (ax, ay, _) = self.route.offset_point(a, off);
-                    let (bx, by, _) = self.route.offset_point(b.min(self.route.length - 1e-9), off);
+                    let (bx, by, _) = self
+                        .route
+                        .offset_point(b.min(self.route.length - 1e-9), off);
                     let len = (bx - ax).hypot(by - ay);
                     self.colliders.push(StaticCollider {
                         kind: ColliderKind::Kerb,
@@ -731,7 +996,14 @@ impl Builder<'_> {
 
     fn buildings(&mut self) {
         let p = self.p;
-        let rows = if p.bld_height.1 > 15.0 || p.bld_width.1 > 20.0 || p.windows && p.bld_setback.1 < 2.0 { 2 } else { 1 };
+        let rows = if p.bld_height.1 > 15.0
+            || p.bld_width.1 > 20.0
+            || p.windows && p.bld_setback.1 < 2.0
+        {
+            2
+        } else {
+            1
+        };
         let edge = self.road_half + self.sidewalk;
         for row in 0..rows {
             for side in [1.0, -1.0] {
@@ -741,21 +1013,40 @@ impl Builder<'_> {
                     let gap = range(&mut self.rng, p.bld_gap);
                     let dp = range(&mut self.rng, p.bld_depth);
                     let mut hgt = range(&mut self.rng, p.bld_height);
-                    let sb = range(&mut self.rng, p.bld_setback) + row as f64 * (p.bld_depth.1 + 3.0);
+                    let sb =
+                        range(&mut self.rng, p.bld_setback) + row as f64 * (p.bld_depth.1 + 3.0);
                     if row > 0 {
                         hgt *= 1.3;
                     }
                     let sc = s + w / 2.0;
                     if self.rng.random::<f64>() < p.bld_prob {
-                        let (cx, cy, h) = self.route.offset_point(sc, side * (edge + sb + dp / 2.0));
-                        let r = Rect { cx, cy, hx: w / 2.0, hy: dp / 2.0, yaw: h };
+                        let (cx, cy, h) =
+                            self.route.offset_point(sc, side * (edge + sb + dp / 2.0));
+                        let r = Rect {
+                            cx,
+                            cy,
+                            hx: w / 2.0,
+                            hy: dp / 2.0,
+                            yaw: h,
+                        };
                         if self.rect_clear(&r, edge + 0.3) {
                             let facade = col(p.facade[self.rng.random_range(0..p.facade.len())]);
-                            let finish = if p.windows { Finish::Windows } else { Finish::Plain };
+                            let finish = if p.windows {
+                                Finish::Windows
+                            } else {
+                                Finish::Plain
+                            };
                             self.push_box(r, 0.0, hgt, tags::BUILDING, facade, col(p.roof), finish);
                             self.colliders.push(StaticCollider {
                                 kind: ColliderKind::Building,
-                                shape: ColShape::Box { cx, cy, hx: w / 2.0, hy: dp / 2.0, yaw: h, h: hgt },
+                                shape: ColShape::Box {
+                                    cx,
+                                    cy,
+                                    hx: w / 2.0,
+                                    hy: dp / 2.0,
+                                    yaw: h,
+                                    h: hgt,
+                                },
                             });
                             self.rects.push(r);
                         }
@@ -773,9 +1064,23 @@ impl Builder<'_> {
         }
         let edge = self.road_half + self.sidewalk;
         let (off, thick, height, tag, color, finish) = if p.fence {
-            (edge + 1.2, 0.06, 1.8, tags::FENCE, [0.55, 0.55, 0.52], Finish::Plain)
+            (
+                edge + 1.2,
+                0.06,
+                1.8,
+                tags::FENCE,
+                [0.55, 0.55, 0.52],
+                Finish::Plain,
+            )
         } else {
-            (edge + 0.9, 0.7, 1.1, tags::VEGETATION, col(p.leaves), Finish::Leaves)
+            (
+                edge + 0.9,
+                0.7,
+                1.1,
+                tags::VEGETATION,
+                col(p.leaves),
+                Finish::Leaves,
+            )
         };
         for side in [1.0, -1.0] {
             let mut s = 0.0;
@@ -783,13 +1088,30 @@ impl Builder<'_> {
                 let len = self.rng.random_range(4.0..7.0);
                 if self.rng.random::<f64>() < 0.7 {
                     let (cx, cy, h) = self.route.offset_point(s + len / 2.0, side * off);
-                    let r = Rect { cx, cy, hx: len / 2.0 - 0.2, hy: thick / 2.0, yaw: h };
+                    let r = Rect {
+                        cx,
+                        cy,
+                        hx: len / 2.0 - 0.2,
+                        hy: thick / 2.0,
+                        yaw: h,
+                    };
                     if self.rect_clear(&r, edge + 0.3) {
                         self.push_box(r, 0.0, height, tag, color, color, finish);
-                        let kind = if p.fence { ColliderKind::Fence } else { ColliderKind::Vegetation };
+                        let kind = if p.fence {
+                            ColliderKind::Fence
+                        } else {
+                            ColliderKind::Vegetation
+                        };
                         self.colliders.push(StaticCollider {
                             kind,
-                            shape: ColShape::Box { cx, cy, hx: r.hx, hy: r.hy, yaw: h, h: height },
+                            shape: ColShape::Box {
+                                cx,
+                                cy,
+                                hx: r.hx,
+                                hy: r.hy,
+                                yaw: h,
+                                h: height,
+                            },
                         });
                         self.rects.push(r);
                     }
@@ -805,9 +1127,26 @@ impl Builder<'_> {
         let cr = range(&mut self.rng, p.crown).min(h * 0.45);
         let tone = self.rng.random_range(0.8..1.15f32);
         let leaves = col(p.leaves).map(|c| (c * tone).min(1.0));
-        self.push_cyl(x, y, 0.18, 0.0, h - cr, tags::VEGETATION, [0.35, 0.25, 0.17], Finish::Plain);
+        self.push_cyl(
+            x,
+            y,
+            0.18,
+            0.0,
+            h - cr,
+            tags::VEGETATION,
+            [0.35, 0.25, 0.17],
+            Finish::Plain,
+        );
         self.push_sphere(x, y, h - cr, cr, tags::VEGETATION, leaves, Finish::Leaves);
-        self.colliders.push(StaticCollider { kind: ColliderKind::Vegetation, shape: ColShape::Cyl { cx: x, cy: y, r: 0.2, h: h - cr } });
+        self.colliders.push(StaticCollider {
+            kind: ColliderKind::Vegetation,
+            shape: ColShape::Cyl {
+                cx: x,
+                cy: y,
+                r: 0.2,
+                h: h - cr,
+            },
+        });
     }
 
     fn trees(&mut self) {
@@ -854,8 +1193,25 @@ impl Builder<'_> {
         while s < self.route.length - 3.0 {
             let (x, y, _) = self.route.offset_point(s, side * (self.road_half + 0.45));
             if self.point_clear(x, y, self.road_half + 0.3, 0.3) {
-                self.push_cyl(x, y, 0.1, 0.0, 6.5, tags::POLE, [0.3, 0.32, 0.33], Finish::Plain);
-                self.colliders.push(StaticCollider { kind: ColliderKind::Pole, shape: ColShape::Cyl { cx: x, cy: y, r: 0.12, h: 6.5 } });
+                self.push_cyl(
+                    x,
+                    y,
+                    0.1,
+                    0.0,
+                    6.5,
+                    tags::POLE,
+                    [0.3, 0.32, 0.33],
+                    Finish::Plain,
+                );
+                self.colliders.push(StaticCollider {
+                    kind: ColliderKind::Pole,
+                    shape: ColShape::Cyl {
+                        cx: x,
+                        cy: y,
+                        r: 0.12,
+                        h: 6.5,
+                    },
+                });
             }
             side = -side;
             s += p.lamp_spacing;
@@ -875,7 +1231,10 @@ mod tests {
                 let l = w.route_length();
                 assert!((240.0..=560.0).contains(&l), "{style} {seed}: {l}");
                 assert!(w.challenges().iter().any(|c| c.kind == ChallengeKind::Turn));
-                assert!(w.challenges().iter().any(|c| c.kind == ChallengeKind::Straight));
+                assert!(w
+                    .challenges()
+                    .iter()
+                    .any(|c| c.kind == ChallengeKind::Straight));
                 assert!(!w.obstacles().is_empty(), "{style} {seed}: no obstacles");
                 for c in w.challenges() {
                     assert!(c.start_s >= 0.0 && c.end_s <= l + 1e-9 && c.end_s > c.start_s);
@@ -884,7 +1243,11 @@ mod tests {
                     assert_eq!(c.id as usize, i);
                     assert_eq!(c.label(), format!("{}:{}", c.kind.name(), c.id));
                 }
-                assert!(w.primitive_count() > 20, "{style} {seed}: {}", w.primitive_count());
+                assert!(
+                    w.primitive_count() > 20,
+                    "{style} {seed}: {}",
+                    w.primitive_count()
+                );
             }
         }
     }

@@ -30,37 +30,70 @@ pub struct TrainBench {
 
 /// Runs each of the three measurements for about `seconds / 3` (after one warm-up iteration, and at
 /// least two timed iterations) in a rayon pool of `threads` threads (0 = all cores).
-pub fn bench(spec: &PolicySpec, batch: usize, threads: usize, seconds: f64) -> Result<TrainBench, TrainError> {
+pub fn bench(
+    spec: &PolicySpec,
+    batch: usize,
+    threads: usize,
+    seconds: f64,
+) -> Result<TrainBench, TrainError> {
     if batch == 0 {
-        return Err(TrainError::Config("benchmark batch must be at least 1".into()));
+        return Err(TrainError::Config(
+            "benchmark batch must be at least 1".into(),
+        ));
     }
     let policy = Policy::new(spec.clone(), Normaliser::standard(spec.sensor), 0)?;
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let raws: Vec<Vec<u8>> = (0..batch).map(|_| random_raw(spec, &mut rng)).collect();
     let refs: Vec<&[u8]> = raws.iter().map(Vec::as_slice).collect();
-    let dims = (spec.in_channels as usize, spec.crop.height as usize, spec.crop.width as usize);
+    let dims = (
+        spec.in_channels as usize,
+        spec.crop.height as usize,
+        spec.crop.width as usize,
+    );
     let samples = raws
         .iter()
         .map(|r| {
             let mut x = vec![0f32; policy.encoded_len()];
             policy.encode_into(r, &mut x)?;
-            Ok(Sample { x, y: rng.random_range(-1.0..1.0) })
+            Ok(Sample {
+                x,
+                y: rng.random_range(-1.0..1.0),
+            })
         })
         .collect::<Result<Vec<_>, TrainError>>()?;
     let trainable: BTreeSet<String> = policy.vars().keys().cloned().collect();
     let vars: Vec<_> = policy.vars().values().cloned().collect();
-    let mut opt = [AdamW::new(vars.clone(), ParamsAdamW { weight_decay: 0.0, ..Default::default() })?];
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().map_err(|e| TrainError::Thread(e.to_string()))?;
+    let mut opt = [AdamW::new(
+        vars.clone(),
+        ParamsAdamW {
+            weight_decay: 0.0,
+            ..Default::default()
+        },
+    )?];
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(|e| TrainError::Thread(e.to_string()))?;
     let budget = (seconds / 3.0).max(0.0);
     pool.install(|| {
-        let train = per_second(budget, batch, || step(&policy, &trainable, &vars, &mut opt, &samples, dims, 1e-5).map(|_| ()))?;
+        let train = per_second(budget, batch, || {
+            step(&policy, &trainable, &vars, &mut opt, &samples, dims, 1e-5).map(|_| ())
+        })?;
         let infer = per_second(budget, batch, || policy.predict_raw(&refs).map(|_| ()))?;
         let infer1 = per_second(budget, 1, || policy.predict_one(refs[0]).map(|_| ()))?;
-        Ok(TrainBench { train_samples_per_s: train, infer_samples_per_s: infer, infer1_frames_per_s: infer1 })
+        Ok(TrainBench {
+            train_samples_per_s: train,
+            infer_samples_per_s: infer,
+            infer1_frames_per_s: infer1,
+        })
     })
 }
 
-fn per_second(budget: f64, per_iter: usize, mut f: impl FnMut() -> Result<(), TrainError>) -> Result<f64, TrainError> {
+fn per_second(
+    budget: f64,
+    per_iter: usize,
+    mut f: impl FnMut() -> Result<(), TrainError>,
+) -> Result<f64, TrainError> {
     f()?;
     let start = Instant::now();
     let mut iters = 0u64;
@@ -75,8 +108,12 @@ fn random_raw(spec: &PolicySpec, rng: &mut ChaCha8Rng) -> Vec<u8> {
     let pixels = spec.input_height as usize * spec.input_width as usize;
     match spec.sensor {
         Sensor::Rgb => (0..pixels * 3).map(|_| rng.random()).collect(),
-        Sensor::Depth => (0..pixels).flat_map(|_| rng.random_range(0.5f32..60.0).to_le_bytes()).collect(),
-        Sensor::Semantic => (0..pixels).map(|_| rng.random_range(0..crate::preprocess::SEMANTIC_CLASSES as u8)).collect(),
+        Sensor::Depth => (0..pixels)
+            .flat_map(|_| rng.random_range(0.5f32..60.0).to_le_bytes())
+            .collect(),
+        Sensor::Semantic => (0..pixels)
+            .map(|_| rng.random_range(0..crate::preprocess::SEMANTIC_CLASSES as u8))
+            .collect(),
     }
 }
 
@@ -88,7 +125,11 @@ mod tests {
     fn bench_reports_positive_rates() {
         let spec = PolicySpec::pilotnet(Sensor::Rgb, 32, 64).unwrap();
         let b = bench(&spec, 4, 1, 0.0).unwrap();
-        assert!(b.train_samples_per_s > 0.0 && b.infer_samples_per_s > 0.0 && b.infer1_frames_per_s > 0.0);
+        assert!(
+            b.train_samples_per_s > 0.0
+                && b.infer_samples_per_s > 0.0
+                && b.infer1_frames_per_s > 0.0
+        );
         assert!(bench(&spec, 0, 1, 0.0).is_err());
     }
 }

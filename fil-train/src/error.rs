@@ -18,16 +18,32 @@ pub enum TrainError {
     Candle(#[from] candle_core::Error),
     /// The dataset has no image column for the sensor the policy needs.
     #[error("{}: dataset has no `{}` images (it holds: {})", path.display(), sensor, available.join(", "))]
-    MissingSensor { path: PathBuf, sensor: Sensor, available: Vec<String> },
+    MissingSensor {
+        path: PathBuf,
+        sensor: Sensor,
+        available: Vec<String>,
+    },
     /// The dataset's images do not have the size the policy was built for.
     #[error(
         "{}: `{sensor}` images are {}x{} (HxW) but the model expects {}x{}",
         path.display(), found.0, found.1, expected.0, expected.1
     )]
-    InputShape { path: PathBuf, sensor: Sensor, expected: (u32, u32), found: (u32, u32) },
+    InputShape {
+        path: PathBuf,
+        sensor: Sensor,
+        expected: (u32, u32),
+        found: (u32, u32),
+    },
     /// A raw image handed to inference has the wrong number of bytes.
     #[error("raw `{sensor}` image has {found} bytes, expected {expected} (HxWx{bpp} for {h}x{w})")]
-    RawLength { sensor: Sensor, expected: usize, found: usize, bpp: usize, h: u32, w: u32 },
+    RawLength {
+        sensor: Sensor,
+        expected: usize,
+        found: usize,
+        bpp: usize,
+        h: u32,
+        w: u32,
+    },
     /// Labels were requested from a dataset that was written without them.
     #[error("{}: dataset is unlabelled (no action.steering column); use fused labels or a labelled dataset", path.display())]
     Unlabelled { path: PathBuf },

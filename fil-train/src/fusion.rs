@@ -24,7 +24,10 @@ impl FromStr for FusionRule {
 
     /// Parses `median`, `mean`, `trimmed-mean:F` or `weighted:W1,W2,..`.
     fn from_str(s: &str) -> Result<Self, TrainError> {
-        let err = |detail: &str| TrainError::FusionRule { input: s.to_string(), detail: detail.to_string() };
+        let err = |detail: &str| TrainError::FusionRule {
+            input: s.to_string(),
+            detail: detail.to_string(),
+        };
         let t = s.trim();
         if t == "median" {
             return Ok(Self::Median);
@@ -33,15 +36,21 @@ impl FromStr for FusionRule {
             return Ok(Self::Mean);
         }
         if let Some(f) = t.strip_prefix("trimmed-mean:") {
-            let f: f64 = f.trim().parse().map_err(|_| err("fraction is not a number"))?;
+            let f: f64 = f
+                .trim()
+                .parse()
+                .map_err(|_| err("fraction is not a number"))?;
             if !(0.0..0.5).contains(&f) {
                 return Err(err("fraction must be in [0, 0.5)"));
             }
             return Ok(Self::TrimmedMean(f));
         }
         if let Some(ws) = t.strip_prefix("weighted:") {
-            let w: Vec<f64> =
-                ws.split(',').map(|w| w.trim().parse::<f64>()).collect::<Result<_, _>>().map_err(|_| err("weight is not a number"))?;
+            let w: Vec<f64> = ws
+                .split(',')
+                .map(|w| w.trim().parse::<f64>())
+                .collect::<Result<_, _>>()
+                .map_err(|_| err("weight is not a number"))?;
             check_weights(&w).map_err(|e| err(&e))?;
             return Ok(Self::Weighted(w));
         }
@@ -81,7 +90,10 @@ pub fn fuse(values: &[f32], rule: &FusionRule) -> Result<f32, TrainError> {
         return Err(TrainError::Fusion("no predictions to fuse".into()));
     }
     if let Some(i) = values.iter().position(|v| !v.is_finite()) {
-        return Err(TrainError::Fusion(format!("prediction {i} is {} (not a finite number)", values[i])));
+        return Err(TrainError::Fusion(format!(
+            "prediction {i} is {} (not a finite number)",
+            values[i]
+        )));
     }
     let mut v: Vec<f64> = values.iter().map(|&x| x as f64).collect();
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
@@ -89,12 +101,18 @@ pub fn fuse(values: &[f32], rule: &FusionRule) -> Result<f32, TrainError> {
         FusionRule::Median => {
             v.sort_by(f64::total_cmp);
             let n = v.len();
-            if n % 2 == 1 { v[n / 2] } else { (v[n / 2 - 1] + v[n / 2]) / 2.0 }
+            if n % 2 == 1 {
+                v[n / 2]
+            } else {
+                (v[n / 2 - 1] + v[n / 2]) / 2.0
+            }
         }
         FusionRule::Mean => mean(&v),
         FusionRule::TrimmedMean(f) => {
             if !(0.0..0.5).contains(f) {
-                return Err(TrainError::Fusion(format!("trim fraction {f} outside [0, 0.5)")));
+                return Err(TrainError::Fusion(format!(
+                    "trim fraction {f} outside [0, 0.5)"
+                )));
             }
             v.sort_by(f64::total_cmp);
             let k = (f * v.len() as f64).floor() as usize;
@@ -102,7 +120,11 @@ pub fn fuse(values: &[f32], rule: &FusionRule) -> Result<f32, TrainError> {
         }
         FusionRule::Weighted(w) => {
             if w.len() != v.len() {
-                return Err(TrainError::Fusion(format!("{} weights for {} predictions", w.len(), v.len())));
+                return Err(TrainError::Fusion(format!(
+                    "{} weights for {} predictions",
+                    w.len(),
+                    v.len()
+                )));
             }
             check_weights(w).map_err(TrainError::Fusion)?;
             v.iter().zip(w).map(|(x, w)| x * w).sum::<f64>() / w.iter().sum::<f64>()
@@ -114,7 +136,11 @@ pub fn fuse(values: &[f32], rule: &FusionRule) -> Result<f32, TrainError> {
 /// Spread of one scene's predictions: max - min (0 for a single value). Errors like [`fuse`].
 pub fn spread(values: &[f32]) -> Result<f32, TrainError> {
     fuse(values, &FusionRule::Mean)?;
-    let (lo, hi) = values.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &v| (lo.min(v), hi.max(v)));
+    let (lo, hi) = values
+        .iter()
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &v| {
+            (lo.min(v), hi.max(v))
+        });
     Ok(hi - lo)
 }
 
@@ -131,7 +157,10 @@ mod tests {
 
     #[test]
     fn even_median_is_mean_of_middle_two() {
-        assert_eq!(fuse(&[0.1, -0.5, 0.3, 0.9], &FusionRule::Median).unwrap(), 0.2);
+        assert_eq!(
+            fuse(&[0.1, -0.5, 0.3, 0.9], &FusionRule::Median).unwrap(),
+            0.2
+        );
         assert_eq!(fuse(&[0.7], &FusionRule::Median).unwrap(), 0.7);
     }
 
@@ -147,8 +176,14 @@ mod tests {
 
     #[test]
     fn bad_inputs_are_rejected() {
-        assert!(matches!(fuse(&[], &FusionRule::Median), Err(TrainError::Fusion(_))));
-        assert!(matches!(fuse(&[0.1, f32::NAN], &FusionRule::Median), Err(TrainError::Fusion(_))));
+        assert!(matches!(
+            fuse(&[], &FusionRule::Median),
+            Err(TrainError::Fusion(_))
+        ));
+        assert!(matches!(
+            fuse(&[0.1, f32::NAN], &FusionRule::Median),
+            Err(TrainError::Fusion(_))
+        ));
         assert!(fuse(&[0.1, f32::INFINITY], &FusionRule::Mean).is_err());
         assert!(fuse(&[0.1, 0.2], &FusionRule::Weighted(vec![1.0])).is_err());
         assert!(fuse(&[0.1], &FusionRule::TrimmedMean(0.5)).is_err());
@@ -160,9 +195,26 @@ mod tests {
             let r: FusionRule = s.parse().unwrap();
             assert_eq!(r.to_string(), s);
         }
-        assert_eq!("weighted:1,2.5".parse::<FusionRule>().unwrap(), FusionRule::Weighted(vec![1.0, 2.5]));
-        for bad in ["", "mode", "trimmed-mean:0.5", "trimmed-mean:x", "weighted:", "weighted:1,-1", "weighted:0,0"] {
-            assert!(matches!(bad.parse::<FusionRule>(), Err(TrainError::FusionRule { .. })), "{bad}");
+        assert_eq!(
+            "weighted:1,2.5".parse::<FusionRule>().unwrap(),
+            FusionRule::Weighted(vec![1.0, 2.5])
+        );
+        for bad in [
+            "",
+            "mode",
+            "trimmed-mean:0.5",
+            "trimmed-mean:x",
+            "weighted:",
+            "weighted:1,-1",
+            "weighted:0,0",
+        ] {
+            assert!(
+                matches!(
+                    bad.parse::<FusionRule>(),
+                    Err(TrainError::FusionRule { .. })
+                ),
+                "{bad}"
+            );
         }
     }
 

@@ -39,7 +39,10 @@ mod tests {
         let w = Tensor::ones((2, 1, 3, 3), candle_core::DType::F32, &dev).unwrap();
         let b = Tensor::new(&[0.5f32, -1.0], &dev).unwrap();
         let y = conv2d(&x, &w, &b, 1, 0).unwrap();
-        assert_eq!(y.flatten_all().unwrap().to_vec1::<f32>().unwrap(), vec![9.5, 8.0]);
+        assert_eq!(
+            y.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
+            vec![9.5, 8.0]
+        );
         let y = conv2d(&x, &w, &b, 2, 1).unwrap();
         assert_eq!(y.dims(), &[1, 2, 2, 2]);
     }

@@ -16,9 +16,9 @@ mod loader;
 pub mod policy;
 pub mod preprocess;
 pub mod spec;
-pub mod train;
 #[cfg(test)]
 mod testdata;
+pub mod train;
 
 pub use bench::{bench, TrainBench};
 pub use error::TrainError;

@@ -27,7 +27,10 @@ pub(crate) struct Sample {
 pub(crate) enum Msg {
     Sample(Sample),
     /// Row group `group` is done; `saw_other` says whether it held rows of the other split.
-    GroupDone { group: usize, saw_other: bool },
+    GroupDone {
+        group: usize,
+        saw_other: bool,
+    },
     Failed(TrainError),
 }
 
@@ -94,7 +97,10 @@ impl Pass {
                 }
             })
             .map_err(|e| TrainError::Thread(e.to_string()))?;
-        Ok(Self { rx, handle: Some(handle) })
+        Ok(Self {
+            rx,
+            handle: Some(handle),
+        })
     }
 
     /// Waits for the worker to end (after the channel is drained or dropped).
@@ -109,7 +115,8 @@ impl Pass {
             let (_, dummy) = sync_channel::<Msg>(0);
             let rx = std::mem::replace(&mut self.rx, dummy);
             drop(rx);
-            h.join().map_err(|_| TrainError::Thread("loader thread panicked".into()))?;
+            h.join()
+                .map_err(|_| TrainError::Thread("loader thread panicked".into()))?;
         }
         Ok(())
     }
@@ -121,7 +128,12 @@ impl Drop for Pass {
     }
 }
 
-fn run(plan: &Plan, groups: &[usize], val: bool, tx: &std::sync::mpsc::SyncSender<Msg>) -> Result<(), TrainError> {
+fn run(
+    plan: &Plan,
+    groups: &[usize],
+    val: bool,
+    tx: &std::sync::mpsc::SyncSender<Msg>,
+) -> Result<(), TrainError> {
     let reader = FrameReader::open(&plan.path)?;
     let n = plan.encoder.encoded_len();
     for &g in groups {
@@ -132,19 +144,30 @@ fn run(plan: &Plan, groups: &[usize], val: bool, tx: &std::sync::mpsc::SyncSende
                 saw_other = true;
                 continue;
             }
-            let Some(y) = plan.labels.label(&f) else { continue };
-            let raw = f.images.get(&plan.sensor).ok_or_else(|| TrainError::MissingSensor {
-                path: plan.path.clone(),
-                sensor: plan.sensor,
-                available: f.images.keys().map(|s| s.name().to_string()).collect(),
-            })?;
+            let Some(y) = plan.labels.label(&f) else {
+                continue;
+            };
+            let raw = f
+                .images
+                .get(&plan.sensor)
+                .ok_or_else(|| TrainError::MissingSensor {
+                    path: plan.path.clone(),
+                    sensor: plan.sensor,
+                    available: f.images.keys().map(|s| s.name().to_string()).collect(),
+                })?;
             let mut x = vec![0f32; n];
             plan.encoder.encode_into(raw, &mut x)?;
             if tx.send(Msg::Sample(Sample { x, y })).is_err() {
                 return Ok(());
             }
         }
-        if tx.send(Msg::GroupDone { group: g, saw_other }).is_err() {
+        if tx
+            .send(Msg::GroupDone {
+                group: g,
+                saw_other,
+            })
+            .is_err()
+        {
             return Ok(());
         }
     }

@@ -28,7 +28,10 @@ pub struct Policy {
 
 impl std::fmt::Debug for Policy {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Policy").field("spec", &self.spec).field("norm", &self.norm).finish_non_exhaustive()
+        f.debug_struct("Policy")
+            .field("spec", &self.spec)
+            .field("norm", &self.norm)
+            .finish_non_exhaustive()
     }
 }
 
@@ -49,39 +52,67 @@ impl Policy {
             let wshape = &shapes[&wname];
             let fan_in: usize = wshape[1..].iter().product();
             let bound = 1.0 / (fan_in as f32).sqrt();
-            for (name, shape) in [(wname.clone(), wshape.clone()), (format!("{layer}.bias"), shapes[&format!("{layer}.bias")].clone())] {
+            for (name, shape) in [
+                (wname.clone(), wshape.clone()),
+                (
+                    format!("{layer}.bias"),
+                    shapes[&format!("{layer}.bias")].clone(),
+                ),
+            ] {
                 let n: usize = shape.iter().product();
                 let data: Vec<f32> = (0..n).map(|_| rng.random_range(-bound..bound)).collect();
                 vars.insert(name, Var::from_vec(data, shape, &device)?);
             }
         }
-        Ok(Self { spec, norm, vars, frozen: Vec::new(), device })
+        Ok(Self {
+            spec,
+            norm,
+            vars,
+            frozen: Vec::new(),
+            device,
+        })
     }
 
     /// Rebuilds a policy from a model file: the architecture and normalisation come from its
     /// metadata, and the tensors must match the architecture's declared shapes.
     pub fn load(path: &Path) -> Result<(Self, ModelMeta), TrainError> {
         let (meta, tensors) = fil_formats::read_model(path)?;
-        let not_policy = |detail: String| TrainError::NotAPolicy { path: path.to_path_buf(), detail };
-        let spec: PolicySpec = serde_json::from_value(meta.architecture.clone())
-            .map_err(|e| not_policy(format!("architecture metadata is not a fil-train PolicySpec: {e}")))?;
+        let not_policy = |detail: String| TrainError::NotAPolicy {
+            path: path.to_path_buf(),
+            detail,
+        };
+        let spec: PolicySpec = serde_json::from_value(meta.architecture.clone()).map_err(|e| {
+            not_policy(format!(
+                "architecture metadata is not a fil-train PolicySpec: {e}"
+            ))
+        })?;
         spec.validate().map_err(|e| not_policy(e.to_string()))?;
-        let norm = Normaliser::from_json(&meta.normalisation).map_err(|e| not_policy(e.to_string()))?;
+        let norm =
+            Normaliser::from_json(&meta.normalisation).map_err(|e| not_policy(e.to_string()))?;
         if spec.sensor != meta.sensor || norm.sensor != meta.sensor {
             return Err(not_policy(format!(
                 "metadata sensor {} disagrees with architecture ({}) or normalisation ({})",
                 meta.sensor, spec.sensor, norm.sensor
             )));
         }
-        if (meta.input.height, meta.input.width) != (spec.input_height, spec.input_width) || meta.input.sensor != spec.sensor {
+        if (meta.input.height, meta.input.width) != (spec.input_height, spec.input_width)
+            || meta.input.sensor != spec.sensor
+        {
             return Err(not_policy(format!(
                 "declared input {} {}x{} disagrees with the architecture's {} {}x{}",
-                meta.input.sensor, meta.input.height, meta.input.width, spec.sensor, spec.input_height, spec.input_width
+                meta.input.sensor,
+                meta.input.height,
+                meta.input.width,
+                spec.sensor,
+                spec.input_height,
+                spec.input_width
             )));
         }
         let shapes = spec.param_shapes();
         if shapes != meta.params {
-            return Err(not_policy("declared parameters do not match the architecture".into()));
+            return Err(not_policy(
+                "declared parameters do not match the architecture".into(),
+            ));
         }
         let device = Device::Cpu;
         let mut vars = BTreeMap::new();
@@ -90,14 +121,30 @@ impl Policy {
                 Some(s) if *s == t.shape => {
                     vars.insert(t.name.clone(), Var::from_vec(t.data, t.shape, &device)?);
                 }
-                _ => return Err(not_policy(format!("tensor `{}` {:?} is not a parameter of the architecture", t.name, t.shape))),
+                _ => {
+                    return Err(not_policy(format!(
+                        "tensor `{}` {:?} is not a parameter of the architecture",
+                        t.name, t.shape
+                    )))
+                }
             }
         }
         if vars.len() != shapes.len() {
-            return Err(not_policy("tensors missing for some declared parameters".into()));
+            return Err(not_policy(
+                "tensors missing for some declared parameters".into(),
+            ));
         }
         let frozen = meta.frozen.clone();
-        Ok((Self { spec, norm, vars, frozen, device }, meta))
+        Ok((
+            Self {
+                spec,
+                norm,
+                vars,
+                frozen,
+                device,
+            },
+            meta,
+        ))
     }
 
     /// Writes the policy with `fil_formats::write_model` (atomic, f32, tensors sorted by name).
@@ -153,7 +200,11 @@ impl Policy {
 
     /// The raw image this policy eats (sensor, height, width).
     pub fn input_spec(&self) -> ImageSpec {
-        ImageSpec::new(self.spec.sensor, self.spec.input_height, self.spec.input_width)
+        ImageSpec::new(
+            self.spec.sensor,
+            self.spec.input_height,
+            self.spec.input_width,
+        )
     }
 
     /// Names frozen by the last training (or recorded in the loaded file).
@@ -176,12 +227,16 @@ impl Policy {
 
     /// Floats per encoded, cropped input (`C * crop.height * crop.width`).
     pub fn encoded_len(&self) -> usize {
-        self.spec.in_channels as usize * self.spec.crop.height as usize * self.spec.crop.width as usize
+        self.spec.in_channels as usize
+            * self.spec.crop.height as usize
+            * self.spec.crop.width as usize
     }
 
     /// Bytes per raw input image.
     pub fn raw_len(&self) -> usize {
-        self.spec.input_height as usize * self.spec.input_width as usize * self.spec.sensor.bytes_per_pixel()
+        self.spec.input_height as usize
+            * self.spec.input_width as usize
+            * self.spec.sensor.bytes_per_pixel()
     }
 
     /// Encodes one raw image (normalise, then crop) into `out` (`encoded_len()` floats). This is the
@@ -192,27 +247,51 @@ impl Policy {
 
     /// A `Send` copy of the preprocessing (for loader threads).
     pub(crate) fn encoder(&self) -> Encoder {
-        Encoder { spec: self.spec.clone(), norm: self.norm.clone() }
+        Encoder {
+            spec: self.spec.clone(),
+            norm: self.norm.clone(),
+        }
     }
 
     /// Forward pass on encoded inputs `[N, C, h, w]` -> `[N]` steering. Parameters named in
     /// `trainable` are tracked for gradients; all others enter detached (no gradient is computed
     /// for them, nor for the layers below the lowest trainable one).
-    pub(crate) fn forward(&self, x: &Tensor, trainable: &BTreeSet<String>) -> candle_core::Result<Tensor> {
+    pub(crate) fn forward(
+        &self,
+        x: &Tensor,
+        trainable: &BTreeSet<String>,
+    ) -> candle_core::Result<Tensor> {
         let p = |name: String| -> candle_core::Result<Tensor> {
-            let v = self.vars.get(&name).ok_or_else(|| candle_core::Error::Msg(format!("missing parameter {name}")))?;
-            Ok(if trainable.contains(&name) { v.as_tensor().clone() } else { v.as_detached_tensor() })
+            let v = self
+                .vars
+                .get(&name)
+                .ok_or_else(|| candle_core::Error::Msg(format!("missing parameter {name}")))?;
+            Ok(if trainable.contains(&name) {
+                v.as_tensor().clone()
+            } else {
+                v.as_detached_tensor()
+            })
         };
         let mut h = x.clone();
         for (i, l) in self.spec.conv.iter().enumerate() {
-            h = layers::conv2d(&h, &p(format!("conv{i}.weight"))?, &p(format!("conv{i}.bias"))?, l.stride, l.padding)?;
+            h = layers::conv2d(
+                &h,
+                &p(format!("conv{i}.weight"))?,
+                &p(format!("conv{i}.bias"))?,
+                l.stride,
+                l.padding,
+            )?;
             h = layers::elu(&h)?;
         }
         h = h.flatten_from(1)?;
         let last = self.spec.fc.len() - 1;
         for i in 0..=last {
             h = layers::linear(&h, &p(format!("fc{i}.weight"))?, &p(format!("fc{i}.bias"))?)?;
-            h = if i == last { h.tanh()? } else { layers::elu(&h)? };
+            h = if i == last {
+                h.tanh()?
+            } else {
+                layers::elu(&h)?
+            };
         }
         h.flatten_all()
     }
@@ -232,9 +311,22 @@ impl Policy {
     }
 
     /// Inference on already encoded inputs (`count * encoded_len()` floats).
-    pub(crate) fn predict_encoded(&self, buf: Vec<f32>, count: usize) -> Result<Vec<f32>, TrainError> {
+    pub(crate) fn predict_encoded(
+        &self,
+        buf: Vec<f32>,
+        count: usize,
+    ) -> Result<Vec<f32>, TrainError> {
         let s = &self.spec;
-        let x = Tensor::from_vec(buf, (count, s.in_channels as usize, s.crop.height as usize, s.crop.width as usize), &self.device)?;
+        let x = Tensor::from_vec(
+            buf,
+            (
+                count,
+                s.in_channels as usize,
+                s.crop.height as usize,
+                s.crop.width as usize,
+            ),
+            &self.device,
+        )?;
         Ok(self.forward(&x, &BTreeSet::new())?.to_vec1::<f32>()?)
     }
 
@@ -261,7 +353,10 @@ impl Policy {
     pub(crate) fn set_tensors(&self, tensors: &[NamedTensor]) -> Result<(), TrainError> {
         for t in tensors {
             if let Some(v) = self.vars.get(&t.name) {
-                v.set(&Tensor::from_slice(&t.data, t.shape.as_slice(), &self.device)?.to_dtype(DType::F32)?)?;
+                v.set(
+                    &Tensor::from_slice(&t.data, t.shape.as_slice(), &self.device)?
+                        .to_dtype(DType::F32)?,
+                )?;
             }
         }
         Ok(())
@@ -283,7 +378,12 @@ fn check_norm(spec: &PolicySpec, norm: &Normaliser) -> Result<(), TrainError> {
     Ok(())
 }
 
-fn encode_checked(spec: &PolicySpec, norm: &Normaliser, raw: &[u8], out: &mut [f32]) -> Result<(), TrainError> {
+fn encode_checked(
+    spec: &PolicySpec,
+    norm: &Normaliser,
+    raw: &[u8],
+    out: &mut [f32],
+) -> Result<(), TrainError> {
     let bpp = spec.sensor.bytes_per_pixel();
     let expected = spec.input_height as usize * spec.input_width as usize * bpp;
     if raw.len() != expected {
@@ -309,7 +409,9 @@ pub(crate) struct Encoder {
 
 impl Encoder {
     pub fn encoded_len(&self) -> usize {
-        self.spec.in_channels as usize * self.spec.crop.height as usize * self.spec.crop.width as usize
+        self.spec.in_channels as usize
+            * self.spec.crop.height as usize
+            * self.spec.crop.width as usize
     }
 
     pub fn encode_into(&self, raw: &[u8], out: &mut [f32]) -> Result<(), TrainError> {
@@ -324,7 +426,11 @@ pub fn check_dataset(spec: &PolicySpec, reader: &FrameReader) -> Result<(), Trai
         return Err(TrainError::MissingSensor {
             path: reader.path().to_path_buf(),
             sensor: spec.sensor,
-            available: info.images.iter().map(|i| i.sensor.name().to_string()).collect(),
+            available: info
+                .images
+                .iter()
+                .map(|i| i.sensor.name().to_string())
+                .collect(),
         });
     };
     if (img.height, img.width) != (spec.input_height, spec.input_width) {
@@ -339,7 +445,11 @@ pub fn check_dataset(spec: &PolicySpec, reader: &FrameReader) -> Result<(), Trai
 }
 
 /// Batch inference over a whole dataset, row group by row group: `(scene_id, steering)` in row order.
-pub fn predict_dataset(policy: &Policy, reader: &FrameReader, batch: usize) -> Result<Vec<(String, f32)>, TrainError> {
+pub fn predict_dataset(
+    policy: &Policy,
+    reader: &FrameReader,
+    batch: usize,
+) -> Result<Vec<(String, f32)>, TrainError> {
     check_dataset(policy.spec(), reader)?;
     let batch = batch.max(1);
     let sensor = policy.sensor();
@@ -349,11 +459,14 @@ pub fn predict_dataset(policy: &Policy, reader: &FrameReader, batch: usize) -> R
         for chunk in frames.chunks(batch) {
             let mut raws = Vec::with_capacity(chunk.len());
             for f in chunk {
-                let raw = f.images.get(&sensor).ok_or_else(|| TrainError::MissingSensor {
-                    path: reader.path().to_path_buf(),
-                    sensor,
-                    available: f.images.keys().map(|s| s.name().to_string()).collect(),
-                })?;
+                let raw = f
+                    .images
+                    .get(&sensor)
+                    .ok_or_else(|| TrainError::MissingSensor {
+                        path: reader.path().to_path_buf(),
+                        sensor,
+                        available: f.images.keys().map(|s| s.name().to_string()).collect(),
+                    })?;
                 raws.push(raw.as_slice());
             }
             let preds = policy.predict_raw(&raws)?;
@@ -375,11 +488,19 @@ mod tests {
 
     #[test]
     fn init_is_seeded_and_pytorch_bounded() {
-        let (a, b, c) = (rgb_policy(1).tensors().unwrap(), rgb_policy(1).tensors().unwrap(), rgb_policy(2).tensors().unwrap());
+        let (a, b, c) = (
+            rgb_policy(1).tensors().unwrap(),
+            rgb_policy(1).tensors().unwrap(),
+            rgb_policy(2).tensors().unwrap(),
+        );
         assert_eq!(a, b);
         assert_ne!(a, c);
         for t in &a {
-            let fan_in: usize = if t.name.ends_with("weight") { t.shape[1..].iter().product() } else { 0 };
+            let fan_in: usize = if t.name.ends_with("weight") {
+                t.shape[1..].iter().product()
+            } else {
+                0
+            };
             if fan_in > 0 {
                 let bound = 1.0 / (fan_in as f32).sqrt();
                 assert!(t.data.iter().all(|v| v.abs() <= bound), "{}", t.name);
@@ -392,7 +513,11 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let p = rgb_policy(3);
         let path = dir.path().join("m.safetensors");
-        p.save(&path, p.meta("m1", Role::Private, serde_json::json!({"seed": 3}))).unwrap();
+        p.save(
+            &path,
+            p.meta("m1", Role::Private, serde_json::json!({"seed": 3})),
+        )
+        .unwrap();
         let (q, meta) = Policy::load(&path).unwrap();
         assert_eq!(meta.model_id, "m1");
         assert_eq!(q.spec(), p.spec());
@@ -409,7 +534,14 @@ mod tests {
     #[test]
     fn bad_raw_input_is_rejected() {
         let p = rgb_policy(0);
-        assert!(matches!(p.predict_one(&[0u8; 10]), Err(TrainError::RawLength { expected: 6144, found: 10, .. })));
+        assert!(matches!(
+            p.predict_one(&[0u8; 10]),
+            Err(TrainError::RawLength {
+                expected: 6144,
+                found: 10,
+                ..
+            })
+        ));
     }
 
     #[test]
@@ -428,14 +560,42 @@ mod tests {
     #[test]
     fn dataset_checks_sensor_and_shape() {
         let dir = tempfile::tempdir().unwrap();
-        let (path, _) = write(dir.path(), "d.parquet", &Synth { sensors: vec![Sensor::Depth], episodes: 1, frames_per_episode: 4, ..Synth::default() });
+        let (path, _) = write(
+            dir.path(),
+            "d.parquet",
+            &Synth {
+                sensors: vec![Sensor::Depth],
+                episodes: 1,
+                frames_per_episode: 4,
+                ..Synth::default()
+            },
+        );
         let reader = FrameReader::open(&path).unwrap();
         let err = predict_dataset(&rgb_policy(0), &reader, 4).unwrap_err();
-        assert!(matches!(err, TrainError::MissingSensor { sensor: Sensor::Rgb, .. }), "{err}");
+        assert!(
+            matches!(
+                err,
+                TrainError::MissingSensor {
+                    sensor: Sensor::Rgb,
+                    ..
+                }
+            ),
+            "{err}"
+        );
         let spec = PolicySpec::pilotnet(Sensor::Depth, 48, 64).unwrap();
         let depth = Policy::new(spec, Normaliser::standard(Sensor::Depth), 0).unwrap();
         let err = predict_dataset(&depth, &reader, 4).unwrap_err();
-        assert!(matches!(err, TrainError::InputShape { expected: (48, 64), found: (32, 64), .. }), "{err}");
+        assert!(
+            matches!(
+                err,
+                TrainError::InputShape {
+                    expected: (48, 64),
+                    found: (32, 64),
+                    ..
+                }
+            ),
+            "{err}"
+        );
         let spec = PolicySpec::pilotnet(Sensor::Depth, 32, 64).unwrap();
         let norm = Normaliser::from_dataset(reader.info(), Sensor::Depth);
         assert!(norm.depth_scale_m > 1.0);
@@ -448,6 +608,9 @@ mod tests {
     #[test]
     fn new_rejects_normaliser_for_another_sensor() {
         let spec = PolicySpec::pilotnet(Sensor::Rgb, 32, 64).unwrap();
-        assert!(matches!(Policy::new(spec, Normaliser::standard(Sensor::Depth), 0), Err(TrainError::Normaliser(_))));
+        assert!(matches!(
+            Policy::new(spec, Normaliser::standard(Sensor::Depth), 0),
+            Err(TrainError::Normaliser(_))
+        ));
     }
 }

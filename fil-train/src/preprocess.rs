@@ -96,7 +96,13 @@ impl Normaliser {
             Sensor::Depth => (vec![], vec![], DEPTH_DEFAULT_SCALE_M),
             Sensor::Semantic => (vec![], vec![], 0.0),
         };
-        Self { sensor, encoding: Self::encoding_for(sensor).to_string(), mean, std, depth_scale_m }
+        Self {
+            sensor,
+            encoding: Self::encoding_for(sensor).to_string(),
+            mean,
+            std,
+            depth_scale_m,
+        }
     }
 
     /// Channels this normaliser produces.
@@ -111,19 +117,28 @@ impl Normaliser {
 
     /// Parses and validates normalisation metadata.
     pub fn from_json(v: &serde_json::Value) -> Result<Self, TrainError> {
-        let n: Self = serde_json::from_value(v.clone()).map_err(|e| TrainError::Normaliser(e.to_string()))?;
+        let n: Self =
+            serde_json::from_value(v.clone()).map_err(|e| TrainError::Normaliser(e.to_string()))?;
         if n.encoding != Self::encoding_for(n.sensor) {
-            return Err(TrainError::Normaliser(format!("encoding `{}` is not the {} encoding", n.encoding, n.sensor)));
+            return Err(TrainError::Normaliser(format!(
+                "encoding `{}` is not the {} encoding",
+                n.encoding, n.sensor
+            )));
         }
         let ok = match n.sensor {
             Sensor::Rgb => {
-                n.mean.len() == 3 && n.std.len() == 3 && n.std.iter().all(|s| s.is_finite() && *s > 0.0)
+                n.mean.len() == 3
+                    && n.std.len() == 3
+                    && n.std.iter().all(|s| s.is_finite() && *s > 0.0)
             }
             Sensor::Depth => n.depth_scale_m.is_finite() && n.depth_scale_m > 0.0,
             Sensor::Semantic => true,
         };
         if !ok {
-            return Err(TrainError::Normaliser(format!("bad parameters for {}: {v}", n.sensor)));
+            return Err(TrainError::Normaliser(format!(
+                "bad parameters for {}: {v}",
+                n.sensor
+            )));
         }
         Ok(n)
     }
@@ -132,7 +147,12 @@ impl Normaliser {
     /// `raw.len()`. `out` must hold `channels() * pixels` values.
     pub fn encode(&self, raw: &[u8], out: &mut [f32]) {
         let pixels = raw.len() / self.sensor.bytes_per_pixel();
-        let full = Crop { top: 0, left: 0, height: 1, width: pixels as u32 };
+        let full = Crop {
+            top: 0,
+            left: 0,
+            height: 1,
+            width: pixels as u32,
+        };
         self.encode_window(raw, pixels as u32, &full, out);
     }
 
@@ -159,7 +179,11 @@ impl Normaliser {
                     let m = self.depth_scale_m;
                     for (x, b) in src.chunks_exact(4).enumerate() {
                         let d = f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
-                        out[dst + x] = if d.is_finite() && d >= 0.0 { 2.0 * m / (m + d) - 1.0 } else { -1.0 };
+                        out[dst + x] = if d.is_finite() && d >= 0.0 {
+                            2.0 * m / (m + d) - 1.0
+                        } else {
+                            -1.0
+                        };
                     }
                 }
                 Sensor::Semantic => {
@@ -217,10 +241,21 @@ mod tests {
 
     #[test]
     fn window_crops_rows_and_columns() {
-        let n = Normaliser { mean: vec![0.0; 3], std: vec![1.0; 3], ..Normaliser::standard(Sensor::Rgb) };
+        let n = Normaliser {
+            mean: vec![0.0; 3],
+            std: vec![1.0; 3],
+            ..Normaliser::standard(Sensor::Rgb)
+        };
         // 3 x 3 image, pixel value = 10*y + x in every channel.
-        let raw: Vec<u8> = (0..9).flat_map(|i| [(i / 3 * 10 + i % 3) as u8; 3]).collect();
-        let crop = Crop { top: 1, left: 1, height: 2, width: 2 };
+        let raw: Vec<u8> = (0..9)
+            .flat_map(|i| [(i / 3 * 10 + i % 3) as u8; 3])
+            .collect();
+        let crop = Crop {
+            top: 1,
+            left: 1,
+            height: 2,
+            width: 2,
+        };
         let mut out = [0.0; 12];
         n.encode_window(&raw, 3, &crop, &mut out);
         assert_eq!(&out[..4], &[11.0, 12.0, 21.0, 22.0]);

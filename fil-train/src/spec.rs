@@ -43,7 +43,12 @@ pub struct ConvLayer {
 
 impl ConvLayer {
     fn new(out_channels: usize, kernel: usize, stride: usize, padding: usize) -> Self {
-        Self { out_channels, kernel, stride, padding }
+        Self {
+            out_channels,
+            kernel,
+            stride,
+            padding,
+        }
     }
 
     /// Output size along one axis, or `None` when the layer does not fit the input exactly
@@ -112,7 +117,14 @@ impl PolicySpec {
                 ConvLayer::new(64, 3, 1, p3),
             ]
         };
-        Self::build("pilotnet", sensor, height, width, &[layers(0, 0), layers(2, 1)], vec![100, 50, 10, 1])
+        Self::build(
+            "pilotnet",
+            sensor,
+            height,
+            width,
+            &[layers(0, 0), layers(2, 1)],
+            vec![100, 50, 10, 1],
+        )
     }
 
     /// VGG-style network (the paper's controller was VGG-like): 3x3 convolutions with padding 1,
@@ -126,15 +138,29 @@ impl PolicySpec {
             ConvLayer::new(128, 3, 1, 1),
             ConvLayer::new(128, 3, 2, 1),
         ];
-        Self::build("vgg", sensor, height, width, &[layers], vec![100, 50, 10, 1])
+        Self::build(
+            "vgg",
+            sensor,
+            height,
+            width,
+            &[layers],
+            vec![100, 50, 10, 1],
+        )
     }
 
     /// Builds a spec for `family` (`"pilotnet"` or `"vgg"`).
-    pub fn for_family(family: &str, sensor: Sensor, height: u32, width: u32) -> Result<Self, TrainError> {
+    pub fn for_family(
+        family: &str,
+        sensor: Sensor,
+        height: u32,
+        width: u32,
+    ) -> Result<Self, TrainError> {
         match family {
             "pilotnet" => Self::pilotnet(sensor, height, width),
             "vgg" => Self::vgg(sensor, height, width),
-            other => Err(TrainError::Spec(format!("unknown network family `{other}` (expected pilotnet | vgg)"))),
+            other => Err(TrainError::Spec(format!(
+                "unknown network family `{other}` (expected pilotnet | vgg)"
+            ))),
         }
     }
 
@@ -157,7 +183,12 @@ impl PolicySpec {
                 input_width: width,
                 in_channels: Normaliser::channels_for(sensor) as u32,
                 encoding: Normaliser::encoding_for(sensor).to_string(),
-                crop: Crop { top: (height - h) / 2, left: (width - w) / 2, height: h, width: w },
+                crop: Crop {
+                    top: (height - h) / 2,
+                    left: (width - w) / 2,
+                    height: h,
+                    width: w,
+                },
                 conv: conv.clone(),
                 fc: fc.clone(),
                 activation: ACTIVATION_ELU.to_string(),
@@ -166,12 +197,19 @@ impl PolicySpec {
             spec.validate()?;
             return Ok(spec);
         }
-        Err(TrainError::Spec(format!("{family}: input {height}x{width} is too small for the network")))
+        Err(TrainError::Spec(format!(
+            "{family}: input {height}x{width} is too small for the network"
+        )))
     }
 
     /// Checks internal consistency: crop inside the image, every layer dividing exactly, one output.
     pub fn validate(&self) -> Result<(), TrainError> {
-        let bad = |m: String| Err(TrainError::Spec(format!("{} ({}): {m}", self.family, self.sensor)));
+        let bad = |m: String| {
+            Err(TrainError::Spec(format!(
+                "{} ({}): {m}",
+                self.family, self.sensor
+            )))
+        };
         if self.in_channels as usize != Normaliser::channels_for(self.sensor)
             || self.encoding != Normaliser::encoding_for(self.sensor)
         {
@@ -185,23 +223,41 @@ impl PolicySpec {
             ));
         }
         let c = &self.crop;
-        if c.height == 0 || c.width == 0 || c.top + c.height > self.input_height || c.left + c.width > self.input_width {
-            return bad(format!("crop {c:?} outside the {}x{} input", self.input_height, self.input_width));
+        if c.height == 0
+            || c.width == 0
+            || c.top + c.height > self.input_height
+            || c.left + c.width > self.input_width
+        {
+            return bad(format!(
+                "crop {c:?} outside the {}x{} input",
+                self.input_height, self.input_width
+            ));
         }
         if self.conv.is_empty() || self.fc.is_empty() {
             return bad("needs at least one conv and one fc layer".into());
         }
-        if self.conv.iter().any(|l| l.kernel == 0 || l.stride == 0 || l.out_channels == 0) || self.fc.contains(&0) {
+        if self
+            .conv
+            .iter()
+            .any(|l| l.kernel == 0 || l.stride == 0 || l.out_channels == 0)
+            || self.fc.contains(&0)
+        {
             return bad("zero-sized layer".into());
         }
         if self.fc.last() != Some(&1) {
             return bad("the last fc layer must have one output (steering)".into());
         }
         if self.activation != ACTIVATION_ELU || self.output != OUTPUT_TANH {
-            return bad(format!("unsupported activation {} / output {}", self.activation, self.output));
+            return bad(format!(
+                "unsupported activation {} / output {}",
+                self.activation, self.output
+            ));
         }
         if self.feature_map_sizes().is_none() {
-            return bad(format!("conv layers do not divide the {}x{} crop exactly", c.height, c.width));
+            return bad(format!(
+                "conv layers do not divide the {}x{} crop exactly",
+                c.height, c.width
+            ));
         }
         Ok(())
     }
@@ -220,7 +276,10 @@ impl PolicySpec {
 
     /// Width of the flattened feature vector fed to `fc0`.
     pub fn flat_features(&self) -> usize {
-        let (h, w) = self.feature_map_sizes().and_then(|s| s.last().copied()).unwrap_or((0, 0));
+        let (h, w) = self
+            .feature_map_sizes()
+            .and_then(|s| s.last().copied())
+            .unwrap_or((0, 0));
         self.conv.last().map_or(0, |l| l.out_channels) * h as usize * w as usize
     }
 
@@ -238,7 +297,10 @@ impl PolicySpec {
         let mut shapes = BTreeMap::new();
         let mut cin = self.in_channels as usize;
         for (i, l) in self.conv.iter().enumerate() {
-            shapes.insert(format!("conv{i}.weight"), vec![l.out_channels, cin, l.kernel, l.kernel]);
+            shapes.insert(
+                format!("conv{i}.weight"),
+                vec![l.out_channels, cin, l.kernel, l.kernel],
+            );
             shapes.insert(format!("conv{i}.bias"), vec![l.out_channels]);
             cin = l.out_channels;
         }
@@ -253,12 +315,18 @@ impl PolicySpec {
 
     /// Parameter names of the feature (conv) layers, sorted.
     pub fn feature_params(&self) -> Vec<String> {
-        self.param_shapes().into_keys().filter(|n| n.starts_with("conv")).collect()
+        self.param_shapes()
+            .into_keys()
+            .filter(|n| n.starts_with("conv"))
+            .collect()
     }
 
     /// Parameter names of the decision (FC) layers, sorted.
     pub fn decision_params(&self) -> Vec<String> {
-        self.param_shapes().into_keys().filter(|n| n.starts_with("fc")).collect()
+        self.param_shapes()
+            .into_keys()
+            .filter(|n| n.starts_with("fc"))
+            .collect()
     }
 
     /// Canonical JSON (what goes into a model's `architecture` metadata).
@@ -268,7 +336,8 @@ impl PolicySpec {
 
     /// Parses and validates a spec from model metadata.
     pub fn from_json(v: &serde_json::Value) -> Result<Self, TrainError> {
-        let spec: Self = serde_json::from_value(v.clone()).map_err(|e| TrainError::Spec(e.to_string()))?;
+        let spec: Self =
+            serde_json::from_value(v.clone()).map_err(|e| TrainError::Spec(e.to_string()))?;
         spec.validate()?;
         Ok(spec)
     }
@@ -276,7 +345,9 @@ impl PolicySpec {
 
 /// The largest size <= `size` that every layer divides exactly.
 fn largest_fit(conv: &[ConvLayer], size: u32) -> Option<u32> {
-    (1..=size).rev().find(|&s| conv.iter().try_fold(s, |acc, l| l.out_size(acc)).is_some())
+    (1..=size)
+        .rev()
+        .find(|&s| conv.iter().try_fold(s, |acc, l| l.out_size(acc)).is_some())
 }
 
 #[cfg(test)]
@@ -302,8 +373,16 @@ mod tests {
                     let s = PolicySpec::for_family(family, sensor, h, w).unwrap();
                     let (mut ch, mut cw) = (s.crop.height as usize, s.crop.width as usize);
                     for l in &s.conv {
-                        assert_eq!((ch + 2 * l.padding - l.kernel) % l.stride, 0, "{family} {h}x{w}");
-                        assert_eq!((cw + 2 * l.padding - l.kernel) % l.stride, 0, "{family} {h}x{w}");
+                        assert_eq!(
+                            (ch + 2 * l.padding - l.kernel) % l.stride,
+                            0,
+                            "{family} {h}x{w}"
+                        );
+                        assert_eq!(
+                            (cw + 2 * l.padding - l.kernel) % l.stride,
+                            0,
+                            "{family} {h}x{w}"
+                        );
                         ch = (ch + 2 * l.padding - l.kernel) / l.stride + 1;
                         cw = (cw + 2 * l.padding - l.kernel) / l.stride + 1;
                     }
@@ -327,7 +406,10 @@ mod tests {
         let all: Vec<String> = s.param_shapes().into_keys().collect();
         assert_eq!(s.feature_params().len(), 12);
         assert_eq!(s.decision_params().len(), 8);
-        assert_eq!(s.feature_params().len() + s.decision_params().len(), all.len());
+        assert_eq!(
+            s.feature_params().len() + s.decision_params().len(),
+            all.len()
+        );
         assert_eq!(s.layer_names().len(), 10);
     }
 
@@ -337,7 +419,10 @@ mod tests {
         assert_eq!(PolicySpec::from_json(&s.to_json()).unwrap(), s);
         let mut bad = s.clone();
         bad.crop.width = 198;
-        assert!(matches!(PolicySpec::from_json(&bad.to_json()), Err(TrainError::Spec(_))));
+        assert!(matches!(
+            PolicySpec::from_json(&bad.to_json()),
+            Err(TrainError::Spec(_))
+        ));
         assert!(PolicySpec::from_json(&serde_json::json!({"family": "pilotnet"})).is_err());
     }
 }

@@ -24,7 +24,15 @@ pub struct Synth {
 
 impl Default for Synth {
     fn default() -> Self {
-        Self { sensors: vec![Sensor::Rgb], height: 32, width: 64, episodes: 6, frames_per_episode: 60, labelled: true, seed: 7 }
+        Self {
+            sensors: vec![Sensor::Rgb],
+            height: 32,
+            width: 64,
+            episodes: 6,
+            frames_per_episode: 60,
+            labelled: true,
+            seed: 7,
+        }
     }
 }
 
@@ -50,8 +58,18 @@ fn image(sensor: Sensor, h: u32, w: u32, a: f32, b: f32, rng: &mut ChaCha8Rng) -
 /// Writes the dataset to `dir/name` and returns its path and the steering of every row in order.
 pub fn write(dir: &Path, name: &str, s: &Synth) -> (PathBuf, Vec<(String, f32)>) {
     let path = dir.join(name);
-    let images = s.sensors.iter().map(|&x| ImageSpec::new(x, s.height, s.width)).collect();
-    let mut w = FrameWriter::create(&path, images, s.labelled, serde_json::json!({"synthetic": true})).unwrap();
+    let images = s
+        .sensors
+        .iter()
+        .map(|&x| ImageSpec::new(x, s.height, s.width))
+        .collect();
+    let mut w = FrameWriter::create(
+        &path,
+        images,
+        s.labelled,
+        serde_json::json!({"synthetic": true}),
+    )
+    .unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(s.seed);
     let mut truth = Vec::new();
     for e in 0..s.episodes {
@@ -73,7 +91,12 @@ pub fn write(dir: &Path, name: &str, s: &Synth) -> (PathBuf, Vec<(String, f32)>)
                     world_seed: s.seed,
                     weather: "clear".into(),
                 },
-                labels: s.labelled.then(|| FrameLabels { steering: steer, throttle: 0.5, speed: 6.0, challenge: None }),
+                labels: s.labelled.then(|| FrameLabels {
+                    steering: steer,
+                    throttle: 0.5,
+                    speed: 6.0,
+                    challenge: None,
+                }),
                 images: imgs,
             };
             w.push(&frame).unwrap();

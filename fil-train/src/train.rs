@@ -109,7 +109,10 @@ impl TrainConfig {
             return bad(format!("l2 {} must be >= 0", self.l2));
         }
         if !(0.0..1.0).contains(&self.val_fraction) {
-            return bad(format!("validation fraction {} must be in [0, 1)", self.val_fraction));
+            return bad(format!(
+                "validation fraction {} must be in [0, 1)",
+                self.val_fraction
+            ));
         }
         if self.shuffle_buffer == 0 {
             return bad("shuffle buffer must hold at least 1 sample".into());
@@ -137,10 +140,11 @@ impl FromStr for Freeze {
         match s.trim() {
             "none" => Ok(Self::None),
             "conv" => Ok(Self::Conv),
-            n => n
-                .parse()
-                .map(Self::FirstN)
-                .map_err(|_| TrainError::Config(format!("freeze `{s}`: expected none | conv | a layer count"))),
+            n => n.parse().map(Self::FirstN).map_err(|_| {
+                TrainError::Config(format!(
+                    "freeze `{s}`: expected none | conv | a layer count"
+                ))
+            }),
         }
     }
 }
@@ -162,7 +166,10 @@ impl Freeze {
         let layers = spec.layer_names();
         let frozen_layers: Vec<String> = match self {
             Self::None => Vec::new(),
-            Self::Conv => layers.into_iter().filter(|l| l.starts_with("conv")).collect(),
+            Self::Conv => layers
+                .into_iter()
+                .filter(|l| l.starts_with("conv"))
+                .collect(),
             Self::FirstN(n) if *n < layers.len() => layers.into_iter().take(*n).collect(),
             Self::FirstN(n) => {
                 return Err(TrainError::Config(format!(
@@ -171,8 +178,10 @@ impl Freeze {
                 )))
             }
         };
-        let mut names: Vec<String> =
-            frozen_layers.iter().flat_map(|l| [format!("{l}.bias"), format!("{l}.weight")]).collect();
+        let mut names: Vec<String> = frozen_layers
+            .iter()
+            .flat_map(|l| [format!("{l}.bias"), format!("{l}.weight")])
+            .collect();
         names.sort();
         Ok(names)
     }
@@ -235,12 +244,24 @@ pub fn train(
         Labels::Dataset if !data.info().labelled => return Err(TrainError::Unlabelled { path }),
         Labels::Dataset => LabelSource::Dataset,
         Labels::Fused(t) => LabelSource::Fused(
-            t.rows.iter().filter_map(|r| r.fused.filter(|v| v.is_finite()).map(|v| (r.scene_id.clone(), v))).collect(),
+            t.rows
+                .iter()
+                .filter_map(|r| {
+                    r.fused
+                        .filter(|v| v.is_finite())
+                        .map(|v| (r.scene_id.clone(), v))
+                })
+                .collect(),
         ),
     };
     let frozen = cfg.freeze.frozen_params(policy.spec())?;
     let frozen_set: BTreeSet<String> = frozen.iter().cloned().collect();
-    let trainable: BTreeSet<String> = policy.vars().keys().filter(|n| !frozen_set.contains(*n)).cloned().collect();
+    let trainable: BTreeSet<String> = policy
+        .vars()
+        .keys()
+        .filter(|n| !frozen_set.contains(*n))
+        .cloned()
+        .collect();
 
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
 
@@ -258,16 +279,26 @@ pub fn train(
         let detail = match &label_source {
             LabelSource::Dataset => "no row carries a steering label".to_string(),
             LabelSource::Fused(map) => {
-                format!("none of the {} fused labels matches a scene_id of the dataset's {} rows", map.len(), meta.len())
+                format!(
+                    "none of the {} fused labels matches a scene_id of the dataset's {} rows",
+                    map.len(),
+                    meta.len()
+                )
             }
         };
         return Err(TrainError::NoLabelledRows { path, detail });
     }
     let split = choose_split(&labelled, cfg.val_fraction, &mut rng);
-    let val_rows = labelled.iter().filter(|(e, f)| split.is_val(*e, *f)).count() as u64;
+    let val_rows = labelled
+        .iter()
+        .filter(|(e, f)| split.is_val(*e, *f))
+        .count() as u64;
     let train_rows = labelled.len() as u64 - val_rows;
     if train_rows == 0 {
-        return Err(TrainError::NoLabelledRows { path, detail: "the validation split left no training rows".into() });
+        return Err(TrainError::NoLabelledRows {
+            path,
+            detail: "the validation split left no training rows".into(),
+        });
     }
 
     let vars = policy.vars();
@@ -277,7 +308,13 @@ pub fn train(
             .map(|(_, v)| v.clone())
             .collect()
     };
-    let adam = |lr: f64| ParamsAdamW { lr, beta1: 0.9, beta2: 0.999, eps: 1e-8, weight_decay: 0.0 };
+    let adam = |lr: f64| ParamsAdamW {
+        lr,
+        beta1: 0.9,
+        beta2: 0.999,
+        eps: 1e-8,
+        weight_decay: 0.0,
+    };
     let mut optimizers = Vec::new();
     for (feature, lr) in [(true, cfg.lr), (false, cfg.lr_decision.unwrap_or(cfg.lr))] {
         let vs = pick(feature);
@@ -285,7 +322,11 @@ pub fn train(
             optimizers.push(AdamW::new(vs, adam(lr))?);
         }
     }
-    let l2_vars: Vec<Var> = vars.iter().filter(|(n, _)| trainable.contains(*n)).map(|(_, v)| v.clone()).collect();
+    let l2_vars: Vec<Var> = vars
+        .iter()
+        .filter(|(n, _)| trainable.contains(*n))
+        .map(|(_, v)| v.clone())
+        .collect();
 
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(cfg.threads)
@@ -300,7 +341,11 @@ pub fn train(
         labels: label_source,
     });
     let spec = policy.spec().clone();
-    let dims = (spec.in_channels as usize, spec.crop.height as usize, spec.crop.width as usize);
+    let dims = (
+        spec.in_channels as usize,
+        spec.crop.height as usize,
+        spec.crop.width as usize,
+    );
     let groups = data.num_row_groups();
     let mut val_groups: Option<Vec<usize>> = None;
 
@@ -313,29 +358,41 @@ pub fn train(
         let mut order: Vec<usize> = (0..groups).collect();
         order.shuffle(&mut rng);
         let pass = Pass::start(plan.clone(), order, false)?;
-        let mut buffer: Vec<Sample> = Vec::with_capacity(cfg.shuffle_buffer.min(train_rows as usize));
+        let mut buffer: Vec<Sample> =
+            Vec::with_capacity(cfg.shuffle_buffer.min(train_rows as usize));
         let mut batch: Vec<Sample> = Vec::with_capacity(cfg.batch_size);
         let mut seen_val_groups = BTreeSet::new();
         let (mut loss_sum, mut loss_n) = (0f64, 0u64);
-        let mut run_step = |batch: &mut Vec<Sample>, rng: &mut ChaCha8Rng| -> Result<(), TrainError> {
-            if cfg.augment {
-                for s in batch.iter_mut() {
-                    if rng.random_bool(0.5) {
-                        flip(&mut s.x, dims);
-                        s.y = -s.y;
+        let mut run_step =
+            |batch: &mut Vec<Sample>, rng: &mut ChaCha8Rng| -> Result<(), TrainError> {
+                if cfg.augment {
+                    for s in batch.iter_mut() {
+                        if rng.random_bool(0.5) {
+                            flip(&mut s.x, dims);
+                            s.y = -s.y;
+                        }
                     }
                 }
-            }
-            let n = batch.len() as u64;
-            let loss = pool.install(|| step(policy, &trainable, &l2_vars, &mut optimizers, batch, dims, cfg.l2))?;
-            batch.clear();
-            steps += 1;
-            seen += n;
-            loss_sum += loss * n as f64;
-            loss_n += n;
-            progress.step(seen, loss);
-            Ok(())
-        };
+                let n = batch.len() as u64;
+                let loss = pool.install(|| {
+                    step(
+                        policy,
+                        &trainable,
+                        &l2_vars,
+                        &mut optimizers,
+                        batch,
+                        dims,
+                        cfg.l2,
+                    )
+                })?;
+                batch.clear();
+                steps += 1;
+                seen += n;
+                loss_sum += loss * n as f64;
+                loss_n += n;
+                progress.step(seen, loss);
+                Ok(())
+            };
         for msg in pass.rx.iter() {
             match msg {
                 Msg::Failed(e) => return Err(e),
@@ -372,14 +429,23 @@ pub fn train(
         if !batch.is_empty() {
             run_step(&mut batch, &mut rng)?;
         }
-        let vg = val_groups.get_or_insert_with(|| seen_val_groups.into_iter().collect()).clone();
-        let (val_loss, val_mae) =
-            if val_rows > 0 { pool.install(|| validate(policy, plan.clone(), vg, cfg.batch_size))? } else { (f64::NAN, f64::NAN) };
+        let vg = val_groups
+            .get_or_insert_with(|| seen_val_groups.into_iter().collect())
+            .clone();
+        let (val_loss, val_mae) = if val_rows > 0 {
+            pool.install(|| validate(policy, plan.clone(), vg, cfg.batch_size))?
+        } else {
+            (f64::NAN, f64::NAN)
+        };
         log.push(TrainLogRow {
             epoch,
             step: steps,
             samples_seen: seen,
-            train_loss: if loss_n > 0 { loss_sum / loss_n as f64 } else { f64::NAN },
+            train_loss: if loss_n > 0 {
+                loss_sum / loss_n as f64
+            } else {
+                f64::NAN
+            },
             val_loss,
             val_mae,
             wall_s: start.elapsed().as_secs_f64(),
@@ -396,7 +462,16 @@ pub fn train(
         best.ok_or_else(|| TrainError::Config("no epoch was run".into()))?;
     policy.set_tensors(&weights)?;
     policy.set_frozen(frozen.clone());
-    Ok(TrainOutcome { log, best_epoch, best_val_mae, steps, samples_seen: seen, train_rows, val_rows, frozen })
+    Ok(TrainOutcome {
+        log,
+        best_epoch,
+        best_val_mae,
+        steps,
+        samples_seen: seen,
+        train_rows,
+        val_rows,
+        frozen,
+    })
 }
 
 /// Seeded validation split (see the module docs).
@@ -428,7 +503,10 @@ fn flip(x: &mut [f32], (_, _, w): (usize, usize, usize)) {
     }
 }
 
-pub(crate) fn stack(batch: &[Sample], dims: (usize, usize, usize)) -> candle_core::Result<(Tensor, Tensor)> {
+pub(crate) fn stack(
+    batch: &[Sample],
+    dims: (usize, usize, usize),
+) -> candle_core::Result<(Tensor, Tensor)> {
     let n = dims.0 * dims.1 * dims.2;
     let mut xs = Vec::with_capacity(n * batch.len());
     for s in batch {
@@ -436,7 +514,10 @@ pub(crate) fn stack(batch: &[Sample], dims: (usize, usize, usize)) -> candle_cor
     }
     let ys: Vec<f32> = batch.iter().map(|s| s.y).collect();
     let dev = candle_core::Device::Cpu;
-    Ok((Tensor::from_vec(xs, (batch.len(), dims.0, dims.1, dims.2), &dev)?, Tensor::from_vec(ys, batch.len(), &dev)?))
+    Ok((
+        Tensor::from_vec(xs, (batch.len(), dims.0, dims.1, dims.2), &dev)?,
+        Tensor::from_vec(ys, batch.len(), &dev)?,
+    ))
 }
 
 /// One optimizer step; returns the objective.
@@ -467,7 +548,12 @@ pub(crate) fn step(
 }
 
 /// Validation MSE and MAE over the held-out rows (no L2 term).
-fn validate(policy: &Policy, plan: Arc<Plan>, groups: Vec<usize>, batch: usize) -> Result<(f64, f64), TrainError> {
+fn validate(
+    policy: &Policy,
+    plan: Arc<Plan>,
+    groups: Vec<usize>,
+    batch: usize,
+) -> Result<(f64, f64), TrainError> {
     let pass = Pass::start(plan, groups, true)?;
     let (mut se, mut ae, mut n) = (0f64, 0f64, 0u64);
     let mut pending: Vec<Sample> = Vec::with_capacity(batch);
@@ -522,28 +608,63 @@ mod tests {
     }
 
     fn quick() -> TrainConfig {
-        TrainConfig { epochs: 1, batch_size: 16, threads: 2, val_fraction: 0.34, shuffle_buffer: 64, ..TrainConfig::default() }
+        TrainConfig {
+            epochs: 1,
+            batch_size: 16,
+            threads: 2,
+            val_fraction: 0.34,
+            shuffle_buffer: 64,
+            ..TrainConfig::default()
+        }
     }
 
     #[test]
     fn learning_beats_the_mean_baseline() {
         let dir = tempfile::tempdir().unwrap();
-        let (path, truth) = write(dir.path(), "d.parquet", &Synth::default());
+        let (path, truth) = write(
+            dir.path(),
+            "d.parquet",
+            &Synth {
+                frames_per_episode: 40,
+                ..Synth::default()
+            },
+        );
         let reader = FrameReader::open(&path).unwrap();
         let mut p = fresh(&reader, Sensor::Rgb, 1);
-        let cfg = TrainConfig { epochs: 8, lr: 1e-3, l2: 1e-5, ..quick() };
+        let cfg = TrainConfig {
+            epochs: 4,
+            lr: 1e-3,
+            l2: 1e-5,
+            ..quick()
+        };
         let out = train(&mut p, &reader, Labels::Dataset, &cfg, &mut NoProgress).unwrap();
-        assert_eq!(out.log.len(), 8);
-        assert_eq!(out.train_rows + out.val_rows, 360);
-        assert_eq!(out.val_rows, 120, "two of six episodes held out");
+        assert_eq!(out.log.len(), 4);
+        assert_eq!(out.train_rows + out.val_rows, 240);
+        assert_eq!(out.val_rows, 80, "two of six episodes held out");
         // Baseline: predict the training mean on the validation rows.
         let preds = crate::predict_dataset(&p, &reader, 32).unwrap();
         let train_mean = truth.iter().map(|t| t.1 as f64).sum::<f64>() / truth.len() as f64;
-        let baseline = truth.iter().map(|t| (t.1 as f64 - train_mean).abs()).sum::<f64>() / truth.len() as f64;
-        let model = preds.iter().zip(&truth).map(|(p, t)| (p.1 - t.1).abs() as f64).sum::<f64>() / truth.len() as f64;
-        eprintln!("baseline {baseline:.4} best val mae {:.4} (epoch {}) all-rows mae {model:.4}", out.best_val_mae, out.best_epoch);
+        let baseline = truth
+            .iter()
+            .map(|t| (t.1 as f64 - train_mean).abs())
+            .sum::<f64>()
+            / truth.len() as f64;
+        let model = preds
+            .iter()
+            .zip(&truth)
+            .map(|(p, t)| (p.1 - t.1).abs() as f64)
+            .sum::<f64>()
+            / truth.len() as f64;
+        eprintln!(
+            "baseline {baseline:.4} best val mae {:.4} (epoch {}) all-rows mae {model:.4}",
+            out.best_val_mae, out.best_epoch
+        );
         assert!(baseline > 0.25);
-        assert!(out.best_val_mae < 0.4 * baseline, "val MAE {} vs baseline {baseline}", out.best_val_mae);
+        assert!(
+            out.best_val_mae < 0.4 * baseline,
+            "val MAE {} vs baseline {baseline}",
+            out.best_val_mae
+        );
         assert!(model < 0.4 * baseline);
         let best = &out.log[out.best_epoch as usize - 1];
         assert!(out.log.iter().all(|r| r.val_loss >= best.val_loss));
@@ -552,23 +673,48 @@ mod tests {
     #[test]
     fn transfer_with_frozen_conv_changes_only_fc() {
         let dir = tempfile::tempdir().unwrap();
-        let (path, _) = write(dir.path(), "d.parquet", &Synth { episodes: 3, frames_per_episode: 40, ..Synth::default() });
+        let (path, _) = write(
+            dir.path(),
+            "d.parquet",
+            &Synth {
+                episodes: 3,
+                frames_per_episode: 40,
+                ..Synth::default()
+            },
+        );
         let reader = FrameReader::open(&path).unwrap();
         let guide = fresh(&reader, Sensor::Rgb, 5);
         let gpath = dir.path().join("guide.safetensors");
-        guide.save(&gpath, guide.meta("g", Role::Guide, serde_json::Value::Null)).unwrap();
+        guide
+            .save(
+                &gpath,
+                guide.meta("g", Role::Guide, serde_json::Value::Null),
+            )
+            .unwrap();
         let (mut t, _) = Policy::load(&gpath).unwrap();
-        let cfg = TrainConfig { freeze: Freeze::Conv, lr_decision: Some(2e-3), ..quick() };
+        let cfg = TrainConfig {
+            freeze: Freeze::Conv,
+            lr_decision: Some(2e-3),
+            ..quick()
+        };
         let out = train(&mut t, &reader, Labels::Dataset, &cfg, &mut NoProgress).unwrap();
         assert_eq!(out.frozen, t.spec().feature_params());
         let tpath = dir.path().join("t.safetensors");
-        t.save(&tpath, t.meta("t", Role::Transferred, serde_json::Value::Null)).unwrap();
-        let (g, _) = fil_formats::read_model(&gpath).unwrap();
+        t.save(
+            &tpath,
+            t.meta("t", Role::Transferred, serde_json::Value::Null),
+        )
+        .unwrap();
+        let (_, g) = fil_formats::read_model(&gpath).unwrap();
         let (meta, tt) = fil_formats::read_model(&tpath).unwrap();
         assert_eq!(meta.frozen, t.spec().feature_params());
         for (a, b) in g.iter().zip(&tt) {
             assert_eq!(a.name, b.name);
-            let same = a.data.iter().zip(&b.data).all(|(x, y)| x.to_bits() == y.to_bits());
+            let same = a
+                .data
+                .iter()
+                .zip(&b.data)
+                .all(|(x, y)| x.to_bits() == y.to_bits());
             if a.name.starts_with("conv") {
                 assert!(same, "{} changed although frozen", a.name);
             } else {
@@ -580,12 +726,33 @@ mod tests {
     #[test]
     fn freeze_first_n_layers() {
         let dir = tempfile::tempdir().unwrap();
-        let (path, _) = write(dir.path(), "d.parquet", &Synth { episodes: 2, frames_per_episode: 32, ..Synth::default() });
+        let (path, _) = write(
+            dir.path(),
+            "d.parquet",
+            &Synth {
+                episodes: 2,
+                frames_per_episode: 32,
+                ..Synth::default()
+            },
+        );
         let reader = FrameReader::open(&path).unwrap();
         let mut p = fresh(&reader, Sensor::Rgb, 5);
         let before = p.tensors().unwrap();
-        let out = train(&mut p, &reader, Labels::Dataset, &TrainConfig { freeze: Freeze::FirstN(2), ..quick() }, &mut NoProgress).unwrap();
-        assert_eq!(out.frozen, vec!["conv0.bias", "conv0.weight", "conv1.bias", "conv1.weight"]);
+        let out = train(
+            &mut p,
+            &reader,
+            Labels::Dataset,
+            &TrainConfig {
+                freeze: Freeze::FirstN(2),
+                ..quick()
+            },
+            &mut NoProgress,
+        )
+        .unwrap();
+        assert_eq!(
+            out.frozen,
+            vec!["conv0.bias", "conv0.weight", "conv1.bias", "conv1.weight"]
+        );
         for (a, b) in before.iter().zip(p.tensors().unwrap()) {
             assert_eq!(a.data == b.data, out.frozen.contains(&a.name), "{}", a.name);
         }
@@ -594,17 +761,39 @@ mod tests {
     #[test]
     fn same_seed_and_threads_give_identical_files() {
         let dir = tempfile::tempdir().unwrap();
-        let (path, _) = write(dir.path(), "d.parquet", &Synth { episodes: 3, frames_per_episode: 40, ..Synth::default() });
+        let (path, _) = write(
+            dir.path(),
+            "d.parquet",
+            &Synth {
+                episodes: 3,
+                frames_per_episode: 40,
+                ..Synth::default()
+            },
+        );
         let reader = FrameReader::open(&path).unwrap();
         let run = |seed: u64, name: &str| {
             let mut p = fresh(&reader, Sensor::Rgb, 9);
-            let cfg = TrainConfig { epochs: 2, augment: true, seed, shuffle_buffer: 50, ..quick() };
+            let cfg = TrainConfig {
+                epochs: 2,
+                augment: true,
+                seed,
+                shuffle_buffer: 50,
+                ..quick()
+            };
             train(&mut p, &reader, Labels::Dataset, &cfg, &mut NoProgress).unwrap();
             let out = dir.path().join(name);
-            p.save(&out, p.meta("m", Role::Private, serde_json::json!({"seed": 9}))).unwrap();
+            p.save(
+                &out,
+                p.meta("m", Role::Private, serde_json::json!({"seed": 9})),
+            )
+            .unwrap();
             std::fs::read(out).unwrap()
         };
-        let (a, b, c) = (run(4, "a.safetensors"), run(4, "b.safetensors"), run(5, "c.safetensors"));
+        let (a, b, c) = (
+            run(4, "a.safetensors"),
+            run(4, "b.safetensors"),
+            run(5, "c.safetensors"),
+        );
         assert!(a == b, "same seed, different bytes");
         assert!(a != c, "different seed, same bytes");
     }
@@ -612,7 +801,12 @@ mod tests {
     #[test]
     fn guide_trains_on_fused_labels_by_scene() {
         let dir = tempfile::tempdir().unwrap();
-        let synth = Synth { episodes: 3, frames_per_episode: 20, labelled: false, ..Synth::default() };
+        let synth = Synth {
+            episodes: 3,
+            frames_per_episode: 20,
+            labelled: false,
+            ..Synth::default()
+        };
         let (path, truth) = write(dir.path(), "cloud.parquet", &synth);
         let reader = FrameReader::open(&path).unwrap();
         let rows = truth
@@ -626,9 +820,24 @@ mod tests {
                 n_models: 1,
             })
             .collect();
-        let table = FusionTable { model_ids: vec!["m".into()], method: "median".into(), rows, extra: serde_json::Value::Null };
+        let table = FusionTable {
+            model_ids: vec!["m".into()],
+            method: "median".into(),
+            rows,
+            extra: serde_json::Value::Null,
+        };
         let mut p = fresh(&reader, Sensor::Rgb, 2);
-        let out = train(&mut p, &reader, Labels::Fused(&table), &TrainConfig { l2: 1e-3, ..quick() }, &mut NoProgress).unwrap();
+        let out = train(
+            &mut p,
+            &reader,
+            Labels::Fused(&table),
+            &TrainConfig {
+                l2: 1e-3,
+                ..quick()
+            },
+            &mut NoProgress,
+        )
+        .unwrap();
         assert_eq!(out.train_rows + out.val_rows, 30);
         assert_eq!(out.samples_seen, out.train_rows);
         // The same unlabelled data cannot be used for behavioural cloning.
@@ -637,39 +846,107 @@ mod tests {
         assert!(err.to_string().contains("cloud.parquet"));
         // Labels for other scenes.
         let other = FusionTable {
-            rows: vec![FusionRow { scene_id: "elsewhere".into(), predictions: vec![Some(0.1)], fused: Some(0.1), spread: None, n_models: 1 }],
+            rows: vec![FusionRow {
+                scene_id: "elsewhere".into(),
+                predictions: vec![Some(0.1)],
+                fused: Some(0.1),
+                spread: None,
+                n_models: 1,
+            }],
             ..table
         };
-        let err = train(&mut p, &reader, Labels::Fused(&other), &quick(), &mut NoProgress).unwrap_err();
+        let err = train(
+            &mut p,
+            &reader,
+            Labels::Fused(&other),
+            &quick(),
+            &mut NoProgress,
+        )
+        .unwrap_err();
         assert!(matches!(err, TrainError::NoLabelledRows { .. }), "{err}");
     }
 
     #[test]
     fn bad_inputs_are_clear_errors() {
         let dir = tempfile::tempdir().unwrap();
-        let (path, _) = write(dir.path(), "d.parquet", &Synth { sensors: vec![Sensor::Depth], episodes: 2, frames_per_episode: 8, ..Synth::default() });
+        let (path, _) = write(
+            dir.path(),
+            "d.parquet",
+            &Synth {
+                sensors: vec![Sensor::Depth],
+                episodes: 2,
+                frames_per_episode: 8,
+                ..Synth::default()
+            },
+        );
         let reader = FrameReader::open(&path).unwrap();
         let mut rgb = fresh(&reader, Sensor::Rgb, 0);
-        let err = train(&mut rgb, &reader, Labels::Dataset, &quick(), &mut NoProgress).unwrap_err();
-        assert!(matches!(err, TrainError::MissingSensor { sensor: Sensor::Rgb, .. }), "{err}");
+        let err = train(
+            &mut rgb,
+            &reader,
+            Labels::Dataset,
+            &quick(),
+            &mut NoProgress,
+        )
+        .unwrap_err();
+        assert!(
+            matches!(
+                err,
+                TrainError::MissingSensor {
+                    sensor: Sensor::Rgb,
+                    ..
+                }
+            ),
+            "{err}"
+        );
         assert!(err.to_string().contains("depth"));
         let spec = PolicySpec::pilotnet(Sensor::Depth, 40, 64).unwrap();
         let mut wrong = Policy::new(spec, Normaliser::standard(Sensor::Depth), 0).unwrap();
-        let err = train(&mut wrong, &reader, Labels::Dataset, &quick(), &mut NoProgress).unwrap_err();
+        let err = train(
+            &mut wrong,
+            &reader,
+            Labels::Dataset,
+            &quick(),
+            &mut NoProgress,
+        )
+        .unwrap_err();
         assert!(matches!(err, TrainError::InputShape { .. }), "{err}");
         let mut depth = fresh(&reader, Sensor::Depth, 0);
         for cfg in [
-            TrainConfig { epochs: 0, ..quick() },
-            TrainConfig { batch_size: 0, ..quick() },
-            TrainConfig { lr: -1.0, ..quick() },
-            TrainConfig { val_fraction: 1.0, ..quick() },
-            TrainConfig { freeze: Freeze::FirstN(9), ..quick() },
+            TrainConfig {
+                epochs: 0,
+                ..quick()
+            },
+            TrainConfig {
+                batch_size: 0,
+                ..quick()
+            },
+            TrainConfig {
+                lr: -1.0,
+                ..quick()
+            },
+            TrainConfig {
+                val_fraction: 1.0,
+                ..quick()
+            },
+            TrainConfig {
+                freeze: Freeze::FirstN(9),
+                ..quick()
+            },
         ] {
-            let err = train(&mut depth, &reader, Labels::Dataset, &cfg, &mut NoProgress).unwrap_err();
+            let err =
+                train(&mut depth, &reader, Labels::Dataset, &cfg, &mut NoProgress).unwrap_err();
             assert!(matches!(err, TrainError::Config(_)), "{err}");
         }
         // A depth policy does train on it (and a single-episode split still validates).
-        let out = train(&mut depth, &reader, Labels::Dataset, &quick(), &mut NoProgress).unwrap();
+        let out = train(
+            &mut depth,
+            &reader,
+            Labels::Dataset,
+            &quick(),
+            &mut NoProgress,
+        )
+        .unwrap();
         assert_eq!(out.val_rows, 8);
     }
 
@@ -677,7 +954,11 @@ mod tests {
     fn single_episode_holds_out_the_tail() {
         let rows: Vec<(u32, u32)> = (0..10).map(|f| (3, f)).collect();
         let split = choose_split(&rows, 0.2, &mut ChaCha8Rng::seed_from_u64(0));
-        let val: Vec<u32> = rows.iter().filter(|r| split.is_val(r.0, r.1)).map(|r| r.1).collect();
+        let val: Vec<u32> = rows
+            .iter()
+            .filter(|r| split.is_val(r.0, r.1))
+            .map(|r| r.1)
+            .collect();
         assert_eq!(val, vec![8, 9]);
     }
 

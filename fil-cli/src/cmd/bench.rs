@@ -173,7 +173,7 @@ fn once(a: &BenchArgs) -> Result<BTreeMap<&'static str, f64>> {
                 .iter()
                 .map(|s| {
                     let spec = PolicySpec::pilotnet(*s, h, w)?;
-                    let norm = Normaliser::from_dataset(reader.info(), *s)?;
+                    let norm = Normaliser::from_dataset(reader.info(), *s);
                     Ok(Policy::new(spec, norm, a.seed)?)
                 })
                 .collect::<Result<_>>()?;
@@ -192,7 +192,7 @@ fn once(a: &BenchArgs) -> Result<BTreeMap<&'static str, f64>> {
             let (h, w) = parse_size(size)?;
             let world = World::generate(&WorldSpec::new(Style::Neighborhood, a.seed))?;
             let spec = PolicySpec::pilotnet(Sensor::Rgb, h, w)?;
-            let norm = Normaliser::identity(Sensor::Rgb);
+            let norm = Normaliser::standard(Sensor::Rgb);
             let policy = Policy::new(spec, norm, a.seed)?;
             let cfg = DriveConfig {
                 seed: a.seed,

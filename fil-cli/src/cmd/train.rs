@@ -3,7 +3,7 @@
 use crate::progress;
 use anyhow::{bail, Context, Result};
 use clap::Args;
-use fil_formats::{read_fusion, write_train_log, FrameReader, ModelMeta, Role, Sensor};
+use fil_formats::{read_fusion, write_train_log, FrameReader, Role, Sensor};
 use fil_train::{Freeze, Labels, Normaliser, Policy, PolicySpec, TrainConfig, TrainOutcome};
 use indicatif::ProgressBar;
 use std::path::{Path, PathBuf};
@@ -180,9 +180,9 @@ struct Bar {
 impl fil_train::Progress for Bar {
     fn epoch(&mut self, e: u32, of: u32) {
         if progress::is_tty() {
-            self.pb.set_message(format!("{} {}/{}", self.what, e + 1, of));
+            self.pb.set_message(format!("{} {}/{}", self.what, e, of));
         } else {
-            progress::log(format!("{}: epoch {}/{}", self.what, e + 1, of));
+            progress::log(format!("{}: epoch {}/{}", self.what, e, of));
         }
     }
     fn step(&mut self, samples_seen: u64, loss: f64) {
@@ -216,7 +216,6 @@ fn save(
     outcome: &TrainOutcome,
     cfg: &TrainConfig,
     extra: serde_json::Value,
-    frozen: Vec<String>,
 ) -> Result<()> {
     let provenance = serde_json::json!({
         "dataset_hash": reader.info().content_hash,
@@ -231,7 +230,7 @@ fn save(
         "extra": extra,
         "tool": concat!("fil ", env!("CARGO_PKG_VERSION")),
     });
-    let meta = policy.meta_template(opts.model_id(out), role, provenance, frozen);
+    let meta = policy.meta(&opts.model_id(out), role, provenance);
     policy.save(out, meta).with_context(|| format!("writing {}", out.display()))?;
     let log = opts.log_path(out);
     write_train_log(
@@ -259,11 +258,11 @@ pub fn train_local(a: &TrainLocalArgs) -> Result<()> {
         bail!("{} is unlabeled: train-local needs the robot's labelled data", a.data.display());
     }
     let spec = build_spec(&a.arch, a.sensor, h, w)?;
-    let norm = Normaliser::from_dataset(reader.info(), a.sensor)?;
+    let norm = Normaliser::from_dataset(reader.info(), a.sensor);
     let mut policy = Policy::new(spec, norm, a.opts.seed)?;
     let cfg = a.opts.config(Freeze::None, None);
     let outcome = run_training(&mut policy, &reader, Labels::Dataset, &cfg, "train-local")?;
-    save(&policy, &a.output, &a.opts, Role::Private, &reader, &outcome, &cfg, serde_json::json!({}), vec![])
+    save(&policy, &a.output, &a.opts, Role::Private, &reader, &outcome, &cfg, serde_json::json!({}))
 }
 
 /// Runs `fil train-guide`.
@@ -271,13 +270,13 @@ pub fn train_guide(a: &TrainGuideArgs) -> Result<()> {
     let (reader, h, w) = open_for(&a.data, a.sensor)?;
     let fused = read_fusion(&a.labels).with_context(|| format!("reading {}", a.labels.display()))?;
     let spec = build_spec(&a.arch, a.sensor, h, w)?;
-    let norm = Normaliser::from_dataset(reader.info(), a.sensor)?;
+    let norm = Normaliser::from_dataset(reader.info(), a.sensor);
     let mut policy = Policy::new(spec, norm, a.opts.seed)?;
     let cfg = a.opts.config(Freeze::None, None);
     let outcome = run_training(&mut policy, &reader, Labels::Fused(&fused), &cfg, "train-guide")?;
     let labels_hash = fil_formats::hash::file_sha256(&a.labels)?;
     let extra = serde_json::json!({"labels_hash": labels_hash, "fusion_method": fused.method, "teachers": fused.model_ids});
-    save(&policy, &a.output, &a.opts, Role::Guide, &reader, &outcome, &cfg, extra, vec![])
+    save(&policy, &a.output, &a.opts, Role::Guide, &reader, &outcome, &cfg, extra)
 }
 
 /// Runs `fil transfer` (and its `--from-scratch` baseline).
@@ -304,21 +303,20 @@ pub fn transfer(a: &TransferArgs) -> Result<()> {
     }
     let parent_hash = fil_formats::model_hash(&guide.tensors()?);
     if a.from_scratch {
-        let norm = Normaliser::from_dataset(reader.info(), sensor)?;
+        let norm = Normaliser::from_dataset(reader.info(), sensor);
         let mut policy = Policy::new(gs.clone(), norm, a.opts.seed)?;
         let cfg = a.opts.config(Freeze::None, None);
         let outcome = run_training(&mut policy, &reader, Labels::Dataset, &cfg, "standard")?;
         let extra = serde_json::json!({"baseline_for_guide": parent_hash});
-        return save(&policy, &a.output, &a.opts, Role::Standard, &reader, &outcome, &cfg, extra, vec![]);
+        return save(&policy, &a.output, &a.opts, Role::Standard, &reader, &outcome, &cfg, extra);
     }
     let mut policy = guide;
     let cfg = a.opts.config(a.freeze.clone(), a.lr_decision);
-    let frozen = policy.frozen_params(&a.freeze);
     let outcome = run_training(&mut policy, &reader, Labels::Dataset, &cfg, "transfer")?;
     let extra = serde_json::json!({
         "parent_model_hash": parent_hash,
         "parent_model_id": guide_meta.model_id,
-        "freeze": format!("{:?}", a.freeze),
+        "freeze": a.freeze.to_string(),
     });
-    save(&policy, &a.output, &a.opts, Role::Transferred, &reader, &outcome, &cfg, extra, frozen)
+    save(&policy, &a.output, &a.opts, Role::Transferred, &reader, &outcome, &cfg, extra)
 }
