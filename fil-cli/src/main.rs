@@ -52,6 +52,11 @@ enum Command {
 }
 
 fn main() -> std::process::ExitCode {
+    // candle's elementwise thread pool spins while rayon (gemm, the conv kernels) works; on small
+    // machines one elementwise thread is markedly faster. An explicit setting wins.
+    if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
+        std::env::set_var("CANDLE_NUM_THREADS", "1");
+    }
     let cli = Cli::parse();
     let result = match &cli.command {
         Command::Record(a) => cmd::record::run(a),

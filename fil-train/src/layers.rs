@@ -1,6 +1,6 @@
 //! The network's primitive layers. Every convolution of every policy goes through [`conv2d`], so the
-//! convolution backend can be switched in one place (today: candle's own `Tensor::conv2d`; the
-//! `fil-kernels` CPU kernels are meant to replace it here).
+//! convolution backend can be switched in one place: the `fil-kernels` CPU kernels (im2col + gemm,
+//! fused bias and ELU, a backward pass for every size, stride and padding).
 
 use candle_core::{Result, Tensor};
 
@@ -10,11 +10,15 @@ pub const ELU_ALPHA: f64 = 1.0;
 /// 2-D convolution plus bias: `x [N, Cin, H, W]`, `w [Cout, Cin, k, k]`, `b [Cout]`, same stride and
 /// zero padding on both axes, no dilation or groups. Returns the pre-activation `[N, Cout, H', W']`.
 ///
-/// Callers keep `(H + 2*pad - k) % stride == 0` on both axes (see [`crate::spec`]), which also keeps
-/// candle 0.11's conv2d backward away from its shape bug.
+/// Differentiable for every size, stride and padding (no candle 0.11 shape bug); the input gradient
+/// is only computed when `x` is tracked (never for the network input).
 pub fn conv2d(x: &Tensor, w: &Tensor, b: &Tensor, stride: usize, pad: usize) -> Result<Tensor> {
-    let y = x.conv2d(w, pad, stride, 1, 1)?;
-    y.broadcast_add(&b.reshape((1, b.dim(0)?, 1, 1))?)
+    fil_kernels::conv2d(x, w, Some(b), stride, pad)
+}
+
+/// [`conv2d`] followed by [`elu`], fused into the convolution's epilogue.
+pub fn conv2d_elu(x: &Tensor, w: &Tensor, b: &Tensor, stride: usize, pad: usize) -> Result<Tensor> {
+    fil_kernels::conv2d_elu(x, w, Some(b), stride, pad)
 }
 
 /// Fully connected layer in `nn.Linear` layout: `x [N, in]`, `w [out, in]`, `b [out]` -> `x w^T + b`.
@@ -45,6 +49,21 @@ mod tests {
         );
         let y = conv2d(&x, &w, &b, 2, 1).unwrap();
         assert_eq!(y.dims(), &[1, 2, 2, 2]);
+    }
+
+    #[test]
+    fn fused_elu_matches_unfused() {
+        let dev = Device::Cpu;
+        let x = Tensor::arange(0f32, 50.0, &dev).unwrap().reshape((1, 2, 5, 5)).unwrap();
+        let x = ((x / 10.0).unwrap() - 2.0).unwrap();
+        let w = Tensor::arange(0f32, 18.0, &dev).unwrap().reshape((1, 2, 3, 3)).unwrap();
+        let w = ((w / 20.0).unwrap() - 0.4).unwrap();
+        let b = Tensor::new(&[-0.3f32], &dev).unwrap();
+        let a = conv2d_elu(&x, &w, &b, 2, 1).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let r = elu(&conv2d(&x, &w, &b, 2, 1).unwrap()).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        for (p, q) in a.iter().zip(&r) {
+            assert!((p - q).abs() < 1e-5, "{p} vs {q}");
+        }
     }
 
     #[test]

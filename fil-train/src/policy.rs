@@ -274,14 +274,13 @@ impl Policy {
         };
         let mut h = x.clone();
         for (i, l) in self.spec.conv.iter().enumerate() {
-            h = layers::conv2d(
+            h = layers::conv2d_elu(
                 &h,
                 &p(format!("conv{i}.weight"))?,
                 &p(format!("conv{i}.bias"))?,
                 l.stride,
                 l.padding,
             )?;
-            h = layers::elu(&h)?;
         }
         h = h.flatten_from(1)?;
         let last = self.spec.fc.len() - 1;
