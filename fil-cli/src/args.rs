@@ -8,8 +8,14 @@ pub fn parse_size(s: &str) -> Result<(u32, u32)> {
     let (h, w) = s
         .split_once(['x', 'X'])
         .with_context(|| format!("size `{s}` is not of the form HxW (e.g. 66x200)"))?;
-    let h: u32 = h.trim().parse().with_context(|| format!("height in `{s}` is not a number"))?;
-    let w: u32 = w.trim().parse().with_context(|| format!("width in `{s}` is not a number"))?;
+    let h: u32 = h
+        .trim()
+        .parse()
+        .with_context(|| format!("height in `{s}` is not a number"))?;
+    let w: u32 = w
+        .trim()
+        .parse()
+        .with_context(|| format!("width in `{s}` is not a number"))?;
     if h < 32 || w < 64 {
         bail!("size `{s}` is too small: the smallest supported image is 32x64");
     }
@@ -17,7 +23,11 @@ pub fn parse_size(s: &str) -> Result<(u32, u32)> {
 }
 
 /// Parses a comma-separated list with `parse` for each item, rejecting empty lists and duplicates.
-pub fn parse_list<T: PartialEq>(s: &str, what: &str, parse: impl Fn(&str) -> Result<T>) -> Result<Vec<T>> {
+pub fn parse_list<T: PartialEq>(
+    s: &str,
+    what: &str,
+    parse: impl Fn(&str) -> Result<T>,
+) -> Result<Vec<T>> {
     let mut out = Vec::new();
     for item in s.split(',').map(str::trim).filter(|i| !i.is_empty()) {
         let v = parse(item)?;
@@ -34,7 +44,9 @@ pub fn parse_list<T: PartialEq>(s: &str, what: &str, parse: impl Fn(&str) -> Res
 
 /// Parses a comma-separated list of sensors (`rgb,depth,semantic`).
 pub fn parse_sensors(s: &str) -> Result<Vec<Sensor>> {
-    parse_list(s, "sensor", |i| i.parse::<Sensor>().map_err(|e| anyhow::anyhow!("{e}")))
+    parse_list(s, "sensor", |i| {
+        i.parse::<Sensor>().map_err(|e| anyhow::anyhow!("{e}"))
+    })
 }
 
 /// Maps a dataset sensor onto the simulator's modality.
@@ -73,7 +85,10 @@ mod tests {
 
     #[test]
     fn sensor_lists_reject_duplicates() {
-        assert_eq!(parse_sensors("rgb,depth").unwrap(), vec![Sensor::Rgb, Sensor::Depth]);
+        assert_eq!(
+            parse_sensors("rgb,depth").unwrap(),
+            vec![Sensor::Rgb, Sensor::Depth]
+        );
         assert!(parse_sensors("rgb,rgb").is_err());
         assert!(parse_sensors("").is_err());
         assert!(parse_sensors("lidar").is_err());

@@ -43,6 +43,8 @@ enum Command {
     Evaluate(cmd::evaluate::EvaluateArgs),
     /// The paper's tables and figures from a folder of results.
     Report(cmd::report::ReportArgs),
+    /// PNG contact sheet of world styles × weathers (RGB | depth | semantic).
+    Preview(cmd::preview::PreviewArgs),
     /// Describe any FIL artifact.
     Inspect(cmd::inspect::InspectArgs),
     /// Run a pipeline file make-style, with a content-hash cache.
@@ -69,6 +71,7 @@ fn main() -> std::process::ExitCode {
         Command::Evaluate(a) => cmd::evaluate::run(a),
         Command::Report(a) => cmd::report::run(a),
         Command::Inspect(a) => cmd::inspect::run(a),
+        Command::Preview(a) => cmd::preview::run(a),
         Command::Run(a) => pipeline::run(a),
         Command::Bench(a) => cmd::bench::run(a),
     };

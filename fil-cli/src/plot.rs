@@ -48,7 +48,12 @@ where
 {
     root.fill(&WHITE).map_err(|e| anyhow!("{e:?}"))?;
     let pts = series.iter().flat_map(|s| s.points.iter());
-    let (mut x0, mut x1, mut y0, mut y1) = (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+    let (mut x0, mut x1, mut y0, mut y1) = (
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+    );
     for (x, y) in pts.filter(|(x, y)| x.is_finite() && y.is_finite()) {
         x0 = x0.min(*x);
         x1 = x1.max(*x);
@@ -99,26 +104,50 @@ where
 }
 
 /// Draws a line chart to `path`: PNG when it ends in `.png`, SVG when it ends in `.svg`.
-pub fn line_chart(path: &Path, title: &str, x_label: &str, y_label: &str, series: &[Series]) -> Result<()> {
+pub fn line_chart(
+    path: &Path,
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    series: &[Series],
+) -> Result<()> {
     ensure_font();
     let (w, h) = (900u32, 420u32);
     let is_svg = path.extension().is_some_and(|e| e == "svg");
     if is_svg {
         let mut text = String::new();
-        draw(SVGBackend::with_string(&mut text, (w, h)).into_drawing_area(), title, x_label, y_label, series)?;
+        draw(
+            SVGBackend::with_string(&mut text, (w, h)).into_drawing_area(),
+            title,
+            x_label,
+            y_label,
+            series,
+        )?;
         return fil_formats::atomic::write_bytes_atomic(path, text.as_bytes())
             .with_context(|| format!("writing {}", path.display()));
     }
     let mut buf = vec![0u8; (w * h * 3) as usize];
-    draw(BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area(), title, x_label, y_label, series)?;
+    draw(
+        BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area(),
+        title,
+        x_label,
+        y_label,
+        series,
+    )?;
     crate::preview::write_png(path, w, h, &buf)
 }
 
 /// Draws a steering trace — policy output and expert steering over time (the paper's Fig. 7/9).
 pub fn steering_trace(path: &Path, title: &str, pts: &[(f64, f64, f64)]) -> Result<()> {
     let series = [
-        Series { label: "policy".into(), points: pts.iter().map(|(t, p, _)| (*t, *p)).collect() },
-        Series { label: "expert".into(), points: pts.iter().map(|(t, _, e)| (*t, *e)).collect() },
+        Series {
+            label: "policy".into(),
+            points: pts.iter().map(|(t, p, _)| (*t, *p)).collect(),
+        },
+        Series {
+            label: "expert".into(),
+            points: pts.iter().map(|(t, _, e)| (*t, *e)).collect(),
+        },
     ];
     line_chart(path, title, "time [s]", "steering [-1, 1]", &series)
 }
@@ -130,7 +159,10 @@ mod tests {
     #[test]
     fn writes_png_and_svg() {
         let dir = tempfile::tempdir().unwrap();
-        let s = [Series { label: "a".into(), points: vec![(0.0, 1.0), (1.0, 0.5), (2.0, 0.25)] }];
+        let s = [Series {
+            label: "a".into(),
+            points: vec![(0.0, 1.0), (1.0, 0.5), (2.0, 0.25)],
+        }];
         let png = dir.path().join("c.png");
         let svg = dir.path().join("c.svg");
         line_chart(&png, "t", "x", "y", &s).unwrap();

@@ -23,7 +23,13 @@ impl Rate {
     /// k failures out of n trials.
     pub fn new(k: u64, n: u64) -> Rate {
         let (lo, hi) = wilson(k, n, 1.959_963_984_540_054);
-        Rate { k, n, p: if n == 0 { 0.0 } else { k as f64 / n as f64 }, lo, hi }
+        Rate {
+            k,
+            n,
+            p: if n == 0 { 0.0 } else { k as f64 / n as f64 },
+            lo,
+            hi,
+        }
     }
 
     /// "12.0% [5.1, 25.9] (6/50)"
@@ -95,19 +101,34 @@ pub struct DriveTotals {
 }
 
 /// Summarises rows per (model, weather), in sorted order.
-pub fn summarise(rows: &[EvalRow], totals: &BTreeMap<(String, String), DriveTotals>) -> Vec<Summary> {
+pub fn summarise(
+    rows: &[EvalRow],
+    totals: &BTreeMap<(String, String), DriveTotals>,
+) -> Vec<Summary> {
     let mut groups: BTreeMap<(String, String), Vec<&EvalRow>> = BTreeMap::new();
     for r in rows {
-        groups.entry((r.model_id.clone(), r.weather.clone())).or_default().push(r);
+        groups
+            .entry((r.model_id.clone(), r.weather.clone()))
+            .or_default()
+            .push(r);
     }
     groups
         .into_iter()
         .map(|((model_id, weather), rs)| {
             let rate = |kind: Option<&str>| {
-                let sel: Vec<_> = rs.iter().filter(|r| kind.is_none_or(|k| r.challenge_kind == k)).collect();
-                Rate::new(sel.iter().filter(|r| !r.passed).count() as u64, sel.len() as u64)
+                let sel: Vec<_> = rs
+                    .iter()
+                    .filter(|r| kind.is_none_or(|k| r.challenge_kind == k))
+                    .collect();
+                Rate::new(
+                    sel.iter().filter(|r| !r.passed).count() as u64,
+                    sel.len() as u64,
+                )
             };
-            let t = totals.get(&(model_id.clone(), weather.clone())).cloned().unwrap_or_default();
+            let t = totals
+                .get(&(model_id.clone(), weather.clone()))
+                .cloned()
+                .unwrap_or_default();
             let km = t.distance_m / 1000.0;
             Summary {
                 sensor: rs[0].sensor.clone(),
@@ -116,7 +137,11 @@ pub fn summarise(rows: &[EvalRow], totals: &BTreeMap<(String, String), DriveTota
                 miss_turns: rate(Some("turn")),
                 mistakes_in_straight: rate(Some("straight")),
                 error_rate: rate(None),
-                interventions_per_km: if km > 0.0 { t.interventions as f64 / km } else { 0.0 },
+                interventions_per_km: if km > 0.0 {
+                    t.interventions as f64 / km
+                } else {
+                    0.0
+                },
                 autonomy_pct: if t.sim_time_s > 0.0 {
                     (100.0 * (1.0 - t.interventions as f64 * 6.0 / t.sim_time_s)).max(0.0)
                 } else {
@@ -176,7 +201,11 @@ mod tests {
         let mut totals = BTreeMap::new();
         totals.insert(
             ("a".to_string(), "clear".to_string()),
-            DriveTotals { interventions: 2, distance_m: 500.0, sim_time_s: 120.0 },
+            DriveTotals {
+                interventions: 2,
+                distance_m: 500.0,
+                sim_time_s: 120.0,
+            },
         );
         let s = summarise(&rows, &totals);
         assert_eq!(s.len(), 2);
@@ -184,7 +213,10 @@ mod tests {
         assert_eq!((a.hit_obstacle.k, a.hit_obstacle.n), (1, 2));
         assert_eq!((a.miss_turns.k, a.miss_turns.n), (0, 1));
         assert_eq!((a.mistakes_in_straight.k, a.mistakes_in_straight.n), (1, 1));
-        assert_eq!(a.error_rate.k, a.hit_obstacle.k + a.miss_turns.k + a.mistakes_in_straight.k);
+        assert_eq!(
+            a.error_rate.k,
+            a.hit_obstacle.k + a.miss_turns.k + a.mistakes_in_straight.k
+        );
         assert_eq!(a.error_rate.n, 4);
         assert!((a.interventions_per_km - 4.0).abs() < 1e-9);
         assert!((a.autonomy_pct - 90.0).abs() < 1e-9);

@@ -11,7 +11,8 @@ use crate::error::{FormatError, Result};
 
 /// A temporary file next to its destination, removed on drop unless [`TempFile::commit`] ran.
 ///
-/// The temporary name is `.NAME.tmp-PID` in the destination's folder, so the final rename never
+/// The temporary name is `.NAME.tmp-PID-N` in the destination's folder (N counts writes within the
+/// process, so threads writing the same target never share a temporary), and the final rename never
 /// crosses file systems.
 #[derive(Debug)]
 pub struct TempFile {
@@ -76,13 +77,16 @@ impl Drop for TempFile {
     }
 }
 
+static TEMP_COUNTER: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+
 fn temp_path(target: &Path) -> Result<PathBuf> {
     let name = target
         .file_name()
         .ok_or_else(|| FormatError::invalid(target, "destination has no file name"))?;
     let mut temp_name = std::ffi::OsString::from(".");
     temp_name.push(name);
-    temp_name.push(format!(".tmp-{}", std::process::id()));
+    let n = TEMP_COUNTER.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    temp_name.push(format!(".tmp-{}-{n}", std::process::id()));
     Ok(match target.parent() {
         Some(dir) => dir.join(temp_name),
         None => PathBuf::from(temp_name),

@@ -54,13 +54,29 @@ mod tests {
     #[test]
     fn fused_elu_matches_unfused() {
         let dev = Device::Cpu;
-        let x = Tensor::arange(0f32, 50.0, &dev).unwrap().reshape((1, 2, 5, 5)).unwrap();
+        let x = Tensor::arange(0f32, 50.0, &dev)
+            .unwrap()
+            .reshape((1, 2, 5, 5))
+            .unwrap();
         let x = ((x / 10.0).unwrap() - 2.0).unwrap();
-        let w = Tensor::arange(0f32, 18.0, &dev).unwrap().reshape((1, 2, 3, 3)).unwrap();
+        let w = Tensor::arange(0f32, 18.0, &dev)
+            .unwrap()
+            .reshape((1, 2, 3, 3))
+            .unwrap();
         let w = ((w / 20.0).unwrap() - 0.4).unwrap();
         let b = Tensor::new(&[-0.3f32], &dev).unwrap();
-        let a = conv2d_elu(&x, &w, &b, 2, 1).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
-        let r = elu(&conv2d(&x, &w, &b, 2, 1).unwrap()).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let a = conv2d_elu(&x, &w, &b, 2, 1)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap();
+        let r = elu(&conv2d(&x, &w, &b, 2, 1).unwrap())
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap();
         for (p, q) in a.iter().zip(&r) {
             assert!((p - q).abs() < 1e-5, "{p} vs {q}");
         }

@@ -87,7 +87,10 @@ fn medians(runs: Vec<BTreeMap<&'static str, f64>>) -> BTreeMap<&'static str, f64
     let mut out = BTreeMap::new();
     if let Some(first) = runs.first() {
         for k in first.keys() {
-            out.insert(*k, median(runs.iter().filter_map(|r| r.get(k).copied()).collect()));
+            out.insert(
+                *k,
+                median(runs.iter().filter_map(|r| r.get(k).copied()).collect()),
+            );
         }
     }
     out
@@ -118,7 +121,12 @@ fn once(a: &BenchArgs) -> Result<BTreeMap<&'static str, f64>> {
             out.insert("physics_steps_per_s", b.physics_steps_per_s);
             out.insert("render_frames_per_s", b.render_frames_per_s);
         }
-        BenchWhat::Train { size, batch, threads, seconds } => {
+        BenchWhat::Train {
+            size,
+            batch,
+            threads,
+            seconds,
+        } => {
             let (h, w) = parse_size(size)?;
             let spec = PolicySpec::pilotnet(Sensor::Rgb, h, w)?;
             let b = fil_train::bench(&spec, *batch, *threads, *seconds)?;
@@ -131,8 +139,16 @@ fn once(a: &BenchArgs) -> Result<BTreeMap<&'static str, f64>> {
             let dir = std::env::temp_dir().join(format!("fil-bench-fuse-{}", std::process::id()));
             std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
             let path = dir.join("cloud.parquet");
-            let specs: Vec<ImageSpec> = Sensor::ALL.iter().map(|s| ImageSpec::new(*s, h, w)).collect();
-            let mut wr = FrameWriter::create(&path, specs.clone(), false, serde_json::json!({"bench": true}))?;
+            let specs: Vec<ImageSpec> = Sensor::ALL
+                .iter()
+                .map(|s| ImageSpec::new(*s, h, w))
+                .collect();
+            let mut wr = FrameWriter::create(
+                &path,
+                specs.clone(),
+                false,
+                serde_json::json!({"bench": true}),
+            )?;
             let mut x = a.seed | 1;
             for i in 0..*scenes {
                 let mut images = BTreeMap::new();
@@ -165,7 +181,11 @@ fn once(a: &BenchArgs) -> Result<BTreeMap<&'static str, f64>> {
                     world_seed: 0,
                     weather: "clear".into(),
                 };
-                wr.push(&Frame { meta, labels: None, images })?;
+                wr.push(&Frame {
+                    meta,
+                    labels: None,
+                    images,
+                })?;
             }
             wr.finish()?;
             let reader = FrameReader::open(&path)?;
@@ -180,9 +200,17 @@ fn once(a: &BenchArgs) -> Result<BTreeMap<&'static str, f64>> {
             let t0 = Instant::now();
             let preds: Vec<BTreeMap<String, f32>> = policies
                 .iter()
-                .map(|p| Ok(fil_train::predict_dataset(p, &reader, 64)?.into_iter().collect()))
+                .map(|p| {
+                    Ok(fil_train::predict_dataset(p, &reader, 64)?
+                        .into_iter()
+                        .collect())
+                })
                 .collect::<Result<_>>()?;
-            let scenes_ids: Vec<String> = reader.read_meta()?.into_iter().map(|(m, _)| m.scene_id).collect();
+            let scenes_ids: Vec<String> = reader
+                .read_meta()?
+                .into_iter()
+                .map(|(m, _)| m.scene_id)
+                .collect();
             let rows = crate::cmd::fuse::fuse_rows(&scenes_ids, &preds, &FusionRule::Median)?;
             let dt = t0.elapsed().as_secs_f64();
             std::fs::remove_dir_all(&dir).ok();
@@ -197,7 +225,10 @@ fn once(a: &BenchArgs) -> Result<BTreeMap<&'static str, f64>> {
             let cfg = DriveConfig {
                 seed: a.seed,
                 laps: *laps,
-                weather: Weather { kind: fil_sim::WeatherKind::Clear, severity: 0.0 },
+                weather: Weather {
+                    kind: fil_sim::WeatherKind::Clear,
+                    severity: 0.0,
+                },
                 degradation: Degradation::SensorPlausible,
                 camera: CameraConfig::new(h, w)?,
                 modality: modality(Sensor::Rgb),
@@ -205,9 +236,18 @@ fn once(a: &BenchArgs) -> Result<BTreeMap<&'static str, f64>> {
             };
             struct D<'p>(&'p Policy);
             impl fil_sim::Driver for D<'_> {
-                fn steer(&mut self, f: &fil_sim::SensorFrame, _s: &fil_sim::CarState) -> Result<f32, fil_sim::SimError> {
-                    let raw = f.rgb.as_deref().ok_or_else(|| fil_sim::SimError::Aborted("no rgb".into()))?;
-                    self.0.predict_one(raw).map_err(|e| fil_sim::SimError::Aborted(e.to_string()))
+                fn steer(
+                    &mut self,
+                    f: &fil_sim::SensorFrame,
+                    _s: &fil_sim::CarState,
+                ) -> Result<f32, fil_sim::SimError> {
+                    let raw = f
+                        .rgb
+                        .as_deref()
+                        .ok_or_else(|| fil_sim::SimError::Aborted("no rgb".into()))?;
+                    self.0
+                        .predict_one(raw)
+                        .map_err(|e| fil_sim::SimError::Aborted(e.to_string()))
                 }
             }
             let t0 = Instant::now();

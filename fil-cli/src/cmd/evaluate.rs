@@ -6,7 +6,10 @@ use crate::{plot, progress};
 use anyhow::{Context, Result};
 use clap::Args;
 use fil_formats::{write_eval, EvalRow, FrameReader};
-use fil_sim::{CameraConfig, CarState, Degradation, DriveConfig, SensorFrame, SimError, Style, Weather, World, WorldSpec};
+use fil_sim::{
+    CameraConfig, CarState, Degradation, DriveConfig, SensorFrame, SimError, Style, Weather, World,
+    WorldSpec,
+};
 use fil_train::Policy;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -56,26 +59,42 @@ impl fil_sim::Driver for PolicyDriver<'_> {
     fn steer(&mut self, frame: &SensorFrame, _state: &CarState) -> Result<f32, SimError> {
         let raw = frame_bytes(frame, self.sensor)
             .ok_or_else(|| SimError::Aborted(format!("no {} image rendered", self.sensor)))?;
-        self.policy.predict_one(&raw).map_err(|e| SimError::Aborted(e.to_string()))
+        self.policy
+            .predict_one(&raw)
+            .map_err(|e| SimError::Aborted(e.to_string()))
     }
 }
 
 /// Runs `fil evaluate`.
 pub fn run(a: &EvaluateArgs) -> Result<()> {
-    let seeds: Vec<u64> = parse_list(&a.seed, "seed", |s| s.parse::<u64>().with_context(|| format!("seed `{s}` is not a number")))?;
-    let weathers: Vec<Weather> =
-        parse_list(&a.weather, "weather", |s| s.parse::<Weather>().map_err(|e| anyhow::anyhow!("{e}")))?;
+    let seeds: Vec<u64> = parse_list(&a.seed, "seed", |s| {
+        s.parse::<u64>()
+            .with_context(|| format!("seed `{s}` is not a number"))
+    })?;
+    let weathers: Vec<Weather> = parse_list(&a.weather, "weather", |s| {
+        s.parse::<Weather>().map_err(|e| anyhow::anyhow!("{e}"))
+    })?;
     let mut models = Vec::new();
     for m in &a.model {
         let (policy, meta) = Policy::load(m).with_context(|| format!("loading {}", m.display()))?;
-        if models.iter().any(|(_, mm): &(Policy, fil_formats::ModelMeta)| mm.model_id == meta.model_id) {
-            anyhow::bail!("{}: model id `{}` is given twice", m.display(), meta.model_id);
+        if models
+            .iter()
+            .any(|(_, mm): &(Policy, fil_formats::ModelMeta)| mm.model_id == meta.model_id)
+        {
+            anyhow::bail!(
+                "{}: model id `{}` is given twice",
+                m.display(),
+                meta.model_id
+            );
         }
         models.push((policy, meta));
     }
     let worlds: Vec<World> = seeds
         .iter()
-        .map(|s| World::generate(&WorldSpec::new(a.style, *s)).with_context(|| format!("generating {} seed {s}", a.style)))
+        .map(|s| {
+            World::generate(&WorldSpec::new(a.style, *s))
+                .with_context(|| format!("generating {} seed {s}", a.style))
+        })
         .collect::<Result<_>>()?;
     let mut rows = Vec::new();
     let mut totals: BTreeMap<(String, String), DriveTotals> = BTreeMap::new();
@@ -96,10 +115,19 @@ pub fn run(a: &EvaluateArgs) -> Result<()> {
                     modality: modality(policy.sensor()),
                     control_hz: a.control_hz,
                 };
-                let mut driver = PolicyDriver { policy, sensor: policy.sensor() };
-                let report = fil_sim::drive(world, &mut driver, &cfg)
-                    .with_context(|| format!("driving {} in {} {weather} seed {seed}", meta.model_id, a.style))?;
-                let t = totals.entry((meta.model_id.clone(), weather.to_string())).or_default();
+                let mut driver = PolicyDriver {
+                    policy,
+                    sensor: policy.sensor(),
+                };
+                let report = fil_sim::drive(world, &mut driver, &cfg).with_context(|| {
+                    format!(
+                        "driving {} in {} {weather} seed {seed}",
+                        meta.model_id, a.style
+                    )
+                })?;
+                let t = totals
+                    .entry((meta.model_id.clone(), weather.to_string()))
+                    .or_default();
                 t.interventions += u64::from(report.interventions);
                 t.distance_m += report.distance_m;
                 t.sim_time_s += report.sim_time_s;
@@ -113,7 +141,10 @@ pub fn run(a: &EvaluateArgs) -> Result<()> {
                         seed: *seed,
                         weather: weather.to_string(),
                         lap: o.lap,
-                        challenge_kind: serde_json::to_value(o.kind)?.as_str().unwrap_or("").to_string(),
+                        challenge_kind: serde_json::to_value(o.kind)?
+                            .as_str()
+                            .unwrap_or("")
+                            .to_string(),
                         challenge_id: o.challenge_id,
                         passed: o.passed,
                         failure_reason: o.reason.clone(),
@@ -126,13 +157,19 @@ pub fn run(a: &EvaluateArgs) -> Result<()> {
                 pb.inc(1);
             }
             if let Some(dir) = &a.traces {
-                std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+                std::fs::create_dir_all(dir)
+                    .with_context(|| format!("creating {}", dir.display()))?;
                 let name = format!("trace-{}-{}", meta.model_id, weather.kind);
-                let pts: Vec<(f64, f64, f64)> =
-                    trace.iter().map(|(t, p, e)| (*t, f64::from(*p), f64::from(*e))).collect();
+                let pts: Vec<(f64, f64, f64)> = trace
+                    .iter()
+                    .map(|(t, p, e)| (*t, f64::from(*p), f64::from(*e)))
+                    .collect();
                 plot::steering_trace(
                     &dir.join(format!("{name}.png")),
-                    &format!("{} ({}) in {} {}", meta.model_id, meta.role, a.style, weather),
+                    &format!(
+                        "{} ({}) in {} {}",
+                        meta.model_id, meta.role, a.style, weather
+                    ),
                     &pts,
                 )?;
             }
@@ -155,9 +192,14 @@ pub fn run(a: &EvaluateArgs) -> Result<()> {
             let preds = fil_train::predict_dataset(policy, &reader, 64)
                 .with_context(|| format!("running {} on {}", meta.model_id, d.display()))?;
             let (mae, rmse, n) = crate::cmd::fuse::errors(
-                preds.iter().filter_map(|(s, p)| truth.get(s).map(|t| (*p, *t))),
+                preds
+                    .iter()
+                    .filter_map(|(s, p)| truth.get(s).map(|t| (*p, *t))),
             );
-            offline.insert(meta.model_id.clone(), serde_json::json!({"mae": mae, "rmse": rmse, "frames": n}));
+            offline.insert(
+                meta.model_id.clone(),
+                serde_json::json!({"mae": mae, "rmse": rmse, "frames": n}),
+            );
         }
     }
     let extra = serde_json::json!({
@@ -169,12 +211,22 @@ pub fn run(a: &EvaluateArgs) -> Result<()> {
         "summary": summary,
         "offline": offline,
     });
-    write_eval(&a.output, &rows, extra).with_context(|| format!("writing {}", a.output.display()))?;
+    write_eval(&a.output, &rows, extra)
+        .with_context(|| format!("writing {}", a.output.display()))?;
     print!("{}", summary_table(&summary));
     for (m, v) in &offline {
-        println!("offline {m}: MAE {:.4} RMSE {:.4} over {} frames", v["mae"].as_f64().unwrap_or(f64::NAN), v["rmse"].as_f64().unwrap_or(f64::NAN), v["frames"]);
+        println!(
+            "offline {m}: MAE {:.4} RMSE {:.4} over {} frames",
+            v["mae"].as_f64().unwrap_or(f64::NAN),
+            v["rmse"].as_f64().unwrap_or(f64::NAN),
+            v["frames"]
+        );
     }
-    progress::log(format!("{} challenge outcomes -> {}", rows.len(), a.output.display()));
+    progress::log(format!(
+        "{} challenge outcomes -> {}",
+        rows.len(),
+        a.output.display()
+    ));
     Ok(())
 }
 
@@ -182,7 +234,15 @@ pub fn run(a: &EvaluateArgs) -> Result<()> {
 pub fn summary_table(s: &[Summary]) -> String {
     let mut out = format!(
         "{:<22} {:<11} {:<8} {:>13} {:>13} {:>13} {:>13} {:>8} {:>8}\n",
-        "model", "role", "weather", "hit obstacle", "miss turns", "straight", "error rate", "int/km", "autonomy"
+        "model",
+        "role",
+        "weather",
+        "hit obstacle",
+        "miss turns",
+        "straight",
+        "error rate",
+        "int/km",
+        "autonomy"
     );
     for r in s {
         let short = |x: &crate::stats::Rate| format!("{:.1}% ({}/{})", 100.0 * x.p, x.k, x.n);

@@ -42,7 +42,10 @@ pub fn run(a: &ExportArgs) -> Result<()> {
     for (name, shape) in &meta.params {
         match tensors.iter().find(|t| &t.name == name) {
             Some(t) if &t.shape == shape => {}
-            _ => bail!("{}: declared parameter `{name}` is missing or has another shape", a.model.display()),
+            _ => bail!(
+                "{}: declared parameter `{name}` is missing or has another shape",
+                a.model.display()
+            ),
         }
     }
     let hash = model_hash(&tensors);
@@ -70,7 +73,9 @@ pub fn run(a: &ExportArgs) -> Result<()> {
         &hash[..16.min(hash.len())]
     );
     if let Some(d) = &a.data {
-        let home = std::fs::metadata(d).with_context(|| format!("reading {}", d.display()))?.len();
+        let home = std::fs::metadata(d)
+            .with_context(|| format!("reading {}", d.display()))?
+            .len();
         line.push_str(&format!(
             "; private data staying home: {} bytes ({:.1}x the upload)",
             home,

@@ -77,7 +77,10 @@ fn parse_corruptions(items: &[String], ids: &[String]) -> Result<BTreeMap<String
             .rsplit_once(':')
             .with_context(|| format!("--corrupt `{item}` is not MODEL_ID:KIND"))?;
         if !ids.iter().any(|i| i == id) {
-            bail!("--corrupt names model `{id}`, which is not among the models ({})", ids.join(", "));
+            bail!(
+                "--corrupt names model `{id}`, which is not among the models ({})",
+                ids.join(", ")
+            );
         }
         let c = match kind {
             "constant" => Corruption::Constant,
@@ -136,14 +139,19 @@ pub fn errors(pred: impl Iterator<Item = (f32, f32)>) -> (f64, f64, usize) {
 
 /// Runs `fil fuse-label`.
 pub fn run(a: &FuseArgs) -> Result<()> {
-    let reader = FrameReader::open(&a.data).with_context(|| format!("opening {}", a.data.display()))?;
+    let reader =
+        FrameReader::open(&a.data).with_context(|| format!("opening {}", a.data.display()))?;
     let present: BTreeSet<_> = reader.info().images.iter().map(|s| s.sensor).collect();
     let mut policies = Vec::new();
     let mut ids: Vec<String> = Vec::new();
     for m in &a.models {
         let (policy, meta) = Policy::load(m).with_context(|| format!("loading {}", m.display()))?;
         if ids.contains(&meta.model_id) {
-            bail!("{}: model id `{}` is used by two of the given models", m.display(), meta.model_id);
+            bail!(
+                "{}: model id `{}` is used by two of the given models",
+                m.display(),
+                meta.model_id
+            );
         }
         ids.push(meta.model_id.clone());
         policies.push((m.clone(), policy));
@@ -152,13 +160,24 @@ pub fn run(a: &FuseArgs) -> Result<()> {
         bail!(
             "{}: none of the models' sensors is in the data (it holds: {})",
             a.data.display(),
-            present.iter().map(|s| s.name()).collect::<Vec<_>>().join(", ")
+            present
+                .iter()
+                .map(|s| s.name())
+                .collect::<Vec<_>>()
+                .join(", ")
         );
     }
     let corrupt = parse_corruptions(&a.corrupt, &ids)?;
-    let scenes: Vec<String> = reader.read_meta()?.into_iter().map(|(m, _)| m.scene_id).collect();
-    let scene_index: BTreeMap<&str, u64> =
-        scenes.iter().enumerate().map(|(i, s)| (s.as_str(), i as u64)).collect();
+    let scenes: Vec<String> = reader
+        .read_meta()?
+        .into_iter()
+        .map(|(m, _)| m.scene_id)
+        .collect();
+    let scene_index: BTreeMap<&str, u64> = scenes
+        .iter()
+        .enumerate()
+        .map(|(i, s)| (s.as_str(), i as u64))
+        .collect();
     let mut preds: Vec<BTreeMap<String, f32>> = Vec::new();
     let mut missing = 0usize;
     for ((path, policy), id) in policies.iter().zip(&ids) {
@@ -180,7 +199,11 @@ pub fn run(a: &FuseArgs) -> Result<()> {
             .collect();
         if let Some(c) = corrupt.get(id) {
             for (scene, v) in p.iter_mut() {
-                *v = c.apply(*v, a.seed, scene_index.get(scene.as_str()).copied().unwrap_or(0));
+                *v = c.apply(
+                    *v,
+                    a.seed,
+                    scene_index.get(scene.as_str()).copied().unwrap_or(0),
+                );
             }
         }
         preds.push(p);
@@ -203,7 +226,11 @@ pub fn run(a: &FuseArgs) -> Result<()> {
     if let Some(truth) = &a.truth {
         let q = quality(truth, &scenes, &ids, &preds)?;
         let qpath = a.quality_json.clone().unwrap_or_else(|| {
-            let stem = a.output.file_stem().map(|s| s.to_string_lossy().to_string()).unwrap_or_default();
+            let stem = a
+                .output
+                .file_stem()
+                .map(|s| s.to_string_lossy().to_string())
+                .unwrap_or_default();
             a.output.with_file_name(format!("{stem}.quality.json"))
         });
         print!("{}", quality_table(&q));
@@ -211,7 +238,8 @@ pub fn run(a: &FuseArgs) -> Result<()> {
         fil_formats::atomic::write_bytes_atomic(&qpath, text.as_bytes())
             .with_context(|| format!("writing {}", qpath.display()))?;
     }
-    fil_formats::write_fusion(&a.output, &table).with_context(|| format!("writing {}", a.output.display()))?;
+    fil_formats::write_fusion(&a.output, &table)
+        .with_context(|| format!("writing {}", a.output.display()))?;
     progress::log(format!(
         "fused {} scenes from {} models by {} ({} scenes without any prediction) -> {}",
         scenes.len(),
@@ -238,32 +266,43 @@ fn quality(
         .collect();
     let shared = scenes.iter().filter(|s| labels.contains_key(*s)).count();
     if shared == 0 {
-        bail!("{}: its labels are for other scenes (none of the data's scene ids)", truth.display());
+        bail!(
+            "{}: its labels are for other scenes (none of the data's scene ids)",
+            truth.display()
+        );
     }
     let mut sources = Vec::new();
     for (id, p) in ids.iter().zip(preds) {
-        let (mae, rmse, n) = errors(p.iter().filter_map(|(s, v)| labels.get(s).map(|t| (*v, *t))));
+        let (mae, rmse, n) = errors(
+            p.iter()
+                .filter_map(|(s, v)| labels.get(s).map(|t| (*v, *t))),
+        );
         sources.push(serde_json::json!({"source": id, "kind": "model", "mae": mae, "rmse": rmse, "scenes": n}));
     }
     let rules = ["median", "mean", "trimmed-mean:0.2"];
     for r in rules {
         let rule: FusionRule = r.parse().map_err(|e| anyhow::anyhow!("{e}"))?;
         let rows = fuse_rows(scenes, preds, &rule)?;
-        let (mae, rmse, n) = errors(
-            rows.iter()
-                .filter_map(|row| row.fused.and_then(|f| labels.get(&row.scene_id).map(|t| (f, *t)))),
-        );
+        let (mae, rmse, n) = errors(rows.iter().filter_map(|row| {
+            row.fused
+                .and_then(|f| labels.get(&row.scene_id).map(|t| (f, *t)))
+        }));
         sources.push(serde_json::json!({"source": r, "kind": "fusion", "mae": mae, "rmse": rmse, "scenes": n}));
     }
     let mean_label = labels.values().map(|v| f64::from(*v)).sum::<f64>() / labels.len() as f64;
     let (mae, rmse, n) = errors(labels.values().map(|t| (mean_label as f32, *t)));
     sources.push(serde_json::json!({"source": "predict-the-mean", "kind": "baseline", "mae": mae, "rmse": rmse, "scenes": n}));
-    Ok(serde_json::json!({"truth": truth.display().to_string(), "scenes_scored": shared, "sources": sources}))
+    Ok(
+        serde_json::json!({"truth": truth.display().to_string(), "scenes_scored": shared, "sources": sources}),
+    )
 }
 
 /// The scoring table as aligned text.
 fn quality_table(q: &serde_json::Value) -> String {
-    let mut s = format!("{:<24} {:<9} {:>8} {:>8} {:>7}\n", "source", "kind", "MAE", "RMSE", "scenes");
+    let mut s = format!(
+        "{:<24} {:<9} {:>8} {:>8} {:>7}\n",
+        "source", "kind", "MAE", "RMSE", "scenes"
+    );
     for row in q["sources"].as_array().into_iter().flatten() {
         s.push_str(&format!(
             "{:<24} {:<9} {:>8.4} {:>8.4} {:>7}\n",

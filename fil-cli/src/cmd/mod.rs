@@ -5,6 +5,7 @@ pub mod evaluate;
 pub mod export;
 pub mod fuse;
 pub mod inspect;
+pub mod preview;
 pub mod record;
 pub mod render;
 pub mod report;

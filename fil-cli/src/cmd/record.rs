@@ -4,8 +4,12 @@ use crate::args::{frame_bytes, modality, parse_sensors, parse_size};
 use crate::progress;
 use anyhow::{bail, Context, Result};
 use clap::Args;
-use fil_formats::{CameraFrame, ControlCommand, EpisodeHeader, EpisodeWriter, Sensor, VehicleState};
-use fil_sim::{CameraConfig, Degradation, RecordConfig, Renderer, Style, Weather, World, WorldSpec};
+use fil_formats::{
+    CameraFrame, ControlCommand, EpisodeHeader, EpisodeWriter, Sensor, VehicleState,
+};
+use fil_sim::{
+    CameraConfig, Degradation, RecordConfig, Renderer, Style, Weather, World, WorldSpec,
+};
 use std::path::PathBuf;
 
 /// Arguments of `fil record`.
@@ -125,18 +129,31 @@ pub fn run(a: &RecordArgs) -> Result<()> {
             steer: step.applied_steer,
             throttle: st.throttle,
             brake: st.brake,
-            source: if step.noise_active { "expert+noise" } else { "expert" }.to_string(),
+            source: if step.noise_active {
+                "expert+noise"
+            } else {
+                "expert"
+            }
+            .to_string(),
         };
         let res = (|| -> Result<()> {
             writer.write_state(&state)?;
             writer.write_control(&control)?;
             if !modalities.is_empty() {
-                let noise_key = a.seed ^ u64::from(step.frame_index).wrapping_mul(0x9E37_79B9_7F4A_7C15);
-                let frame = renderer.render(&st.pose, &modalities, &a.weather, a.degradation, noise_key);
+                let noise_key =
+                    a.seed ^ u64::from(step.frame_index).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+                let frame =
+                    renderer.render(&st.pose, &modalities, &a.weather, a.degradation, noise_key);
                 for s in &cameras {
                     let data = frame_bytes(&frame, *s)
                         .with_context(|| format!("renderer returned no {s} image"))?;
-                    writer.write_camera(&CameraFrame { t_ns, sensor: *s, width: w, height: h, data })?;
+                    writer.write_camera(&CameraFrame {
+                        t_ns,
+                        sensor: *s,
+                        width: w,
+                        height: h,
+                        data,
+                    })?;
                 }
             }
             Ok(())
@@ -146,7 +163,9 @@ pub fn run(a: &RecordArgs) -> Result<()> {
             Ok(()) => Ok(()),
             Err(e) => {
                 write_err = Some(e);
-                Err(fil_sim::SimError::Aborted("writing the episode log failed".into()))
+                Err(fil_sim::SimError::Aborted(
+                    "writing the episode log failed".into(),
+                ))
             }
         }
     });
@@ -155,7 +174,9 @@ pub fn run(a: &RecordArgs) -> Result<()> {
         return Err(e.context(format!("writing {}", a.output.display())));
     }
     let summary = summary.context("driving the expert")?;
-    writer.finish().with_context(|| format!("finishing {}", a.output.display()))?;
+    writer
+        .finish()
+        .with_context(|| format!("finishing {}", a.output.display()))?;
     let passed = summary.outcomes.iter().filter(|o| o.passed).count();
     progress::log(format!(
         "recorded {} frames, {:.1} s, {:.0} m in {} (seed {}); expert passed {}/{} challenges -> {}",

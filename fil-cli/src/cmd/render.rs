@@ -82,20 +82,37 @@ pub fn run(a: &RenderArgs) -> Result<()> {
     let mut samples: Vec<BTreeMap<Sensor, Vec<u8>>> = Vec::new();
     for (episode_index, log) in a.logs.iter().enumerate() {
         let episode = read_episode(log).with_context(|| format!("reading {}", log.display()))?;
-        let spec: WorldSpec = serde_json::from_value(episode.header.world.clone())
-            .with_context(|| format!("{}: the world spec in its metadata is not valid", log.display()))?;
-        let world = World::generate(&spec).with_context(|| format!("regenerating the world of {}", log.display()))?;
+        let spec: WorldSpec =
+            serde_json::from_value(episode.header.world.clone()).with_context(|| {
+                format!(
+                    "{}: the world spec in its metadata is not valid",
+                    log.display()
+                )
+            })?;
+        let world = World::generate(&spec)
+            .with_context(|| format!("regenerating the world of {}", log.display()))?;
         let mut renderer = Renderer::new(&world, camera);
-        let states: Vec<&VehicleState> =
-            episode.states.iter().filter(|s| s.frame_index % a.every == 0).collect();
+        let states: Vec<&VehicleState> = episode
+            .states
+            .iter()
+            .filter(|s| s.frame_index % a.every == 0)
+            .collect();
         let pb = progress::bar(states.len() as u64, "render");
-        let rec_seed = episode.header.recording["config"]["seed"].as_u64().unwrap_or(0);
+        let rec_seed = episode.header.recording["config"]["seed"]
+            .as_u64()
+            .unwrap_or(0);
         for s in states {
-            let pose = Pose { x: s.x, y: s.y, z: s.z, yaw: s.yaw };
+            let pose = Pose {
+                x: s.x,
+                y: s.y,
+                z: s.z,
+                yaw: s.yaw,
+            };
             let noise_key = a.seed
                 ^ (episode_index as u64).wrapping_mul(0xD1B5_4A32_D192_ED03)
                 ^ u64::from(s.frame_index).wrapping_mul(0x9E37_79B9_7F4A_7C15);
-            let rendered = renderer.render(&pose, &modalities, &a.weather, a.degradation, noise_key);
+            let rendered =
+                renderer.render(&pose, &modalities, &a.weather, a.degradation, noise_key);
             let mut images = BTreeMap::new();
             for sensor in &sensors {
                 let bytes = frame_bytes(&rendered, *sensor)
@@ -128,30 +145,48 @@ pub fn run(a: &RenderArgs) -> Result<()> {
                 labels: (!a.unlabeled).then(|| labels.clone()),
                 images,
             };
-            writer.push(&frame).with_context(|| format!("writing {}", a.output.display()))?;
+            writer
+                .push(&frame)
+                .with_context(|| format!("writing {}", a.output.display()))?;
             if let Some(t) = truth.as_mut() {
-                t.push(&Frame { meta, labels: Some(labels), images: BTreeMap::new() })?;
+                t.push(&Frame {
+                    meta,
+                    labels: Some(labels),
+                    images: BTreeMap::new(),
+                })?;
             }
             pb.inc(1);
         }
         pb.finish_and_clear();
     }
-    let info = writer.finish().with_context(|| format!("finishing {}", a.output.display()))?;
+    let info = writer
+        .finish()
+        .with_context(|| format!("finishing {}", a.output.display()))?;
     if let (Some(t), Some(p)) = (truth, &a.truth_out) {
-        t.finish().with_context(|| format!("finishing {}", p.display()))?;
+        t.finish()
+            .with_context(|| format!("finishing {}", p.display()))?;
     }
     if let Some(p) = &a.preview {
         let picks = preview::pick_evenly(&samples, 8);
         let rows: Vec<Vec<preview::Tile>> = picks
             .iter()
-            .map(|imgs| sensors.iter().map(|s| preview::tile(*s, h, w, &imgs[s])).collect())
+            .map(|imgs| {
+                sensors
+                    .iter()
+                    .map(|s| preview::tile(*s, h, w, &imgs[s]))
+                    .collect()
+            })
             .collect();
         preview::write_sheet(p, &rows)?;
     }
     progress::log(format!(
         "rendered {} frames ({}) at {}x{} in {} -> {}",
         info.rows,
-        sensors.iter().map(|s| s.name()).collect::<Vec<_>>().join(","),
+        sensors
+            .iter()
+            .map(|s| s.name())
+            .collect::<Vec<_>>()
+            .join(","),
         h,
         w,
         a.weather,

@@ -5,8 +5,8 @@
 //! weather; fusion quality) plus training-curve charts (Fig. 11) as PNG and SVG.
 
 use crate::plot::{line_chart, Series};
-use crate::stats::{Rate, DriveTotals};
 use crate::progress;
+use crate::stats::{DriveTotals, Rate};
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use fil_formats::{read_eval, read_train_log, EvalRow, TrainLogRow};
@@ -25,7 +25,11 @@ pub struct ReportArgs {
 }
 
 const WEATHERS: [&str; 5] = ["clear", "rain", "snow", "fog", "dust"];
-const SENSORS: [(&str, &str); 3] = [("rgb", "RGB"), ("depth", "depth"), ("semantic", "segmentation")];
+const SENSORS: [(&str, &str); 3] = [
+    ("rgb", "RGB"),
+    ("depth", "depth"),
+    ("semantic", "segmentation"),
+];
 
 #[derive(Default)]
 struct Inputs {
@@ -47,11 +51,15 @@ fn collect(path: &Path, acc: &mut Inputs) -> Result<()> {
         }
         return Ok(());
     }
-    let name = path.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().to_string())
+        .unwrap_or_default();
     if name.ends_with(".quality.json") {
-        let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-        let v: serde_json::Value =
-            serde_json::from_str(&text).with_context(|| format!("{}: not valid JSON", path.display()))?;
+        let text =
+            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        let v: serde_json::Value = serde_json::from_str(&text)
+            .with_context(|| format!("{}: not valid JSON", path.display()))?;
         acc.quality.push((path.to_path_buf(), v));
         return Ok(());
     }
@@ -64,13 +72,15 @@ fn collect(path: &Path, acc: &mut Inputs) -> Result<()> {
     };
     match kind.as_str() {
         "eval" => {
-            let (rows, extra) = read_eval(path).with_context(|| format!("reading {}", path.display()))?;
+            let (rows, extra) =
+                read_eval(path).with_context(|| format!("reading {}", path.display()))?;
             for t in extra["totals"].as_array().into_iter().flatten() {
                 let key = (
                     t["model_id"].as_str().unwrap_or_default().to_string(),
                     t["weather"].as_str().unwrap_or_default().to_string(),
                 );
-                let d: DriveTotals = serde_json::from_value(t["totals"].clone()).unwrap_or_default();
+                let d: DriveTotals =
+                    serde_json::from_value(t["totals"].clone()).unwrap_or_default();
                 let e = acc.totals.entry(key).or_default();
                 e.interventions += d.interventions;
                 e.distance_m += d.distance_m;
@@ -79,7 +89,8 @@ fn collect(path: &Path, acc: &mut Inputs) -> Result<()> {
             acc.evals.extend(rows);
         }
         "train-log" => {
-            let (rows, extra) = read_train_log(path).with_context(|| format!("reading {}", path.display()))?;
+            let (rows, extra) =
+                read_train_log(path).with_context(|| format!("reading {}", path.display()))?;
             acc.logs.push((path.to_path_buf(), rows, extra));
         }
         _ => {}
@@ -92,13 +103,28 @@ fn weather_kind(w: &str) -> &str {
 }
 
 fn rate(rows: &[&EvalRow], kind: Option<&str>) -> Rate {
-    let sel: Vec<_> = rows.iter().filter(|r| kind.is_none_or(|k| r.challenge_kind == k)).collect();
-    Rate::new(sel.iter().filter(|r| !r.passed).count() as u64, sel.len() as u64)
+    let sel: Vec<_> = rows
+        .iter()
+        .filter(|r| kind.is_none_or(|k| r.challenge_kind == k))
+        .collect();
+    Rate::new(
+        sel.iter().filter(|r| !r.passed).count() as u64,
+        sel.len() as u64,
+    )
 }
 
-fn select<'a>(rows: &'a [EvalRow], role: &str, sensor: &str, weather: Option<&str>) -> Vec<&'a EvalRow> {
+fn select<'a>(
+    rows: &'a [EvalRow],
+    role: &str,
+    sensor: &str,
+    weather: Option<&str>,
+) -> Vec<&'a EvalRow> {
     rows.iter()
-        .filter(|r| r.role == role && r.sensor == sensor && weather.is_none_or(|w| weather_kind(&r.weather) == w))
+        .filter(|r| {
+            r.role == role
+                && r.sensor == sensor
+                && weather.is_none_or(|w| weather_kind(&r.weather) == w)
+        })
         .collect()
 }
 
@@ -132,14 +158,23 @@ fn table1(rows: &[EvalRow]) -> Option<String> {
 
 /// Table 2: standard vs transferred controllers per sensor, error rate by weather.
 fn table2(rows: &[EvalRow]) -> Option<String> {
-    if !rows.iter().any(|r| r.role == "transferred" || r.role == "standard") {
+    if !rows
+        .iter()
+        .any(|r| r.role == "transferred" || r.role == "standard")
+    {
         return None;
     }
-    let weathers: Vec<&str> =
-        WEATHERS.iter().copied().filter(|w| rows.iter().any(|r| weather_kind(&r.weather) == *w)).collect();
+    let weathers: Vec<&str> = WEATHERS
+        .iter()
+        .copied()
+        .filter(|w| rows.iter().any(|r| weather_kind(&r.weather) == *w))
+        .collect();
     let mut s = String::from("| Controller |");
     for w in &weathers {
-        s.push_str(&format!(" Error rate in {} |", if *w == "clear" { "normal" } else { w }));
+        s.push_str(&format!(
+            " Error rate in {} |",
+            if *w == "clear" { "normal" } else { w }
+        ));
     }
     s.push_str(&format!("\n|---|{}\n", "---|".repeat(weathers.len())));
     for (sensor, label) in SENSORS {
@@ -149,7 +184,10 @@ fn table2(rows: &[EvalRow]) -> Option<String> {
             }
             s.push_str(&format!("| {who} controller for {label} images |"));
             for w in &weathers {
-                s.push_str(&format!(" {} |", rate(&select(rows, role, sensor, Some(w)), None).cell()));
+                s.push_str(&format!(
+                    " {} |",
+                    rate(&select(rows, role, sensor, Some(w)), None).cell()
+                ));
             }
             s.push('\n');
         }
@@ -181,7 +219,10 @@ fn quality_tables(q: &[(PathBuf, serde_json::Value)]) -> String {
 }
 
 /// Fig. 11: validation MAE against samples seen, standard vs transferred, one chart per sensor.
-fn curves(logs: &[(PathBuf, Vec<TrainLogRow>, serde_json::Value)], out: &Path) -> Result<Vec<String>> {
+fn curves(
+    logs: &[(PathBuf, Vec<TrainLogRow>, serde_json::Value)],
+    out: &Path,
+) -> Result<Vec<String>> {
     let mut made = Vec::new();
     for (sensor, label) in SENSORS {
         let series: Vec<Series> = logs
@@ -189,8 +230,15 @@ fn curves(logs: &[(PathBuf, Vec<TrainLogRow>, serde_json::Value)], out: &Path) -
             .filter(|(_, _, x)| x["sensor"] == sensor)
             .filter(|(_, _, x)| matches!(x["role"].as_str(), Some("standard" | "transferred")))
             .map(|(_, rows, x)| Series {
-                label: format!("{} ({})", x["model"].as_str().unwrap_or("?"), x["role"].as_str().unwrap_or("?")),
-                points: rows.iter().map(|r| (r.samples_seen as f64, r.val_mae)).collect(),
+                label: format!(
+                    "{} ({})",
+                    x["model"].as_str().unwrap_or("?"),
+                    x["role"].as_str().unwrap_or("?")
+                ),
+                points: rows
+                    .iter()
+                    .map(|r| (r.samples_seen as f64, r.val_mae))
+                    .collect(),
             })
             .collect();
         if series.is_empty() {
@@ -223,9 +271,12 @@ pub fn run(a: &ReportArgs) -> Result<()> {
     if acc.evals.is_empty() && acc.logs.is_empty() && acc.quality.is_empty() {
         bail!("no evaluation tables, training logs or fusion-quality files found in the inputs");
     }
-    std::fs::create_dir_all(&a.output).with_context(|| format!("creating {}", a.output.display()))?;
+    std::fs::create_dir_all(&a.output)
+        .with_context(|| format!("creating {}", a.output.display()))?;
     let mut md = String::from("# FIL report\n\n");
-    md.push_str("Cells are failure rates with 95% Wilson intervals and the counts they come from.\n\n");
+    md.push_str(
+        "Cells are failure rates with 95% Wilson intervals and the counts they come from.\n\n",
+    );
     let mut printed = String::new();
     if let Some(t) = table1(&acc.evals) {
         let block = format!("## Table 1: local policies vs cloud policies\n\n{t}\n");
@@ -233,12 +284,16 @@ pub fn run(a: &ReportArgs) -> Result<()> {
         printed.push_str(&block);
     }
     if let Some(t) = table2(&acc.evals) {
-        let block = format!("## Table 2: standard vs transferred controllers in five weathers\n\n{t}\n");
+        let block =
+            format!("## Table 2: standard vs transferred controllers in five weathers\n\n{t}\n");
         md.push_str(&block);
         printed.push_str(&block);
     }
     if !acc.quality.is_empty() {
-        let block = format!("## Knowledge fusion: quality of the cloud's pseudo-labels\n\n{}", quality_tables(&acc.quality));
+        let block = format!(
+            "## Knowledge fusion: quality of the cloud's pseudo-labels\n\n{}",
+            quality_tables(&acc.quality)
+        );
         md.push_str(&block);
         printed.push_str(&block);
     }
@@ -256,7 +311,8 @@ pub fn run(a: &ReportArgs) -> Result<()> {
         }
     }
     let path = a.output.join("report.md");
-    fil_formats::atomic::write_bytes_atomic(&path, md.as_bytes()).with_context(|| format!("writing {}", path.display()))?;
+    fil_formats::atomic::write_bytes_atomic(&path, md.as_bytes())
+        .with_context(|| format!("writing {}", path.display()))?;
     print!("{printed}");
     progress::log(format!("report -> {}", path.display()));
     Ok(())
@@ -293,12 +349,24 @@ mod tests {
             row("transferred", "depth", "fog", "obstacle", true),
         ];
         let t1 = table1(&rows).unwrap();
-        assert!(t1.contains("| Local controller for RGB images | – (0/0) | 50.0%"), "{t1}");
-        assert!(t1.contains("| Cloud controller for RGB images | – (0/0) | 0.0%"), "{t1}");
+        assert!(
+            t1.contains("| Local controller for RGB images | – (0/0) | 50.0%"),
+            "{t1}"
+        );
+        assert!(
+            t1.contains("| Cloud controller for RGB images | – (0/0) | 0.0%"),
+            "{t1}"
+        );
         let t2 = table2(&rows).unwrap();
         assert!(t2.contains("Error rate in fog"), "{t2}");
-        assert!(t2.contains("| Standard controller for depth images | 100.0%"), "{t2}");
-        assert!(t2.contains("| Transferred controller for depth images | 0.0%"), "{t2}");
+        assert!(
+            t2.contains("| Standard controller for depth images | 100.0%"),
+            "{t2}"
+        );
+        assert!(
+            t2.contains("| Transferred controller for depth images | 0.0%"),
+            "{t2}"
+        );
         assert!(table2(&rows[..3]).is_none());
     }
 }

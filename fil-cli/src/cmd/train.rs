@@ -65,14 +65,20 @@ impl TrainOpts {
 
     fn log_path(&self, model: &Path) -> PathBuf {
         self.log.clone().unwrap_or_else(|| {
-            let stem = model.file_stem().map(|s| s.to_string_lossy().to_string()).unwrap_or_default();
+            let stem = model
+                .file_stem()
+                .map(|s| s.to_string_lossy().to_string())
+                .unwrap_or_default();
             model.with_file_name(format!("{stem}.log.parquet"))
         })
     }
 
     fn model_id(&self, model: &Path) -> String {
         self.model_id.clone().unwrap_or_else(|| {
-            model.file_stem().map(|s| s.to_string_lossy().to_string()).unwrap_or_else(|| "model".into())
+            model
+                .file_stem()
+                .map(|s| s.to_string_lossy().to_string())
+                .unwrap_or_else(|| "model".into())
         })
     }
 }
@@ -160,12 +166,21 @@ fn open_for(data: &Path, sensor: Sensor) -> Result<(FrameReader, u32, u32)> {
         .find(|s| s.sensor == sensor)
         .cloned()
         .with_context(|| {
-            let have: Vec<_> = reader.info().images.iter().map(|s| s.sensor.name()).collect();
+            let have: Vec<_> = reader
+                .info()
+                .images
+                .iter()
+                .map(|s| s.sensor.name())
+                .collect();
             format!(
                 "{} has no {} images (it holds: {})",
                 data.display(),
                 sensor,
-                if have.is_empty() { "none".to_string() } else { have.join(", ") }
+                if have.is_empty() {
+                    "none".to_string()
+                } else {
+                    have.join(", ")
+                }
             )
         })?;
     Ok((reader, spec.height, spec.width))
@@ -199,7 +214,10 @@ fn run_training(
     what: &'static str,
 ) -> Result<TrainOutcome> {
     let total = reader.info().rows * u64::from(cfg.epochs);
-    let mut bar = Bar { pb: progress::bar(total, what), what };
+    let mut bar = Bar {
+        pb: progress::bar(total, what),
+        what,
+    };
     let outcome = fil_train::train(policy, reader, labels, cfg, &mut bar)
         .with_context(|| format!("training on {}", reader.path().display()))?;
     bar.pb.finish_and_clear();
@@ -231,7 +249,9 @@ fn save(
         "tool": concat!("fil ", env!("CARGO_PKG_VERSION")),
     });
     let meta = policy.meta(&opts.model_id(out), role, provenance);
-    policy.save(out, meta).with_context(|| format!("writing {}", out.display()))?;
+    policy
+        .save(out, meta)
+        .with_context(|| format!("writing {}", out.display()))?;
     let log = opts.log_path(out);
     write_train_log(
         &log,
@@ -255,28 +275,56 @@ fn save(
 pub fn train_local(a: &TrainLocalArgs) -> Result<()> {
     let (reader, h, w) = open_for(&a.data, a.sensor)?;
     if !reader.info().labelled {
-        bail!("{} is unlabeled: train-local needs the robot's labelled data", a.data.display());
+        bail!(
+            "{} is unlabeled: train-local needs the robot's labelled data",
+            a.data.display()
+        );
     }
     let spec = build_spec(&a.arch, a.sensor, h, w)?;
     let norm = Normaliser::from_dataset(reader.info(), a.sensor);
     let mut policy = Policy::new(spec, norm, a.opts.seed)?;
     let cfg = a.opts.config(Freeze::None, None);
     let outcome = run_training(&mut policy, &reader, Labels::Dataset, &cfg, "train-local")?;
-    save(&policy, &a.output, &a.opts, Role::Private, &reader, &outcome, &cfg, serde_json::json!({}))
+    save(
+        &policy,
+        &a.output,
+        &a.opts,
+        Role::Private,
+        &reader,
+        &outcome,
+        &cfg,
+        serde_json::json!({}),
+    )
 }
 
 /// Runs `fil train-guide`.
 pub fn train_guide(a: &TrainGuideArgs) -> Result<()> {
     let (reader, h, w) = open_for(&a.data, a.sensor)?;
-    let fused = read_fusion(&a.labels).with_context(|| format!("reading {}", a.labels.display()))?;
+    let fused =
+        read_fusion(&a.labels).with_context(|| format!("reading {}", a.labels.display()))?;
     let spec = build_spec(&a.arch, a.sensor, h, w)?;
     let norm = Normaliser::from_dataset(reader.info(), a.sensor);
     let mut policy = Policy::new(spec, norm, a.opts.seed)?;
     let cfg = a.opts.config(Freeze::None, None);
-    let outcome = run_training(&mut policy, &reader, Labels::Fused(&fused), &cfg, "train-guide")?;
+    let outcome = run_training(
+        &mut policy,
+        &reader,
+        Labels::Fused(&fused),
+        &cfg,
+        "train-guide",
+    )?;
     let labels_hash = fil_formats::hash::file_sha256(&a.labels)?;
     let extra = serde_json::json!({"labels_hash": labels_hash, "fusion_method": fused.method, "teachers": fused.model_ids});
-    save(&policy, &a.output, &a.opts, Role::Guide, &reader, &outcome, &cfg, extra)
+    save(
+        &policy,
+        &a.output,
+        &a.opts,
+        Role::Guide,
+        &reader,
+        &outcome,
+        &cfg,
+        extra,
+    )
 }
 
 /// Runs `fil transfer` (and its `--from-scratch` baseline).
@@ -286,7 +334,10 @@ pub fn transfer(a: &TransferArgs) -> Result<()> {
     let sensor = guide.sensor();
     let (reader, h, w) = open_for(&a.data, sensor)?;
     if !reader.info().labelled {
-        bail!("{} is unlabeled: transfer needs the robot's labelled data", a.data.display());
+        bail!(
+            "{} is unlabeled: transfer needs the robot's labelled data",
+            a.data.display()
+        );
     }
     let gs = guide.spec();
     if (gs.input_height, gs.input_width) != (h, w) {
@@ -308,7 +359,16 @@ pub fn transfer(a: &TransferArgs) -> Result<()> {
         let cfg = a.opts.config(Freeze::None, None);
         let outcome = run_training(&mut policy, &reader, Labels::Dataset, &cfg, "standard")?;
         let extra = serde_json::json!({"baseline_for_guide": parent_hash});
-        return save(&policy, &a.output, &a.opts, Role::Standard, &reader, &outcome, &cfg, extra);
+        return save(
+            &policy,
+            &a.output,
+            &a.opts,
+            Role::Standard,
+            &reader,
+            &outcome,
+            &cfg,
+            extra,
+        );
     }
     let mut policy = guide;
     let cfg = a.opts.config(a.freeze.clone(), a.lr_decision);
@@ -318,5 +378,14 @@ pub fn transfer(a: &TransferArgs) -> Result<()> {
         "parent_model_id": guide_meta.model_id,
         "freeze": a.freeze.to_string(),
     });
-    save(&policy, &a.output, &a.opts, Role::Transferred, &reader, &outcome, &cfg, extra)
+    save(
+        &policy,
+        &a.output,
+        &a.opts,
+        Role::Transferred,
+        &reader,
+        &outcome,
+        &cfg,
+        extra,
+    )
 }

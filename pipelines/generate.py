@@ -1,0 +1,154 @@
+"""Writes the FIL experiment pipelines under pipelines/ (one generator keeps the four files consistent).
+
+Run from anywhere: python3 pipelines/generate.py
+"""
+import os
+
+os.chdir(os.path.dirname(os.path.abspath(__file__)))
+
+ROBOTS = [("rgb", "town", 1), ("semantic", "suburb", 2), ("depth", "industrial", 3)]
+SENSORS = ["rgb", "depth", "semantic"]
+
+def q(items):
+    return "[" + ", ".join(f'"{i}"' for i in items) + "]"
+
+def pipeline(name, title, params, table1=True, table2=True):
+    o = []
+    o.append(f"# {title}")
+    o.append(f"# Run from the repository root: fil run pipelines/{name}.toml   (outputs under runs/{name}/)")
+    o.append("# Stages run in this file's folder; every path is relative to it. Change a param with --set k=v.")
+    o.append("")
+    o.append("[params]")
+    for k, v in params.items():
+        o.append(f"{k} = {v!r}".replace("'", '"') if isinstance(v, str) else f"{k} = {v}")
+    o.append("")
+    tr = '"--epochs", "${epochs}", "--batch-size", "${batch}", "--lr", "${lr}", "--l2", "${l2}", "--seed", "${seed}"'
+    o.append("# ---- Step 1: local robots, one sensor and one world style each (the paper's three companies) ----")
+    for sensor, style, s in ROBOTS:
+        o.append(f"""
+[stages.record_robot_{sensor}]
+desc = "expert drives of the {sensor} robot in its own {style} world"
+cmd = ["${{fil}}", "record", "--style", "{style}", "--seed", "{s}", "--duration", "${{robot_s}}", "--noise", "${{noise}}", "-o", "${{out}}/robots/{sensor}.mcap"]
+outs = ["${{out}}/robots/{sensor}.mcap"]
+
+[stages.render_robot_{sensor}]
+cmd = ["${{fil}}", "render", "${{out}}/robots/{sensor}.mcap", "--sensors", "{sensor}", "--size", "${{size}}", "--seed", "${{seed}}", "-o", "${{out}}/robots/{sensor}.parquet"]
+deps = ["${{out}}/robots/{sensor}.mcap"]
+outs = ["${{out}}/robots/{sensor}.parquet"]
+
+[stages.train_local_{sensor}]
+desc = "behavioural cloning on the robot's private data (formulas 1-2)"
+cmd = ["${{fil}}", "train-local", "--data", "${{out}}/robots/{sensor}.parquet", "--sensor", "{sensor}", {tr}, "--model-id", "local_{sensor}", "-o", "${{out}}/models/private_{sensor}.safetensors"]
+deps = ["${{out}}/robots/{sensor}.parquet"]
+outs = ["${{out}}/models/private_{sensor}.safetensors", "${{out}}/models/private_{sensor}.log.parquet"]
+
+[stages.export_{sensor}]
+desc = "parameters transmitting: only the model leaves the robot"
+cmd = ["${{fil}}", "export-weights", "${{out}}/models/private_{sensor}.safetensors", "--data", "${{out}}/robots/{sensor}.parquet", "-o", "${{out}}/uploads/upload_{sensor}.safetensors"]
+deps = ["${{out}}/models/private_{sensor}.safetensors", "${{out}}/robots/{sensor}.parquet"]
+outs = ["${{out}}/uploads/upload_{sensor}.safetensors"]""")
+    o.append("""
+# ---- Step 3: the cloud's own multi-sensor, unlabeled scenes from many environments ----
+[stages.record_cloud]
+matrix = { style = ["town", "suburb", "industrial", "countryside", "downtown"] }
+cmd = ["${fil}", "record", "--style", "${style}", "--seed", "11", "--duration", "${cloud_s}", "--noise", "${noise}", "-o", "${out}/cloud/${style}.mcap"]
+outs = ["${out}/cloud/${style}.mcap"]
+
+[stages.render_cloud]
+desc = "three sensors of the same scenes; labels withheld (kept apart only to score the pseudo-labels)"
+cmd = ["${fil}", "render", "${out}/cloud/town.mcap", "${out}/cloud/suburb.mcap", "${out}/cloud/industrial.mcap", "${out}/cloud/countryside.mcap", "${out}/cloud/downtown.mcap", "--sensors", "rgb,depth,semantic", "--size", "${size}", "--seed", "${seed}", "--unlabeled", "--truth-out", "${out}/cloud/truth.parquet", "-o", "${out}/cloud/scenes.parquet"]
+deps = ["${out}/cloud/town.mcap", "${out}/cloud/suburb.mcap", "${out}/cloud/industrial.mcap", "${out}/cloud/countryside.mcap", "${out}/cloud/downtown.mcap"]
+outs = ["${out}/cloud/scenes.parquet", "${out}/cloud/truth.parquet"]
+
+[stages.fuse]
+desc = "knowledge fusion: every upload labels the scenes on its sensor; the label is the median (formulas 3-4)"
+cmd = ["${fil}", "fuse-label", "--data", "${out}/cloud/scenes.parquet", "--models", "${out}/uploads/upload_rgb.safetensors", "${out}/uploads/upload_semantic.safetensors", "${out}/uploads/upload_depth.safetensors", "--method", "median", "--truth", "${out}/cloud/truth.parquet", "--seed", "${seed}", "-o", "${out}/cloud/fused.parquet"]
+deps = ["${out}/cloud/scenes.parquet", "${out}/cloud/truth.parquet", "${out}/uploads/upload_rgb.safetensors", "${out}/uploads/upload_semantic.safetensors", "${out}/uploads/upload_depth.safetensors"]
+outs = ["${out}/cloud/fused.parquet", "${out}/cloud/fused.quality.json"]
+
+[stages.train_guide]
+desc = "one guide policy per sensor on the fused labels, L2-regularised (formula 5)"
+matrix = { sensor = ["rgb", "depth", "semantic"] }
+cmd = ["${fil}", "train-guide", "--data", "${out}/cloud/scenes.parquet", "--labels", "${out}/cloud/fused.parquet", "--sensor", "${sensor}", "--epochs", "${guide_epochs}", "--batch-size", "${batch}", "--lr", "${lr}", "--l2", "${l2}", "--seed", "${seed}", "--model-id", "cloud_${sensor}", "-o", "${out}/models/guide_${sensor}.safetensors"]
+deps = ["${out}/cloud/scenes.parquet", "${out}/cloud/fused.parquet"]
+outs = ["${out}/models/guide_${sensor}.safetensors", "${out}/models/guide_${sensor}.log.parquet"]
+""")
+    if table1:
+        o.append("""# ---- Table 1: local vs cloud controllers, closed loop on held-out seeds of every training style ----
+[stages.eval_table1]
+matrix = { style = ["town", "suburb", "industrial", "countryside", "downtown"] }
+cmd = ["${fil}", "evaluate", "--model", "${out}/models/private_rgb.safetensors", "${out}/models/private_depth.safetensors", "${out}/models/private_semantic.safetensors", "${out}/models/guide_rgb.safetensors", "${out}/models/guide_depth.safetensors", "${out}/models/guide_semantic.safetensors", "--style", "${style}", "--seed", "${eval_seeds}", "--laps", "${laps}", "--weather", "clear", "-o", "${out}/results/table1-${style}.parquet"]
+deps = ["${out}/models/private_rgb.safetensors", "${out}/models/private_depth.safetensors", "${out}/models/private_semantic.safetensors", "${out}/models/guide_rgb.safetensors", "${out}/models/guide_depth.safetensors", "${out}/models/guide_semantic.safetensors"]
+outs = ["${out}/results/table1-${style}.parquet"]
+""")
+    if table2:
+        o.append("""# ---- Table 2 / Fig. 11: new robots in the held-out neighborhood style, small local data, clear weather ----
+[stages.record_new]
+cmd = ["${fil}", "record", "--style", "neighborhood", "--seed", "21", "--duration", "${new_s}", "--noise", "${noise}", "-o", "${out}/new/drive.mcap"]
+outs = ["${out}/new/drive.mcap"]
+
+[stages.render_new]
+matrix = { sensor = ["rgb", "depth", "semantic"] }
+cmd = ["${fil}", "render", "${out}/new/drive.mcap", "--sensors", "${sensor}", "--size", "${size}", "--seed", "${seed}", "-o", "${out}/new/${sensor}.parquet"]
+deps = ["${out}/new/drive.mcap"]
+outs = ["${out}/new/${sensor}.parquet"]
+
+[stages.transfer]
+desc = "layer transfer: the guide's conv layers frozen, the FC layers trained on the local data"
+matrix = { sensor = ["rgb", "depth", "semantic"] }
+cmd = ["${fil}", "transfer", "--guide", "${out}/models/guide_${sensor}.safetensors", "--data", "${out}/new/${sensor}.parquet", "--freeze", "conv", "--epochs", "${new_epochs}", "--batch-size", "${batch}", "--lr", "${lr}", "--l2", "${l2}", "--seed", "${seed}", "--model-id", "transferred_${sensor}", "-o", "${out}/models/transferred_${sensor}.safetensors"]
+deps = ["${out}/models/guide_${sensor}.safetensors", "${out}/new/${sensor}.parquet"]
+outs = ["${out}/models/transferred_${sensor}.safetensors", "${out}/models/transferred_${sensor}.log.parquet"]
+
+[stages.standard]
+desc = "baseline: the same architecture, data and budget, trained from scratch"
+matrix = { sensor = ["rgb", "depth", "semantic"] }
+cmd = ["${fil}", "transfer", "--from-scratch", "--guide", "${out}/models/guide_${sensor}.safetensors", "--data", "${out}/new/${sensor}.parquet", "--epochs", "${new_epochs}", "--batch-size", "${batch}", "--lr", "${lr}", "--l2", "${l2}", "--seed", "${seed}", "--model-id", "standard_${sensor}", "-o", "${out}/models/standard_${sensor}.safetensors"]
+deps = ["${out}/models/guide_${sensor}.safetensors", "${out}/new/${sensor}.parquet"]
+outs = ["${out}/models/standard_${sensor}.safetensors", "${out}/models/standard_${sensor}.log.parquet"]
+
+[stages.eval_table2]
+desc = "closed loop in the held-out style, five weathers"
+cmd = ["${fil}", "evaluate", "--model", "${out}/models/standard_rgb.safetensors", "${out}/models/transferred_rgb.safetensors", "${out}/models/standard_depth.safetensors", "${out}/models/transferred_depth.safetensors", "${out}/models/standard_semantic.safetensors", "${out}/models/transferred_semantic.safetensors", "--style", "neighborhood", "--seed", "${eval_seeds}", "--laps", "${laps}", "--weather", "clear,rain,snow,fog,dust", "-o", "${out}/results/table2.parquet"]
+deps = ["${out}/models/standard_rgb.safetensors", "${out}/models/transferred_rgb.safetensors", "${out}/models/standard_depth.safetensors", "${out}/models/transferred_depth.safetensors", "${out}/models/standard_semantic.safetensors", "${out}/models/transferred_semantic.safetensors"]
+outs = ["${out}/results/table2.parquet"]
+""")
+    deps = ['"${out}/cloud/fused.quality.json"']
+    if table1:
+        deps += [f'"${{out}}/results/table1-{s}.parquet"' for s in ["town", "suburb", "industrial", "countryside", "downtown"]]
+    if table2:
+        deps += ['"${out}/results/table2.parquet"'] + [f'"${{out}}/models/{r}_{s}.log.parquet"' for r in ["standard", "transferred"] for s in SENSORS]
+    o.append(f"""# ---- The report: the paper's tables with counts and 95% intervals, Fig. 11 curves ----
+[stages.report]
+cmd = ["${{fil}}", "report", "${{out}}/results", "${{out}}/cloud", "${{out}}/models", "-o", "${{out}}/report"]
+deps = [{", ".join(deps)}]
+outs = ["${{out}}/report"]
+""")
+    return "\n".join(o)
+
+def params(out, **kw):
+    base = dict(seed=0, size="32x64", robot_s=120, cloud_s=60, new_s=40, noise=0.25, epochs=8, guide_epochs=6,
+                new_epochs=8, batch=32, lr=0.001, l2=0.0001, laps=1, eval_seeds="100", out=out)
+    base.update(kw)
+    return base
+
+FILES = {
+    "smoke": ("Smoke pipeline (CI): the whole FIL flow at the smallest size that still exercises every stage.",
+              params("../runs/smoke", robot_s=30, cloud_s=16, new_s=20, epochs=2, guide_epochs=2, new_epochs=2,
+                     batch=16), True, True),
+    "quickstart": ("Quickstart (the README's main job): both experiments of the paper, end to end, at a small scale.",
+                   params("../runs/quickstart"), True, True),
+    "paper-table1": ("The paper's first experiment (Table 1): three local robots, the cloud's fusion, local vs cloud controllers.",
+                     params("../runs/paper", size="66x200", robot_s=300, cloud_s=150, epochs=10, guide_epochs=8,
+                            eval_seeds="100,101,102"), True, False),
+    "paper-table2": ("The paper's second experiment (Table 2, Fig. 11): transferred vs standard controllers in five weathers.",
+                     params("../runs/paper", size="66x200", robot_s=300, cloud_s=150, new_s=60, epochs=10,
+                            guide_epochs=8, new_epochs=10, eval_seeds="100,101,102"), False, True),
+}
+
+if __name__ == "__main__":
+    for name, (title, ps, t1, t2) in FILES.items():
+        text = pipeline(name, title, ps, table1=t1, table2=t2)
+        text = text.replace("\n[params]", "\n# Generated by pipelines/generate.py: edit it there and rerun `python3 pipelines/generate.py`.\n\n[params]", 1)
+        with open(f"{name}.toml", "w") as f:
+            f.write(text)
