@@ -269,6 +269,13 @@ def check_table(fil: str, path: Path):
         "SELECT decode(value) FROM parquet_kv_metadata(?) WHERE decode(key) = 'fil.table'", [str(path)]
     ).fetchall()
     expect(len(kv_rows) == 1 and json.loads(kv_rows[0][0]) == t, path, "duckdb: fil.table differs")
+    if t["kind"] == "fusion":
+        cols = pq.ParquetFile(path).schema_arrow.names
+        want = [f"pred.{m}" for m in t["model_ids"]]
+        expect([c for c in cols if c.startswith("pred.")] == want, path, f"prediction columns {cols}, want {want}")
+        (bad,) = con.execute(
+            "SELECT count(*) FROM read_parquet(?) WHERE label < -1 OR label > 1", [str(path)]).fetchone()
+        expect(bad == 0, path, f"{bad} fused labels outside [-1, 1]")
     return f"{path.name}: {t['kind']}, {n} rows"
 
 
