@@ -90,7 +90,8 @@ fn scratch(name: &str) -> PathBuf {
     if dir.exists() {
         std::fs::remove_dir_all(&dir).unwrap_or_else(|e| panic!("clearing {}: {e}", dir.display()));
     }
-    mkdir(&dir, ".")
+    std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("mkdir {}: {e}", dir.display()));
+    dir
 }
 
 // ---------------------------------------------------------------------------------------------------------

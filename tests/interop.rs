@@ -166,12 +166,32 @@ fn cli_artifacts_read_back_by_standard_tools() {
     fil(
         d,
         &[
+            "train-local",
+            "--data",
+            "robot.parquet",
+            "--sensor",
+            "semantic",
+            "--epochs",
+            "1",
+            "--batch-size",
+            "16",
+            "--seed",
+            "1",
+            "--model-id",
+            "second",
+            "-o",
+            "second.safetensors",
+        ],
+    );
+    fil(
+        d,
+        &[
             "fuse-label",
             "--data",
             "scenes.parquet",
             "--models",
-            "model.safetensors",
             "upload_f16.safetensors",
+            "second.safetensors",
             "--method",
             "mean",
             "-o",

@@ -41,7 +41,8 @@ pub struct EvaluateArgs {
     /// Labelled frames to also compute offline metrics (MAE, RMSE against the expert).
     #[arg(long)]
     pub data: Option<PathBuf>,
-    /// Folder for steering-trace plots (policy vs expert), one per model × weather.
+    /// Folder for steering-trace plots (policy vs expert): one per model × weather from the closed-loop
+    /// drives, and one per model over the frames of `--data` (`offline-MODEL.png`).
     #[arg(long)]
     pub traces: Option<PathBuf>,
     /// Output per-challenge results (.parquet).
@@ -200,6 +201,19 @@ pub fn run(a: &EvaluateArgs) -> Result<()> {
                 meta.model_id.clone(),
                 serde_json::json!({"mae": mae, "rmse": rmse, "frames": n}),
             );
+            if let Some(dir) = &a.traces {
+                std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+                let pts: Vec<(f64, f64, f64)> = preds
+                    .iter()
+                    .enumerate()
+                    .filter_map(|(i, (s, p))| truth.get(s).map(|t| (i as f64, f64::from(*p), f64::from(*t))))
+                    .collect();
+                plot::steering_trace(
+                    &dir.join(format!("offline-{}.png", meta.model_id)),
+                    &format!("{} ({}) on {}: predicted vs expert steering", meta.model_id, meta.role, d.display()),
+                    &pts,
+                )?;
+            }
         }
     }
     let extra = serde_json::json!({

@@ -122,6 +122,11 @@ pub fn fuse_rows(
     Ok(rows)
 }
 
+/// Scene × model predictions that are absent (a model produced no output for that scene).
+fn table_missing(preds: &[BTreeMap<String, f32>], scenes: usize) -> usize {
+    preds.iter().map(|p| scenes.saturating_sub(p.len())).sum()
+}
+
 /// Mean absolute and root-mean-square error of `pred` against `truth` over the scenes both have.
 pub fn errors(pred: impl Iterator<Item = (f32, f32)>) -> (f64, f64, usize) {
     let (mut abs, mut sq, mut n) = (0.0f64, 0.0f64, 0usize);
@@ -156,16 +161,16 @@ pub fn run(a: &FuseArgs) -> Result<()> {
         ids.push(meta.model_id.clone());
         policies.push((m.clone(), policy));
     }
-    if !policies.iter().any(|(_, p)| present.contains(&p.sensor())) {
-        bail!(
-            "{}: none of the models' sensors is in the data (it holds: {})",
-            a.data.display(),
-            present
-                .iter()
-                .map(|s| s.name())
-                .collect::<Vec<_>>()
-                .join(", ")
-        );
+    for ((path, policy), id) in policies.iter().zip(&ids) {
+        if !present.contains(&policy.sensor()) {
+            bail!(
+                "{}: model {id} reads {} images, which {} does not hold (it holds: {})",
+                path.display(),
+                policy.sensor(),
+                a.data.display(),
+                present.iter().map(|s| s.name()).collect::<Vec<_>>().join(", ")
+            );
+        }
     }
     let corrupt = parse_corruptions(&a.corrupt, &ids)?;
     let scenes: Vec<String> = reader
@@ -179,20 +184,7 @@ pub fn run(a: &FuseArgs) -> Result<()> {
         .map(|(i, s)| (s.as_str(), i as u64))
         .collect();
     let mut preds: Vec<BTreeMap<String, f32>> = Vec::new();
-    let mut missing = 0usize;
-    for ((path, policy), id) in policies.iter().zip(&ids) {
-        if !present.contains(&policy.sensor()) {
-            progress::log(format!(
-                "model {id} ({}) needs {} images, absent from {}: it labels none of {} scenes",
-                path.display(),
-                policy.sensor(),
-                a.data.display(),
-                scenes.len()
-            ));
-            missing += scenes.len();
-            preds.push(BTreeMap::new());
-            continue;
-        }
+    for ((_, policy), id) in policies.iter().zip(&ids) {
         let mut p: BTreeMap<String, f32> = fil_train::predict_dataset(policy, &reader, a.batch)
             .with_context(|| format!("running {id} on {}", a.data.display()))?
             .into_iter()
@@ -218,7 +210,7 @@ pub fn run(a: &FuseArgs) -> Result<()> {
             "data": a.data.display().to_string(),
             "dataset_hash": reader.info().content_hash,
             "models": a.models.iter().map(|m| m.display().to_string()).collect::<Vec<_>>(),
-            "missing_predictions": missing,
+            "missing_predictions": table_missing(&preds, scenes.len()),
             "scenes_without_label": unlabeled,
             "corrupted": corrupt.iter().map(|(k, v)| format!("{k}:{v:?}")).collect::<Vec<_>>(),
         }),

@@ -259,6 +259,42 @@ fn curves(
     Ok(made)
 }
 
+/// Error rate by weather for every controller of Table 2 (x: 0 clear, 1 rain, 2 snow, 3 fog, 4 dust).
+fn weather_chart(rows: &[EvalRow], out: &Path) -> Result<Vec<String>> {
+    let mut series = Vec::new();
+    for (sensor, label) in SENSORS {
+        for role in ["standard", "transferred"] {
+            let points: Vec<(f64, f64)> = WEATHERS
+                .iter()
+                .enumerate()
+                .filter_map(|(i, w)| {
+                    let sel = select(rows, role, sensor, Some(w));
+                    (!sel.is_empty()).then(|| (i as f64, 100.0 * rate(&sel, None).p))
+                })
+                .collect();
+            if !points.is_empty() {
+                series.push(Series { label: format!("{role} {label}"), points });
+            }
+        }
+    }
+    if series.is_empty() {
+        return Ok(Vec::new());
+    }
+    let mut made = Vec::new();
+    for ext in ["png", "svg"] {
+        let name = format!("error-rate-by-weather.{ext}");
+        line_chart(
+            &out.join(&name),
+            "Error rate by weather (0 clear, 1 rain, 2 snow, 3 fog, 4 dust)",
+            "weather",
+            "error rate [%]",
+            &series,
+        )?;
+        made.push(name);
+    }
+    Ok(made)
+}
+
 /// Runs `fil report`.
 pub fn run(a: &ReportArgs) -> Result<()> {
     let mut acc = Inputs::default();
@@ -302,6 +338,9 @@ pub fn run(a: &ReportArgs) -> Result<()> {
         md.push_str("## All controllers by weather\n\n```\n");
         md.push_str(&crate::cmd::evaluate::summary_table(&summary));
         md.push_str("```\n\n");
+    }
+    for c in weather_chart(&acc.evals, &a.output)?.iter().filter(|c| c.ends_with(".png")) {
+        md.push_str(&format!("## Error rate by weather\n\n![{c}]({c})\n\n"));
     }
     let charts = curves(&acc.logs, &a.output)?;
     if !charts.is_empty() {
