@@ -772,9 +772,8 @@ fn report_without_table1_results_has_no_table1() {
     );
 }
 
-/// Known bug (see the e2e report): `fil report DIR DIR/file` counts `file` twice.
+/// `fil report DIR DIR/file` (or `.` and a subfolder) counts each results file once.
 #[test]
-#[ignore = "bug: fil report counts a results file reached twice (folder and file) twice"]
 fn report_counts_each_results_file_once() {
     let d = flow();
     let once = scratch("e2e-report-once");

@@ -5,6 +5,7 @@
 //! Without those Python packages the test prints a SKIP line and passes, unless `FIL_REQUIRE_INTEROP=1`,
 //! which turns their absence into a failure (CI sets it).
 
+use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -61,7 +62,9 @@ fn cli_artifacts_read_back_by_standard_tools() {
         if std::env::var("FIL_REQUIRE_INTEROP").as_deref() == Ok("1") {
             panic!("FIL_REQUIRE_INTEROP=1 but the Python tools are missing ({why}): {PIP}");
         }
-        eprintln!(
+        // Straight to stderr, past libtest's capture of `eprintln!`, so the skip is seen.
+        let _ = writeln!(
+            std::io::stderr(),
             "SKIP cli_artifacts_read_back_by_standard_tools: Python tools missing ({why}); {PIP}"
         );
         return;
@@ -262,7 +265,7 @@ fn cli_artifacts_read_back_by_standard_tools() {
         "a corrupt MCAP passed the checker:\n{stderr}"
     );
     assert!(
-        stderr.contains("corrupt.mcap"),
-        "failure does not name the file:\n{stderr}"
+        stderr.contains("corrupt.mcap") && stderr.contains("mcap reader refuses"),
+        "the mcap reader itself did not refuse the file (or the message lacks its name):\n{stderr}"
     );
 }

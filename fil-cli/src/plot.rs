@@ -170,6 +170,6 @@ mod tests {
         let bytes = std::fs::read(&png).unwrap();
         assert_eq!(&bytes[1..4], b"PNG");
         let text = std::fs::read_to_string(&svg).unwrap();
-        assert!(text.contains("<svg") && text.contains(">a<"));
+        assert!(text.contains("<svg") && text.contains("polyline"), "{text}");
     }
 }

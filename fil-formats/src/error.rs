@@ -9,7 +9,7 @@ use std::path::PathBuf;
 #[derive(Debug, thiserror::Error)]
 pub enum FormatError {
     /// The operating system refused a read, write, rename or similar.
-    #[error("{}: I/O error: {source}", path.display())]
+    #[error("{}: I/O error", path.display())]
     Io {
         /// File concerned.
         path: PathBuf,

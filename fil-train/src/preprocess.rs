@@ -8,7 +8,7 @@
 //! |---|---|---|---|
 //! | rgb | H x W x 3 u8, interleaved | 3 | `rgb-standardised`: `(v - mean_c) / std_c`, `v` in raw 0..255 units, `mean_c`/`std_c` from the dataset's per-channel stats |
 //! | depth | H x W f32 LE metres | 1 | `depth-inverse`: `2 m / (m + d) - 1`, `m` = the dataset's mean finite depth; `d = 0` -> 1, `d = m` -> 0, far -> -1; non-finite or negative (no return) -> -1 |
-//! | semantic | H x W u8 CARLA tag ids | [`SEMANTIC_CLASSES`] | `semantic-onehot23`: channel `k` is 1.0 where the tag is `k`, else 0.0; tags >= 23 give all zeros |
+//! | semantic | H x W u8 CARLA tag ids | [`SEMANTIC_CLASSES`] | `semantic-onehot29`: channel `k` is 1.0 where the tag is `k`, else 0.0 (CARLA tags 0..=28, road line 24 included); larger ids give all zeros |
 //!
 //! After encoding, the policy takes the centred crop its [`crate::PolicySpec`] names.
 
@@ -18,8 +18,8 @@ use serde::{Deserialize, Serialize};
 use crate::error::TrainError;
 use crate::spec::Crop;
 
-/// Number of one-hot channels for semantic images (CARLA tags 0..=22).
-pub const SEMANTIC_CLASSES: usize = 23;
+/// Number of one-hot channels for semantic images (CARLA tags 0..=28, as in fil-sim's palette).
+pub const SEMANTIC_CLASSES: usize = 29;
 
 /// Fallback rgb statistics when a dataset carries none: maps 0..255 onto [-1, 1].
 const RGB_DEFAULT: (f32, f32) = (127.5, 127.5);
@@ -56,7 +56,7 @@ impl Normaliser {
         match sensor {
             Sensor::Rgb => "rgb-standardised",
             Sensor::Depth => "depth-inverse",
-            Sensor::Semantic => "semantic-onehot23",
+            Sensor::Semantic => "semantic-onehot29",
         }
     }
 

@@ -69,6 +69,13 @@ RAW_ENCODINGS = {"rgb8": (3, 1), "32FC1": (1, 4), "mono8": (1, 1)}
 def check_episode(fil: str, path: Path):
     from mcap.reader import make_reader
 
+    # First the standard reader alone, CRCs on: it must accept the file before fil's view is consulted.
+    with open(path, "rb") as f:
+        try:
+            for _ in make_reader(f, validate_crcs=True).iter_messages():
+                pass
+        except Exception as e:
+            raise Mismatch(f"{path}: mcap reader refuses the file: {type(e).__name__}: {e}") from e
     desc = inspect(fil, path)
     expect(desc["kind"] == "episode", path, f"inspect kind {desc['kind']}")
     md_want = desc["metadata"]

@@ -202,15 +202,25 @@ pub fn run(a: &EvaluateArgs) -> Result<()> {
                 serde_json::json!({"mae": mae, "rmse": rmse, "frames": n}),
             );
             if let Some(dir) = &a.traces {
-                std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+                std::fs::create_dir_all(dir)
+                    .with_context(|| format!("creating {}", dir.display()))?;
                 let pts: Vec<(f64, f64, f64)> = preds
                     .iter()
                     .enumerate()
-                    .filter_map(|(i, (s, p))| truth.get(s).map(|t| (i as f64, f64::from(*p), f64::from(*t))))
+                    .filter_map(|(i, (s, p))| {
+                        truth
+                            .get(s)
+                            .map(|t| (i as f64, f64::from(*p), f64::from(*t)))
+                    })
                     .collect();
                 plot::steering_trace(
                     &dir.join(format!("offline-{}.png", meta.model_id)),
-                    &format!("{} ({}) on {}: predicted vs expert steering", meta.model_id, meta.role, d.display()),
+                    &format!(
+                        "{} ({}) on {}: predicted vs expert steering",
+                        meta.model_id,
+                        meta.role,
+                        d.display()
+                    ),
                     &pts,
                 )?;
             }

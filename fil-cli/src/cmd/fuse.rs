@@ -168,7 +168,11 @@ pub fn run(a: &FuseArgs) -> Result<()> {
                 path.display(),
                 policy.sensor(),
                 a.data.display(),
-                present.iter().map(|s| s.name()).collect::<Vec<_>>().join(", ")
+                present
+                    .iter()
+                    .map(|s| s.name())
+                    .collect::<Vec<_>>()
+                    .join(", ")
             );
         }
     }

@@ -33,6 +33,9 @@ const SENSORS: [(&str, &str); 3] = [
 
 #[derive(Default)]
 struct Inputs {
+    /// Canonical paths already read: a file reached twice (a folder and a file in it, `.` and a
+    /// subfolder) is counted once.
+    seen: std::collections::BTreeSet<PathBuf>,
     evals: Vec<EvalRow>,
     totals: BTreeMap<(String, String), DriveTotals>,
     logs: Vec<(PathBuf, Vec<TrainLogRow>, serde_json::Value)>,
@@ -167,7 +170,11 @@ fn table2(rows: &[EvalRow]) -> Option<String> {
     let weathers: Vec<&str> = WEATHERS
         .iter()
         .copied()
-        .filter(|w| rows.iter().any(|r| weather_kind(&r.weather) == *w))
+        .filter(|w| {
+            rows.iter().any(|r| {
+                weather_kind(&r.weather) == *w && (r.role == "standard" || r.role == "transferred")
+            })
+        })
         .collect();
     let mut s = String::from("| Controller |");
     for w in &weathers {
@@ -273,7 +280,10 @@ fn weather_chart(rows: &[EvalRow], out: &Path) -> Result<Vec<String>> {
                 })
                 .collect();
             if !points.is_empty() {
-                series.push(Series { label: format!("{role} {label}"), points });
+                series.push(Series {
+                    label: format!("{role} {label}"),
+                    points,
+                });
             }
         }
     }
@@ -339,7 +349,10 @@ pub fn run(a: &ReportArgs) -> Result<()> {
         md.push_str(&crate::cmd::evaluate::summary_table(&summary));
         md.push_str("```\n\n");
     }
-    for c in weather_chart(&acc.evals, &a.output)?.iter().filter(|c| c.ends_with(".png")) {
+    for c in weather_chart(&acc.evals, &a.output)?
+        .iter()
+        .filter(|c| c.ends_with(".png"))
+    {
         md.push_str(&format!("## Error rate by weather\n\n![{c}]({c})\n\n"));
     }
     let charts = curves(&acc.logs, &a.output)?;

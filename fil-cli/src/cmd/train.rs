@@ -312,7 +312,8 @@ pub fn train_guide(a: &TrainGuideArgs) -> Result<()> {
         Labels::Fused(&fused),
         &cfg,
         "train-guide",
-    )?;
+    )
+    .with_context(|| format!("with the fused labels of {}", a.labels.display()))?;
     let labels_hash = fil_formats::hash::file_sha256(&a.labels)?;
     let extra = serde_json::json!({"labels_hash": labels_hash, "fusion_method": fused.method, "teachers": fused.model_ids});
     save(
