@@ -100,6 +100,18 @@ pub struct DriveTotals {
     pub sim_time_s: f64,
 }
 
+/// Failed challenges among `rows` of `kind` (all kinds when `None`).
+pub fn failure_rate(rows: &[&EvalRow], kind: Option<&str>) -> Rate {
+    let sel: Vec<_> = rows
+        .iter()
+        .filter(|r| kind.is_none_or(|k| r.challenge_kind == k))
+        .collect();
+    Rate::new(
+        sel.iter().filter(|r| !r.passed).count() as u64,
+        sel.len() as u64,
+    )
+}
+
 /// Summarises rows per (model, weather), in sorted order.
 pub fn summarise(
     rows: &[EvalRow],
@@ -115,16 +127,7 @@ pub fn summarise(
     groups
         .into_iter()
         .map(|((model_id, weather), rs)| {
-            let rate = |kind: Option<&str>| {
-                let sel: Vec<_> = rs
-                    .iter()
-                    .filter(|r| kind.is_none_or(|k| r.challenge_kind == k))
-                    .collect();
-                Rate::new(
-                    sel.iter().filter(|r| !r.passed).count() as u64,
-                    sel.len() as u64,
-                )
-            };
+            let rate = |kind: Option<&str>| failure_rate(&rs, kind);
             let t = totals
                 .get(&(model_id.clone(), weather.clone()))
                 .cloned()

@@ -6,7 +6,7 @@
 
 use crate::plot::{line_chart, Series};
 use crate::progress;
-use crate::stats::{DriveTotals, Rate};
+use crate::stats::{failure_rate as rate, DriveTotals, Rate};
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use fil_formats::{read_eval, read_train_log, EvalRow, TrainLogRow};
@@ -52,6 +52,11 @@ fn collect(path: &Path, acc: &mut Inputs) -> Result<()> {
         for e in entries {
             collect(&e, acc)?;
         }
+        return Ok(());
+    }
+    let canonical =
+        std::fs::canonicalize(path).with_context(|| format!("resolving {}", path.display()))?;
+    if !acc.seen.insert(canonical) {
         return Ok(());
     }
     let name = path
@@ -103,17 +108,6 @@ fn collect(path: &Path, acc: &mut Inputs) -> Result<()> {
 
 fn weather_kind(w: &str) -> &str {
     w.split(':').next().unwrap_or(w)
-}
-
-fn rate(rows: &[&EvalRow], kind: Option<&str>) -> Rate {
-    let sel: Vec<_> = rows
-        .iter()
-        .filter(|r| kind.is_none_or(|k| r.challenge_kind == k))
-        .collect();
-    Rate::new(
-        sel.iter().filter(|r| !r.passed).count() as u64,
-        sel.len() as u64,
-    )
 }
 
 fn select<'a>(
