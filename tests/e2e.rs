@@ -1225,6 +1225,19 @@ fn bad_input_fails_cleanly_naming_the_file() {
         &["upload_rgb.safetensors", "private_rgb.safetensors"],
     );
     refuses(
+        &case("fuse-sensor-absent"),
+        &[
+            "fuse-label",
+            "--data",
+            &p("robots/depth.parquet"),
+            "--models",
+            &p("uploads/upload_rgb.safetensors"),
+            "-o",
+            "out.parquet",
+        ],
+        &["upload_rgb.safetensors", "depth.parquet"],
+    );
+    refuses(
         &case("transfer-other-size"),
         &[
             "transfer",

@@ -6,7 +6,7 @@
 
 use crate::plot::{line_chart, Series};
 use crate::progress;
-use crate::stats::{failure_rate as rate, DriveTotals, Rate};
+use crate::stats::{failure_rate as rate, DriveTotals};
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use fil_formats::{read_eval, read_train_log, EvalRow, TrainLogRow};
