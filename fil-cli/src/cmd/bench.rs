@@ -64,7 +64,7 @@ pub enum BenchWhat {
         /// Input size HxW.
         #[arg(long, default_value = "66x200")]
         size: String,
-        /// Simulated seconds per run (one partial lap).
+        /// Laps of the held-out neighborhood route per run.
         #[arg(long, default_value_t = 1)]
         laps: u32,
     },
