@@ -21,28 +21,7 @@ import json
 import sys
 from pathlib import Path
 
-
-class Mismatch(Exception):
-    pass
-
-
-def keys_sorted(text) -> bool:
-    """True when every JSON object in `text` lists its keys in sorted order (canonical JSON)."""
-    ok = True
-
-    def hook(pairs):
-        nonlocal ok
-        keys = [k for k, _ in pairs]
-        ok = ok and keys == sorted(keys)
-        return dict(pairs)
-
-    json.loads(text, object_pairs_hook=hook)
-    return ok
-
-
-def expect(cond, path, what):
-    if not cond:
-        raise Mismatch(f"{path}: {what}")
+from common import Mismatch, expect, keys_sorted, run_checks
 
 
 def check_episode(d: Path, exp: dict):
@@ -213,18 +192,8 @@ def main(argv):
     except (OSError, ValueError) as e:
         print(f"FAIL: {d / 'expected.json'}: {e}", file=sys.stderr)
         return 1
-    ok = True
-    for check, key in ((check_episode, "episode"), (check_dataset, "dataset"),
-                       (check_model, "model"), (check_tables, "tables")):
-        try:
-            print(f"ok   {check(d, exp[key])}")
-        except Mismatch as e:
-            print(f"FAIL {e}", file=sys.stderr)
-            ok = False
-        except Exception as e:  # a tool refusing the file is a failure too
-            print(f"FAIL {key}: {type(e).__name__}: {e}", file=sys.stderr)
-            ok = False
-    return 0 if ok else 1
+    checks = ((check_episode, "episode"), (check_dataset, "dataset"), (check_model, "model"), (check_tables, "tables"))
+    return run_checks([(key, lambda c=check, k=key: c(d, exp[k])) for check, key in checks])
 
 
 if __name__ == "__main__":

@@ -31,28 +31,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-
-class Mismatch(Exception):
-    pass
-
-
-def expect(cond, path, what):
-    if not cond:
-        raise Mismatch(f"{path}: {what}")
-
-
-def keys_sorted(text) -> bool:
-    """True when every JSON object in `text` lists its keys in sorted order (canonical JSON)."""
-    ok = True
-
-    def hook(pairs):
-        nonlocal ok
-        keys = [k for k, _ in pairs]
-        ok = ok and keys == sorted(keys)
-        return dict(pairs)
-
-    json.loads(text, object_pairs_hook=hook)
-    return ok
+from common import Mismatch, expect, keys_sorted, run_checks
 
 
 def inspect(fil: str, path: Path) -> dict:
@@ -298,17 +277,7 @@ def main(argv):
             + [(check_model, p) for p in args.model] + [(check_table, p) for p in args.table])
     if not jobs:
         ap.error("nothing to check")
-    ok = True
-    for check, path in jobs:
-        try:
-            print(f"ok   {check(args.fil, path)}")
-        except Mismatch as e:
-            print(f"FAIL {e}", file=sys.stderr)
-            ok = False
-        except Exception as e:  # a tool refusing the file is a failure too
-            print(f"FAIL {path}: {type(e).__name__}: {e}", file=sys.stderr)
-            ok = False
-    return 0 if ok else 1
+    return run_checks([(path, lambda c=check, p=path: c(args.fil, p)) for check, path in jobs])
 
 
 if __name__ == "__main__":
