@@ -114,7 +114,7 @@ impl<'w> Sim<'w> {
         Sim {
             world,
             car: Car::at(&pose, TARGET_SPEED),
-            phys: Physics::new(world, &pose),
+            phys: Physics::new(world, &pose, TARGET_SPEED),
             judge: Judge::new(world, laps, s0),
             t: 0.0,
             dt,
@@ -152,11 +152,10 @@ impl<'w> Sim<'w> {
         } else {
             0.0
         };
-        self.car.step(steer, self.dt);
+        let contacts = self.phys.step(&mut self.car, steer, self.dt);
         self.t += self.dt;
-        self.distance += self.car.v * self.dt;
+        self.distance += self.car.v.max(0.0) * self.dt;
         let pose = self.car.pose();
-        let contacts = self.phys.step(&pose);
         self.collision = contacts.touching || !contacts.started.is_empty();
         let p = self.world.route.project(pose.x, pose.y);
         self.lat = p.lat;
@@ -166,8 +165,7 @@ impl<'w> Sim<'w> {
                 next.rem_euclid(self.world.route_length()),
                 self.world.ego_lane_offset(),
             );
-            self.car = Car::at(&pose, TARGET_SPEED);
-            self.phys.teleport(&pose);
+            self.phys.teleport(&mut self.car, &pose, TARGET_SPEED);
             self.judge.place(next, self.t);
             self.lat = self.world.ego_lane_offset();
         }

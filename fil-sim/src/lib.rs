@@ -5,9 +5,9 @@
 //! - [`World`]: a procedural, seeded closed route (straights, corners and curves, two 3.5 m lanes,
 //!   kerbs/sidewalks) with buildings and vegetation per [`Style`], static obstacles in the ego lane and
 //!   [`Challenge`] annotations along the route's arc length.
-//! - Physics: a kinematic bicycle car (speed PID at about 6 m/s, steering `[-1, 1]` = ±0.69 rad) whose
-//!   body is a rapier3d collider; collisions with obstacles, buildings and kerbs come from rapier's
-//!   collision events.
+//! - Physics: a rapier3d rigid-body car on rapier's ray-cast vehicle controller (four suspended
+//!   wheels, rear drive, a PI speed controller at about 6 m/s, steering `[-1, 1]` = ±0.69 rad);
+//!   collisions with obstacles, buildings and kerbs come from rapier's collision events.
 //! - [`Renderer`]: one central forward camera, one ray per pixel, giving RGB, planar depth and CARLA
 //!   semantic tags of the same moment, with five [`WeatherKind`]s and two [`Degradation`] modes.
 //! - The expert, [`record`], the closed-loop [`drive`] with its judge, [`bench`] and [`contact_sheet`].

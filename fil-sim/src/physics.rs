@@ -1,13 +1,17 @@
-//! Vehicle dynamics and collision detection.
+//! Vehicle dynamics and collision detection, both by rapier3d.
 //!
-//! The car is a kinematic bicycle (rear-axle reference, wheelbase 2.7 m) with a first-order
-//! steering actuator and longitudinal dynamics (engine, brake, rolling resistance, drag) under a
-//! PI speed controller holding [`TARGET_SPEED`]. Its body is a rapier3d collider moved to the
-//! integrated pose every step; rapier's collision pipeline reports its contacts with obstacles,
-//! buildings, trees, poles, fences and kerbs as collision events.
+//! The car is a rapier rigid body (1,200 kg, 4.5 × 1.8 m, wheelbase 2.7 m) on four suspended
+//! wheels driven by rapier's ray-cast vehicle controller (`DynamicRayCastVehicleController`):
+//! the front wheels steer through a first-order actuator (±0.69 rad), the rear wheels drive, and a
+//! PI speed controller on the engine force holds [`TARGET_SPEED`]. The world's buildings, trees,
+//! poles, fences, kerbs and obstacles are fixed colliders on a flat ground. Collisions come from
+//! rapier's collision events: a sensor volume on the car body (from 5 cm above the road up to the
+//! roof) reports every collider it starts to touch, kerbs included, while the solid body under it
+//! gives the physical response.
 
 use crate::camera::Pose;
 use crate::world::{ColShape, ColliderKind, World};
+use rapier3d::control::{DynamicRayCastVehicleController, WheelTuning};
 use rapier3d::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::sync::mpsc::{channel, Receiver};
@@ -25,11 +29,25 @@ pub(crate) const REAR_TO_CENTRE: f64 = 1.35;
 pub(crate) const HALF_LENGTH: f64 = 2.25;
 pub(crate) const HALF_WIDTH: f64 = 0.9;
 const HEIGHT: f64 = 1.5;
+const MASS: f32 = 1200.0;
+const HALF_TRACK: f32 = 0.78;
+const WHEEL_RADIUS: f32 = 0.34;
+const SUSPENSION_REST: f32 = 0.3;
+/// Suspension stiffness (Bullet convention: force per metre of compression per kg of chassis).
+const SUSPENSION_K: f32 = 40.0;
+const SUSPENSION_DAMP: f32 = 4.5;
+/// Height of the body origin (the wheel hard points) at rest on the ground.
+const BODY_Z: f32 = WHEEL_RADIUS + SUSPENSION_REST - 9.81 / (4.0 * SUSPENSION_K);
 const STEER_TAU: f64 = 0.06;
 const A_MAX: f64 = 3.0;
 const B_MAX: f64 = 7.0;
+/// Rolling resistance (m/s²) and aerodynamic drag (1/m) applied to the body as a force.
 const ROLL: f64 = 0.12;
 const DRAG: f64 = 0.0012;
+/// Membership of the ground, which only the wheels' rays see.
+const GROUND: Group = Group::GROUP_2;
+/// Membership of the car's sensor and solid body.
+const CAR: Group = Group::GROUP_3;
 
 /// The car's state at one moment.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -58,13 +76,15 @@ pub struct CarState {
     pub collision: bool,
 }
 
-/// Kinematic bicycle with actuator lag and a speed controller.
+/// The car as the drivers see it: planar state read back from the rigid body after each step,
+/// plus the actuator and speed-controller state.
 #[derive(Clone, Debug)]
 pub(crate) struct Car {
     /// Rear axle position.
     pub x: f64,
     pub y: f64,
     pub yaw: f64,
+    /// Forward speed (m/s).
     pub v: f64,
     /// Actual front-wheel angle (rad).
     pub delta: f64,
@@ -113,31 +133,25 @@ impl Car {
         self.delta / MAX_STEER_RAD
     }
 
-    /// Advances by `dt` with steering command `steer` in [-1, 1].
-    pub fn step(&mut self, steer: f64, dt: f64) {
+    /// Advances the steering actuator and the PI speed controller by `dt`; returns the front-wheel
+    /// angle (rad) and the longitudinal force to apply (N, negative = braking).
+    fn actuate(&mut self, steer: f64, dt: f64) -> (f64, f64) {
         let target = steer.clamp(-1.0, 1.0) * MAX_STEER_RAD;
         self.delta += (target - self.delta) * (1.0 - (-dt / STEER_TAU).exp());
-        // PI speed controller with feed-forward of the resistances.
         let e = TARGET_SPEED - self.v;
         self.integ = (self.integ + e * dt).clamp(-2.0, 2.0);
+        // Feed-forward of the resistances.
         let ff = (ROLL + DRAG * self.v * self.v) / A_MAX;
         let u = 0.9 * e + 0.4 * self.integ + ff;
         self.throttle = u.clamp(0.0, 1.0);
-        self.brake = (-u).clamp(0.0, 1.0);
-        let resist = if self.v > 0.0 {
-            ROLL + DRAG * self.v * self.v
+        // Braking never pushes a stopped car backwards.
+        self.brake = if self.v > 0.05 {
+            (-u).clamp(0.0, 1.0)
         } else {
             0.0
         };
-        let a = self.throttle * A_MAX - self.brake * B_MAX - resist;
-        let v0 = self.v;
-        self.v = (self.v + a * dt).max(0.0);
-        let v = 0.5 * (v0 + self.v);
-        self.yaw_rate = v * self.delta.tan() / WHEELBASE;
-        let yaw_mid = self.yaw + 0.5 * self.yaw_rate * dt;
-        self.x += v * yaw_mid.cos() * dt;
-        self.y += v * yaw_mid.sin() * dt;
-        self.yaw = crate::route::wrap_angle(self.yaw + self.yaw_rate * dt);
+        let m = MASS as f64;
+        (self.delta, m * (self.throttle * A_MAX - self.brake * B_MAX))
     }
 }
 
@@ -150,20 +164,17 @@ pub(crate) struct Contacts {
     pub touching: bool,
 }
 
-/// rapier3d collision world holding the static scene and the car's body.
+/// The rapier3d world: the static scene on a flat ground and the car's rigid body on its
+/// ray-cast wheels.
 pub(crate) struct Physics {
-    colliders: ColliderSet,
-    bodies: RigidBodySet,
-    islands: IslandManager,
-    broad: BroadPhaseBvh,
-    narrow: NarrowPhase,
-    pipeline: CollisionPipeline,
+    world: PhysicsWorld,
+    vehicle: DynamicRayCastVehicleController,
+    body: RigidBodyHandle,
+    sensor: ColliderHandle,
     events: ChannelEventCollector,
     rx: Receiver<CollisionEvent>,
-    car: ColliderHandle,
     kinds: Vec<ColliderKind>,
     touching: Vec<ColliderHandle>,
-    prediction: f32,
 }
 
 fn iso(x: f64, y: f64, z: f64, yaw: f64) -> rapier3d::math::Pose {
@@ -173,10 +184,17 @@ fn iso(x: f64, y: f64, z: f64, yaw: f64) -> rapier3d::math::Pose {
     )
 }
 
+/// Pose of the car body (origin at the wheel hard points, centred between the axles).
+fn body_pose(pose: &Pose) -> rapier3d::math::Pose {
+    iso(pose.x, pose.y, BODY_Z as f64, pose.yaw)
+}
+
 impl Physics {
-    /// Builds the collision world of `world` with the car at `pose`.
-    pub fn new(world: &World, pose: &Pose) -> Physics {
-        let mut colliders = ColliderSet::new();
+    /// Builds the physics world of `world` with the car at rest on its wheels at `pose`, moving
+    /// at `speed`.
+    pub fn new(world: &World, pose: &Pose, speed: f64) -> Physics {
+        let mut pw = PhysicsWorld::new();
+        pw.gravity = Vector::new(0.0, 0.0, -9.81);
         let mut kinds = Vec::with_capacity(world.colliders.len());
         for (i, c) in world.colliders.iter().enumerate() {
             let b =
@@ -200,64 +218,138 @@ impl Physics {
                         )
                     }
                 };
-            colliders.insert(b.user_data(i as u128).build());
+            pw.colliders.insert(b.user_data(i as u128).build());
             kinds.push(c.kind);
         }
-        let car = colliders.insert(
-            ColliderBuilder::cuboid(HALF_LENGTH as f32, HALF_WIDTH as f32, (HEIGHT / 2.0) as f32)
-                .position(iso(pose.x, pose.y, HEIGHT / 2.0, pose.yaw))
-                .sensor(true)
-                .active_collision_types(ActiveCollisionTypes::all())
-                .active_events(ActiveEvents::COLLISION_EVENTS)
-                .user_data(u128::MAX)
-                .build(),
+        // The ground: a slab whose top is the road plane, seen by the wheels only.
+        let [x0, y0, x1, y1] = world.bounds;
+        pw.colliders.insert(
+            ColliderBuilder::cuboid(
+                ((x1 - x0) / 2.0 + 1000.0) as f32,
+                ((y1 - y0) / 2.0 + 1000.0) as f32,
+                0.5,
+            )
+            .translation(Vector::new(
+                ((x0 + x1) / 2.0) as f32,
+                ((y0 + y1) / 2.0) as f32,
+                -0.5,
+            ))
+            .collision_groups(InteractionGroups::new(GROUND, Group::NONE, InteractionTestMode::And))
+            .user_data(u128::MAX)
+            .build(),
         );
+        let (s, c) = pose.yaw.sin_cos();
+        let body = pw.bodies.insert(
+            RigidBodyBuilder::dynamic()
+                .pose(body_pose(pose))
+                .linvel(Vector::new((speed * c) as f32, (speed * s) as f32, 0.0))
+                .additional_mass_properties(MassProperties::new(
+                    Vector::new(0.0, 0.0, 0.15),
+                    MASS,
+                    // Solid box 4.5 x 1.8 x 1.5 m.
+                    Vector::new(549.0, 2250.0, 2349.0),
+                ))
+                .can_sleep(false),
+        );
+        let car_groups = InteractionGroups::new(CAR, Group::ALL.difference(GROUND), InteractionTestMode::And);
+        // Solid body: from the floor pan (0.3 m above the road) to the roof.
+        let bottom = 0.3 - BODY_Z;
+        let top = HEIGHT as f32 - BODY_Z;
+        pw.colliders.insert_with_parent(
+            ColliderBuilder::cuboid(
+                HALF_LENGTH as f32 - 0.05,
+                HALF_WIDTH as f32 - 0.05,
+                (top - bottom) / 2.0,
+            )
+            .translation(Vector::new(0.0, 0.0, (top + bottom) / 2.0))
+            .density(0.0)
+            .collision_groups(car_groups)
+            .user_data(u128::MAX)
+            .build(),
+            body,
+            &mut pw.bodies,
+        );
+        // Contact sensor: the full footprint, from 5 cm above the road to the roof.
+        let bottom = 0.05 - BODY_Z;
+        let sensor = pw.colliders.insert_with_parent(
+            ColliderBuilder::cuboid(
+                HALF_LENGTH as f32,
+                HALF_WIDTH as f32,
+                (top - bottom) / 2.0,
+            )
+            .translation(Vector::new(0.0, 0.0, (top + bottom) / 2.0))
+            .density(0.0)
+            .sensor(true)
+            .collision_groups(car_groups)
+            .active_collision_types(ActiveCollisionTypes::all())
+            .active_events(ActiveEvents::COLLISION_EVENTS)
+            .user_data(u128::MAX)
+            .build(),
+            body,
+            &mut pw.bodies,
+        );
+        let mut vehicle = DynamicRayCastVehicleController::new(body);
+        vehicle.index_up_axis = 2;
+        vehicle.index_forward_axis = 0;
+        let tuning = WheelTuning {
+            suspension_stiffness: SUSPENSION_K,
+            suspension_compression: SUSPENSION_DAMP,
+            suspension_damping: SUSPENSION_DAMP,
+            max_suspension_travel: 0.25,
+            side_friction_stiffness: 1.0,
+            friction_slip: 1.2,
+            max_suspension_force: 30_000.0,
+        };
+        let half_base = (WHEELBASE / 2.0) as f32;
+        for (x, y) in [
+            (half_base, HALF_TRACK),
+            (half_base, -HALF_TRACK),
+            (-half_base, HALF_TRACK),
+            (-half_base, -HALF_TRACK),
+        ] {
+            vehicle.add_wheel(
+                Vector::new(x, y, 0.0),
+                -Vector::Z,
+                // Axle such that up x axle is forward (+x).
+                -Vector::Y,
+                SUSPENSION_REST,
+                WHEEL_RADIUS,
+                &tuning,
+            );
+        }
         let (tx, rx) = channel();
         let (ftx, _) = channel();
         let (stx, _) = channel();
         let mut p = Physics {
-            colliders,
-            bodies: RigidBodySet::new(),
-            islands: IslandManager::new(),
-            broad: BroadPhaseBvh::new(),
-            narrow: NarrowPhase::new(),
-            pipeline: CollisionPipeline::new(),
+            world: pw,
+            vehicle,
+            body,
+            sensor,
             events: ChannelEventCollector::new(tx, ftx, stx),
             rx,
-            car,
             kinds,
             touching: Vec::new(),
-            prediction: IntegrationParameters::default().prediction_distance(),
         };
-        p.detect();
-        // Contacts present at creation are not new collisions.
+        // Builds the query tree over the static scene; contacts present at creation are not
+        // new collisions.
+        p.world.detect_collisions(&(), &p.events);
         p.started();
         p
-    }
-
-    fn detect(&mut self) {
-        self.pipeline.step(
-            self.prediction,
-            &mut self.islands,
-            &mut self.broad,
-            &mut self.narrow,
-            &mut self.bodies,
-            &mut self.colliders,
-            &(),
-            &self.events,
-        );
     }
 
     fn started(&mut self) -> Vec<ColliderKind> {
         let mut out = Vec::new();
         while let Ok(ev) = self.rx.try_recv() {
             let (h1, h2) = (ev.collider1(), ev.collider2());
-            let other = if h1 == self.car { h2 } else { h1 };
+            if h1 != self.sensor && h2 != self.sensor {
+                continue;
+            }
+            let other = if h1 == self.sensor { h2 } else { h1 };
             if ev.started() {
                 if !self.touching.contains(&other) {
                     self.touching.push(other);
                 }
-                if let Some(c) = self.colliders.get(other) {
+                if let Some(c) = self.world.colliders.get(other) {
                     if let Some(k) = self.kinds.get(c.user_data as usize) {
                         out.push(*k);
                     }
@@ -269,12 +361,45 @@ impl Physics {
         out
     }
 
-    /// Moves the car's body to `pose` and reports its contacts.
-    pub fn step(&mut self, pose: &Pose) -> Contacts {
-        if let Some(c) = self.colliders.get_mut(self.car) {
-            c.set_position(iso(pose.x, pose.y, HEIGHT / 2.0, pose.yaw));
+    /// Advances the car by `dt` under steering command `steer` in [-1, 1] and reports its contacts.
+    pub fn step(&mut self, car: &mut Car, steer: f64, dt: f64) -> Contacts {
+        let (delta, force) = car.actuate(steer, dt);
+        let wheels = self.vehicle.wheels_mut();
+        for (i, w) in wheels.iter_mut().enumerate() {
+            if i < 2 {
+                w.steering = delta as f32;
+            }
+            // Rear-wheel drive; all four wheels brake.
+            w.engine_force = if i >= 2 && force > 0.0 {
+                force as f32 / 2.0
+            } else if force < 0.0 {
+                force as f32 / 4.0
+            } else {
+                0.0
+            };
         }
-        self.detect();
+        self.world.integration_parameters.dt = dt as f32;
+        if let Some(b) = self.world.bodies.get_mut(self.body) {
+            let v = b.linvel();
+            let speed = v.length() as f64;
+            b.reset_forces(false);
+            if speed > 1e-3 {
+                let f = MASS as f64 * (ROLL + DRAG * speed * speed);
+                b.add_force(-v * (f / speed) as f32, false);
+            }
+        }
+        let pw = &mut self.world;
+        self.vehicle.update_vehicle(
+            dt as f32,
+            pw.broad_phase.as_query_pipeline_mut(
+                pw.narrow_phase.query_dispatcher(),
+                &mut pw.bodies,
+                &mut pw.colliders,
+                QueryFilter::exclude_dynamic().exclude_sensors(),
+            ),
+        );
+        self.world.step_with_events(&(), &self.events);
+        self.read_back(car);
         let started = self.started();
         Contacts {
             started,
@@ -282,9 +407,42 @@ impl Physics {
         }
     }
 
-    /// Teleports the car (after an intervention); contacts at the new place are not reported as new.
-    pub fn teleport(&mut self, pose: &Pose) {
-        let _ = self.step(pose);
+    /// Copies the rigid body's planar state into `car`.
+    fn read_back(&self, car: &mut Car) {
+        let Some(b) = self.world.bodies.get(self.body) else {
+            return;
+        };
+        let pos = b.position();
+        let fwd = pos.rotation * Vector::X;
+        let yaw = (fwd.y as f64).atan2(fwd.x as f64);
+        let (s, c) = yaw.sin_cos();
+        let t = pos.translation;
+        car.x = t.x as f64 - REAR_TO_CENTRE * c;
+        car.y = t.y as f64 - REAR_TO_CENTRE * s;
+        car.yaw = yaw;
+        car.v = b.linvel().dot(fwd) as f64;
+        car.yaw_rate = b.angvel().z as f64;
+    }
+
+    /// Teleports the car (after an intervention) to `pose` at `speed`, wheels straight; contacts
+    /// at the new place are not reported as new.
+    pub fn teleport(&mut self, car: &mut Car, pose: &Pose, speed: f64) {
+        *car = Car::at(pose, speed);
+        let (s, c) = pose.yaw.sin_cos();
+        if let Some(b) = self.world.bodies.get_mut(self.body) {
+            b.set_position(body_pose(pose), true);
+            b.set_linvel(
+                Vector::new((speed * c) as f32, (speed * s) as f32, 0.0),
+                true,
+            );
+            b.set_angvel(Vector::ZERO, true);
+        }
+        for w in self.vehicle.wheels_mut() {
+            w.steering = 0.0;
+            w.engine_force = 0.0;
+        }
+        self.world.detect_collisions(&(), &self.events);
+        let _ = self.started();
     }
 }
 
@@ -294,53 +452,69 @@ mod tests {
     use crate::style::Style;
     use crate::world::WorldSpec;
 
-    #[test]
-    fn speed_controller_holds_six_metres_per_second() {
-        let mut car = Car::at(
-            &Pose {
-                x: 0.0,
-                y: 0.0,
-                z: 0.0,
-                yaw: 0.0,
-            },
-            0.0,
-        );
-        for _ in 0..1500 {
-            car.step(0.0, 0.02);
+    fn origin() -> Pose {
+        Pose {
+            x: 0.0,
+            y: 0.0,
+            z: 0.0,
+            yaw: 0.0,
         }
-        assert!((car.v - TARGET_SPEED).abs() < 0.02, "{}", car.v);
-        assert!(car.y.abs() < 1e-9);
+    }
+
+    fn town() -> World {
+        World::generate(&WorldSpec::new(Style::Town, 2)).unwrap()
     }
 
     #[test]
-    fn full_lock_turns_on_the_expected_radius() {
-        let mut car = Car::at(
-            &Pose {
-                x: 0.0,
-                y: 0.0,
-                z: 0.0,
-                yaw: 0.0,
-            },
-            TARGET_SPEED,
-        );
-        for _ in 0..500 {
-            car.step(1.0, 0.02);
+    fn speed_controller_holds_six_metres_per_second() {
+        // Far outside the scene: only the ground is there.
+        let world = town();
+        let start = Pose {
+            x: world.bounds[2] + 50.0,
+            y: world.bounds[1] - 50.0,
+            ..origin()
+        };
+        let mut phys = Physics::new(&world, &start, 0.0);
+        let mut car = Car::at(&start, 0.0);
+        for _ in 0..1500 {
+            phys.step(&mut car, 0.0, 0.02);
         }
+        assert!((car.v - TARGET_SPEED).abs() < 0.05, "{}", car.v);
+        assert!((car.y - start.y).abs() < 1e-3, "{}", car.y);
+        assert!(car.yaw.abs() < 1e-3);
+    }
+
+    #[test]
+    fn steady_steering_turns_on_the_bicycle_radius() {
+        let world = town();
+        let start = Pose {
+            x: world.bounds[2] + 80.0,
+            y: world.bounds[1] - 80.0,
+            ..origin()
+        };
+        let mut phys = Physics::new(&world, &start, TARGET_SPEED);
+        let mut car = Car::at(&start, TARGET_SPEED);
+        for _ in 0..500 {
+            phys.step(&mut car, 0.2, 0.02);
+        }
+        // Left turn for positive steering, close to the kinematic radius at this lateral
+        // acceleration (about 1.9 m/s^2).
+        assert!(car.yaw_rate > 0.0);
         let r = car.v / car.yaw_rate;
-        assert!((r - WHEELBASE / MAX_STEER_RAD.tan()).abs() < 0.05, "{r}");
+        let r0 = WHEELBASE / (0.2 * MAX_STEER_RAD).tan();
+        assert!((r - r0).abs() / r0 < 0.1, "{r} vs {r0}");
     }
 
     #[test]
     fn driving_into_an_obstacle_is_a_collision_event() {
-        let world = World::generate(&WorldSpec::new(Style::Town, 2)).unwrap();
+        let world = town();
         let o = &world.obstacles()[0];
         let start = world.pose_at(o.s - 15.0, o.lateral);
-        let mut phys = Physics::new(&world, &start);
+        let mut phys = Physics::new(&world, &start, TARGET_SPEED);
         let mut car = Car::at(&start, TARGET_SPEED);
         let mut hit = None;
         for _ in 0..400 {
-            car.step(0.0, 0.02);
-            let c = phys.step(&car.pose());
+            let c = phys.step(&mut car, 0.0, 0.02);
             if let Some(k) = c.started.first() {
                 hit = Some(*k);
                 break;
@@ -350,19 +524,54 @@ mod tests {
     }
 
     #[test]
+    fn the_solid_body_is_stopped_by_a_building() {
+        // Hold straight at a wall: the body must not pass through it.
+        let world = town();
+        let o = &world.obstacles()[0];
+        let start = world.pose_at(o.s - 15.0, o.lateral);
+        let mut phys = Physics::new(&world, &start, TARGET_SPEED);
+        let mut car = Car::at(&start, TARGET_SPEED);
+        for _ in 0..600 {
+            phys.step(&mut car, 0.0, 0.02);
+        }
+        let p = world.route.project(car.pose().x, car.pose().y);
+        assert!(p.s < o.s, "passed through the obstacle: {} >= {}", p.s, o.s);
+    }
+
+    #[test]
     fn steering_into_the_kerb_is_a_collision_event() {
         let world = World::generate(&WorldSpec::new(Style::Suburb, 4)).unwrap();
         let start = world.pose_at(1.0, world.ego_lane_offset());
-        let mut phys = Physics::new(&world, &start);
+        let mut phys = Physics::new(&world, &start, TARGET_SPEED);
         let mut car = Car::at(&start, TARGET_SPEED);
         let mut kerb = false;
         for _ in 0..300 {
-            car.step(-0.3, 0.02);
-            if phys.step(&car.pose()).started.contains(&ColliderKind::Kerb) {
+            if phys.step(&mut car, -0.3, 0.02).started.contains(&ColliderKind::Kerb) {
                 kerb = true;
                 break;
             }
         }
         assert!(kerb);
+    }
+
+    #[test]
+    fn teleport_places_the_car_and_drops_old_contacts() {
+        let world = town();
+        let o = &world.obstacles()[0];
+        let start = world.pose_at(o.s - 15.0, o.lateral);
+        let mut phys = Physics::new(&world, &start, TARGET_SPEED);
+        let mut car = Car::at(&start, TARGET_SPEED);
+        for _ in 0..400 {
+            if !phys.step(&mut car, 0.0, 0.02).started.is_empty() {
+                break;
+            }
+        }
+        let next = world.pose_at(o.s + 20.0, world.ego_lane_offset());
+        phys.teleport(&mut car, &next, TARGET_SPEED);
+        let c = phys.step(&mut car, 0.0, 0.02);
+        assert!(c.started.is_empty() && !c.touching, "{c:?}");
+        let p = car.pose();
+        assert!((p.x - next.x).hypot(p.y - next.y) < 0.3);
+        assert!((car.v - TARGET_SPEED).abs() < 0.2, "{}", car.v);
     }
 }

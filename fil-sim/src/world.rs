@@ -190,6 +190,8 @@ pub struct World {
     /// Unit vector toward the sun.
     pub(crate) sun: [f32; 3],
     pub(crate) texture_seed: u64,
+    /// Extent of everything in the world (x0, y0, x1, y1), 2 m margin.
+    pub(crate) bounds: [f64; 4],
 }
 
 impl std::fmt::Debug for World {
@@ -501,6 +503,7 @@ impl World {
             params: p,
             sun,
             texture_seed,
+            bounds,
         })
     }
 
