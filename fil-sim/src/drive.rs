@@ -94,6 +94,9 @@ pub struct DriveReport {
     pub trace: Vec<(f64, f32, f32)>,
 }
 
+/// Arc length (m) where every drive starts, on the ego lane.
+pub(crate) const START_S: f64 = 0.5;
+
 /// The stepping core shared by `drive` and `record`.
 pub(crate) struct Sim<'w> {
     pub world: &'w World,
@@ -109,7 +112,7 @@ pub(crate) struct Sim<'w> {
 
 impl<'w> Sim<'w> {
     pub fn new(world: &'w World, laps: u32, dt: f64) -> Sim<'w> {
-        let s0 = 0.5;
+        let s0 = START_S;
         let pose = world.pose_at(s0, world.ego_lane_offset());
         Sim {
             world,

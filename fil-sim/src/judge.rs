@@ -4,7 +4,8 @@
 //!   the road or hits something else before it has got past the obstacle.
 //! - **Turn**: failed when off the drivable road ("off-road": kerb contact or the body centre past
 //!   the road edge), on any collision ("collision"), or when not through the turn within twice the
-//!   expert's time (length / 6 m/s) ("timeout").
+//!   expert's time ("timeout"; the expert's time through each stretch is measured by driving it
+//!   once on the same world, [`World::expert_time`]).
 //! - **Straight**: failed on a lane departure ("lane-departure": |lateral offset from the ego-lane
 //!   centre| beyond lane/2 - car/2 for more than 0.5 s, not counted inside obstacle windows, where
 //!   the avoidance manoeuvre uses the other lane), off-road, or a collision with anything but an
@@ -15,7 +16,7 @@
 //! intervention. A car making no progress for 10 s fails its active challenges with "timeout".
 
 use crate::drive::ChallengeOutcome;
-use crate::physics::{HALF_LENGTH, HALF_WIDTH, TARGET_SPEED};
+use crate::physics::{HALF_LENGTH, HALF_WIDTH};
 use crate::world::{ChallengeKind, ColliderKind, World};
 
 const LANE_DEPARTURE_S: f64 = 0.5;
@@ -208,7 +209,7 @@ impl<'w> Judge<'w> {
                     }
                 }
                 ChallengeKind::Turn => {
-                    let limit = 2.0 * c.length() / TARGET_SPEED;
+                    let limit = 2.0 * world.expert_time(inst.ch);
                     if off_road {
                         reason = Some("off-road");
                     } else if other_hit || !obstacle_hits.is_empty() {

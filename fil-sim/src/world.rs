@@ -192,6 +192,8 @@ pub struct World {
     pub(crate) texture_seed: u64,
     /// Extent of everything in the world (x0, y0, x1, y1), 2 m margin.
     pub(crate) bounds: [f64; 4],
+    /// Seconds the expert takes through each challenge, measured once on first use.
+    pub(crate) expert_times: std::sync::OnceLock<Vec<f64>>,
 }
 
 impl std::fmt::Debug for World {
@@ -504,6 +506,7 @@ impl World {
             sun,
             texture_seed,
             bounds,
+            expert_times: std::sync::OnceLock::new(),
         })
     }
 
@@ -520,6 +523,16 @@ impl World {
     /// Obstacles, in order of `s`.
     pub fn obstacles(&self) -> &[Obstacle] {
         &self.obstacles
+    }
+
+    /// Seconds the expert driver takes through challenge `ch` (index into [`World::challenges`]),
+    /// measured by driving it once, noise-free, for one lap on this world's physics (the first
+    /// call runs that drive). The judge's turn time-out is twice this.
+    pub fn expert_time(&self, ch: usize) -> f64 {
+        let times = self
+            .expert_times
+            .get_or_init(|| crate::expert::measure_expert_times(self));
+        times.get(ch).copied().unwrap_or(f64::NAN)
     }
 
     /// Length of one lap (m).
