@@ -94,6 +94,8 @@ struct Hit {
     /// Ground (and not an object).
     ground: bool,
     sky: bool,
+    /// Primitive hit (`u32::MAX` for ground and sky).
+    prim: u32,
 }
 
 impl<'w> Renderer<'w> {
@@ -457,6 +459,7 @@ impl<'w> Renderer<'w> {
                     normal,
                     ground: false,
                     sky: false,
+                    prim: idx,
                 }
             }
             None if tg.is_finite() => {
@@ -470,6 +473,7 @@ impl<'w> Renderer<'w> {
                     normal: [0.0, 0.0, 1.0],
                     ground: true,
                     sky: false,
+                    prim: u32::MAX,
                 }
             }
             None => Hit {
@@ -479,6 +483,7 @@ impl<'w> Renderer<'w> {
                 normal: [0.0; 3],
                 ground: false,
                 sky: true,
+                prim: u32::MAX,
             },
         }
     }
@@ -505,11 +510,22 @@ impl<'w> Renderer<'w> {
             }
             let a = best.dist as f32;
             let rh = world.road_half as f32;
+            // A side street opening on this side of the route, if (x, y) is in its mouth.
+            let mut mouth = false;
+            let mut opening = false;
+            for c in &world.crossings {
+                if let Some((along, across)) = c.local(xd, yd, c.half_width + world.sidewalk) {
+                    if c.on_arm(along) && across.abs() < c.half_width + world.sidewalk {
+                        mouth = true;
+                        opening |= across.abs() < c.half_width + 0.3;
+                    }
+                }
+            }
             if a < rh {
                 let params = world.params;
                 let s = best.s as f32;
                 let centre = a < 0.08 && (!params.centre_dashed || s.rem_euclid(6.0) < 3.0);
-                let edge = params.edge_lines && a > rh - 0.32 && a < rh - 0.17;
+                let edge = params.edge_lines && a > rh - 0.32 && a < rh - 0.17 && !opening;
                 let lat = best.lat as f32;
                 // Wheel tracks of the lanes (for snow).
                 let track = ((lat.abs() - rh / 2.0).abs() - 0.8).abs() < 0.35;
@@ -520,6 +536,11 @@ impl<'w> Renderer<'w> {
                 let base = scale(self.road, 0.92 + 0.16 * tex);
                 let cover = if track { 0.15 } else { 0.75 };
                 return (tags::ROAD, mix(base, [0.9, 0.91, 0.94], snow * cover));
+            }
+            if mouth {
+                if let Some(g) = self.side_street(xd, yd, tex, snow) {
+                    return g;
+                }
             }
             let sw = world.sidewalk as f32;
             if a < rh + sw {
@@ -533,9 +554,87 @@ impl<'w> Renderer<'w> {
                 return (tags::SIDEWALK, mix(base, [0.92, 0.93, 0.96], snow * 0.85));
             }
         }
+        if let Some(g) = self.side_street(xd, yd, tex, snow) {
+            return g;
+        }
         let patch = hash::lattice(world.texture_seed ^ 3, x / 7.0, y / 7.0);
         let base = scale(self.terrain, 0.8 + 0.2 * tex + 0.15 * patch);
         (tags::TERRAIN, mix(base, [0.93, 0.94, 0.97], snow * 0.92))
+    }
+
+    /// Ground of the side streets at (x, y), when it lies on one: carriageway with a dashed
+    /// centre line and a zebra crossing at the mouth, sidewalks with a kerb band.
+    fn side_street(&self, x: f64, y: f64, tex: f32, snow: f32) -> Option<(u8, [f32; 3])> {
+        let world = self.world;
+        let sw = world.sidewalk;
+        let rh = world.road_half;
+        for c in &world.crossings {
+            let Some((along, across)) = c.local(x, y, c.half_width + sw) else {
+                continue;
+            };
+            let w = across.abs();
+            if !c.on_arm(along) || w >= c.half_width + sw || along.abs() < rh {
+                continue;
+            }
+            if w < c.half_width {
+                let u = along.abs() - rh;
+                let zebra = (0.8..3.8).contains(&u)
+                    && (across + c.half_width).rem_euclid(1.0) < 0.5
+                    && w < c.half_width - 0.3;
+                let centre = w < 0.08 && u > 5.0 && u.rem_euclid(6.0) < 3.0;
+                if zebra || centre {
+                    let col = if zebra { [0.9, 0.9, 0.88] } else { self.line };
+                    return Some((tags::ROAD_LINE, mix(col, [0.93, 0.94, 0.97], snow * 0.6)));
+                }
+                let base = scale(self.road, 0.92 + 0.16 * tex);
+                return Some((tags::ROAD, mix(base, [0.9, 0.91, 0.94], snow * 0.75)));
+            }
+            let tile = hash::lattice(world.texture_seed ^ 7, x as f32 / 1.2, y as f32 / 1.2);
+            let base = if w < c.half_width + 0.2 {
+                [0.72, 0.72, 0.7]
+            } else {
+                scale(self.sidewalk, 0.9 + 0.15 * tile)
+            };
+            return Some((tags::SIDEWALK, mix(base, [0.92, 0.93, 0.96], snow * 0.85)));
+        }
+        None
+    }
+
+    /// Whether the sun is hidden from the point (x, y, z) by any primitive other than `own`
+    /// (ray toward the sun against the primitives whose shadow may fall in that cell).
+    #[inline]
+    fn in_shadow(&self, x: f32, y: f32, z: f32, own: u32) -> bool {
+        let world = self.world;
+        let sun = world.sun;
+        let horiz = sun[0].hypot(sun[1]).max(1e-6);
+        let (hx, hy) = (sun[0] / horiz, sun[1] / horiz);
+        let slope = sun[2] / horiz;
+        for &k in world.shadow_grid.items_at(x, y) {
+            if k == own {
+                continue;
+            }
+            let p = &world.prims[k as usize];
+            let hit = match p.shape {
+                Shape::Sphere { cx, cy, r } => {
+                    let (fx, fy, fz) = (x - cx, y - cy, z - 0.5 * (p.z0 + p.z1));
+                    let b = fx * sun[0] + fy * sun[1] + fz * sun[2];
+                    let disc = b * b - (fx * fx + fy * fy + fz * fz - r * r);
+                    disc >= 0.0 && -b + disc.sqrt() > 0.0
+                }
+                _ => match p.interval(x, y, hx, hy) {
+                    Some((t0, t1, _)) if t1 >= 0.0 => {
+                        let za = z + slope * t0.max(0.0);
+                        let zb = z + slope * t1;
+                        za <= p.z1 && zb >= p.z0
+                    }
+                    _ => false,
+                },
+            };
+            if hit {
+                return true;
+            }
+        }
+        false
     }
 
     fn sky(&self, ctx: &Ctx, dx: f32, dy: f32, v: f32, ray_len: f32) -> [f32; 3] {
@@ -570,8 +669,17 @@ impl<'w> Renderer<'w> {
             self.sky(ctx, dx, dy, v, ray_len)
         } else {
             let sun = self.world.sun;
-            let ndl =
+            let mut ndl =
                 (hit.normal[0] * sun[0] + hit.normal[1] * sun[1] + hit.normal[2] * sun[2]).max(0.0);
+            if ndl > 0.0 {
+                let n = hit.normal;
+                let x = ctx.ox + hit.t * dx + 0.03 * n[0];
+                let y = ctx.oy + hit.t * dy + 0.03 * n[1];
+                let z = ctx.oz + hit.t * v + 0.03 * n[2];
+                if self.in_shadow(x, y, z, hit.prim) {
+                    ndl = 0.0;
+                }
+            }
             let sun_k = match ctx.kind {
                 WeatherKind::Clear => 1.0,
                 WeatherKind::Dust => 1.0 - 0.4 * ctx.sev,
@@ -774,6 +882,79 @@ mod tests {
         assert_eq!(s[(h - 1) * wd + wd / 2], tags::ROAD);
         let d = f.depth.unwrap();
         assert!(d[(h - 1) * wd + wd / 2] < 5.0);
+    }
+
+    #[test]
+    fn side_streets_are_road_with_a_zebra_crossing() {
+        let w = World::generate(&WorldSpec::new(Style::Town, 5)).unwrap();
+        let c = w.crossings().iter().find(|c| c.left > 20.0 || c.right > 20.0).unwrap();
+        let side = if c.left >= c.right { 1.0 } else { -1.0 };
+        // From the crossing's centre, look down the side street.
+        let pose = Pose {
+            x: c.x,
+            y: c.y,
+            z: 0.0,
+            yaw: c.heading + side * std::f64::consts::FRAC_PI_2,
+        };
+        let mut r = Renderer::new(&w, CameraConfig::default());
+        let f = r.render(&pose, &ALL, &Weather::CLEAR, Degradation::GroundTruth, 0);
+        let (s, d) = (f.semantic.unwrap(), f.depth.unwrap());
+        let (h, wd) = (66usize, 200usize);
+        let (mut ground, mut road, mut lines) = (0, 0, 0);
+        for row in h / 2..h {
+            for col in wd / 2 - 10..wd / 2 + 10 {
+                let i = row * wd + col;
+                if d[i] > w.road_half as f32 + 1.0 && d[i] < 10.0 {
+                    ground += 1;
+                    road += usize::from(s[i] == tags::ROAD || s[i] == tags::ROAD_LINE);
+                    lines += usize::from(s[i] == tags::ROAD_LINE);
+                }
+            }
+        }
+        assert!(ground > 50, "{ground}");
+        assert_eq!(road, ground, "the side street ahead is road");
+        assert!(lines > 5, "zebra stripes: {lines}");
+        // Looking the same way from the middle of a straight without a crossing: no road there.
+        let far = w
+            .challenges()
+            .iter()
+            .filter(|ch| ch.kind == crate::world::ChallengeKind::Straight)
+            .flat_map(|ch| (0..(ch.length() as usize)).map(move |k| ch.start_s + k as f64))
+            .find(|s| w.crossings().iter().all(|x| (x.s - s).abs() > 20.0))
+            .unwrap();
+        let mut p2 = w.pose_at(far, 0.0);
+        p2.yaw += side * std::f64::consts::FRAC_PI_2;
+        let f2 = r.render(&p2, &ALL, &Weather::CLEAR, Degradation::GroundTruth, 0);
+        let (s2, d2) = (f2.semantic.unwrap(), f2.depth.unwrap());
+        let road2 = (h / 2..h)
+            .flat_map(|row| (wd / 2 - 10..wd / 2 + 10).map(move |col| row * wd + col))
+            .filter(|&i| d2[i] > w.road_half as f32 + 1.0 && d2[i] < 10.0 && s2[i] == tags::ROAD)
+            .count();
+        assert_eq!(road2, 0);
+    }
+
+    #[test]
+    fn buildings_cast_shadows_away_from_the_sun() {
+        let w = World::generate(&WorldSpec::new(Style::Downtown, 3)).unwrap();
+        let r = Renderer::new(&w, CameraConfig::default());
+        let sun = w.sun;
+        let horiz = sun[0].hypot(sun[1]);
+        let (ux, uy) = (sun[0] / horiz, sun[1] / horiz);
+        let mut checked = 0;
+        for (i, p) in w.prims.iter().enumerate() {
+            if p.tag != tags::BUILDING || p.z1 < 8.0 {
+                continue;
+            }
+            let (cx, cy, rad) = p.circle();
+            // Just beyond the footprint on the side away from the sun: in its shadow.
+            let (x, y) = (cx - ux * (rad + 0.5), cy - uy * (rad + 0.5));
+            assert!(r.in_shadow(x, y, 0.0, u32::MAX), "building {i}");
+            checked += 1;
+        }
+        assert!(checked > 5);
+        // Far outside the scene nothing hides the sun.
+        let [x0, y0, _, _] = w.bounds;
+        assert!(!r.in_shadow(x0 as f32 - 30.0, y0 as f32 - 30.0, 0.0, u32::MAX));
     }
 
     #[test]

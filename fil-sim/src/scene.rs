@@ -140,19 +140,35 @@ pub(crate) struct Grid {
 impl Grid {
     /// Buckets every primitive into the cells its bounding circle touches.
     pub fn build(prims: &[Prim], bounds: [f32; 4], cell: f32) -> Grid {
+        let circles: Vec<(u32, f32, f32, f32)> = prims
+            .iter()
+            .enumerate()
+            .map(|(i, p)| {
+                let (cx, cy, r) = p.circle();
+                (i as u32, cx, cy, r)
+            })
+            .collect();
+        Grid::from_circles(&circles, bounds, cell)
+    }
+
+    /// Buckets items into the cells their circles `(item, cx, cy, r)` touch; an item may come
+    /// with several circles (consecutive entries), and is listed once per cell.
+    pub fn from_circles(circles: &[(u32, f32, f32, f32)], bounds: [f32; 4], cell: f32) -> Grid {
         let [x0, y0, x1, y1] = bounds;
         let nx = (((x1 - x0) / cell).ceil() as usize).max(1);
         let ny = (((y1 - y0) / cell).ceil() as usize).max(1);
         let mut lists: Vec<Vec<u32>> = vec![Vec::new(); nx * ny];
-        for (i, p) in prims.iter().enumerate() {
-            let (cx, cy, r) = p.circle();
+        for &(i, cx, cy, r) in circles {
             let ia = (((cx - r - x0) / cell).floor().max(0.0) as usize).min(nx - 1);
             let ib = (((cx + r - x0) / cell).floor().max(0.0) as usize).min(nx - 1);
             let ja = (((cy - r - y0) / cell).floor().max(0.0) as usize).min(ny - 1);
             let jb = (((cy + r - y0) / cell).floor().max(0.0) as usize).min(ny - 1);
             for j in ja..=jb {
                 for ii in ia..=ib {
-                    lists[j * nx + ii].push(i as u32);
+                    let l = &mut lists[j * nx + ii];
+                    if l.last() != Some(&i) {
+                        l.push(i);
+                    }
                 }
             }
         }
@@ -179,6 +195,17 @@ impl Grid {
     pub fn cell_items(&self, i: usize, j: usize) -> &[u32] {
         let k = j * self.nx + i;
         &self.items[self.start[k] as usize..self.start[k + 1] as usize]
+    }
+
+    /// Items of the cell holding (x, y); none outside the grid.
+    #[inline]
+    pub fn items_at(&self, x: f32, y: f32) -> &[u32] {
+        let fx = (x - self.x0) / self.cell;
+        let fy = (y - self.y0) / self.cell;
+        if !(fx >= 0.0 && fy >= 0.0 && (fx as usize) < self.nx && (fy as usize) < self.ny) {
+            return &[];
+        }
+        self.cell_items(fx as usize, fy as usize)
     }
 
     /// Walks the cells crossed by the 2D ray `o + t d` for t in [0, t_max] (DDA), calling `f`

@@ -96,6 +96,9 @@ pub(crate) struct StyleParams {
     pub sidewalk: f64,
     /// Obstacles per lap.
     pub obstacles: u32,
+    /// Side-street crossings per lap the route goes straight through, min and max (as many as
+    /// the straights leave room for).
+    pub crossings: (u32, u32),
     pub obstacle_mix: ObstacleMix,
     /// Building footprint along the road, depth and height (m).
     pub bld_width: (f64, f64),
@@ -137,6 +140,7 @@ const TOWN: StyleParams = StyleParams {
     fillets: &[12.0, 14.0, 20.0, 28.0],
     sidewalk: 2.5,
     obstacles: 3,
+    crossings: (2, 3),
     obstacle_mix: [0.45, 0.3, 0.25, 0.0],
     bld_width: (8.0, 14.0),
     bld_depth: (8.0, 12.0),
@@ -176,6 +180,7 @@ const SUBURB: StyleParams = StyleParams {
     fillets: &[12.0, 16.0, 24.0, 34.0],
     sidewalk: 2.0,
     obstacles: 3,
+    crossings: (1, 2),
     obstacle_mix: [0.5, 0.35, 0.15, 0.0],
     bld_width: (9.0, 13.0),
     bld_depth: (8.0, 11.0),
@@ -214,6 +219,7 @@ const INDUSTRIAL: StyleParams = StyleParams {
     fillets: &[12.0, 14.0, 18.0],
     sidewalk: 1.5,
     obstacles: 4,
+    crossings: (1, 2),
     obstacle_mix: [0.3, 0.1, 0.35, 0.25],
     bld_width: (18.0, 34.0),
     bld_depth: (14.0, 24.0),
@@ -252,6 +258,7 @@ const COUNTRYSIDE: StyleParams = StyleParams {
     fillets: &[18.0, 26.0, 36.0, 48.0],
     sidewalk: 0.0,
     obstacles: 3,
+    crossings: (1, 1),
     obstacle_mix: [0.55, 0.25, 0.2, 0.0],
     bld_width: (8.0, 12.0),
     bld_depth: (7.0, 10.0),
@@ -285,6 +292,7 @@ const DOWNTOWN: StyleParams = StyleParams {
     fillets: &[12.0, 13.0, 16.0],
     sidewalk: 3.5,
     obstacles: 3,
+    crossings: (2, 3),
     obstacle_mix: [0.5, 0.3, 0.2, 0.0],
     bld_width: (12.0, 22.0),
     bld_depth: (12.0, 20.0),
@@ -324,6 +332,7 @@ const NEIGHBORHOOD: StyleParams = StyleParams {
     fillets: &[12.0, 15.0, 22.0, 30.0],
     sidewalk: 1.8,
     obstacles: 3,
+    crossings: (1, 2),
     obstacle_mix: [0.45, 0.4, 0.15, 0.0],
     bld_width: (10.0, 15.0),
     bld_depth: (9.0, 12.0),

@@ -137,6 +137,46 @@ impl Challenge {
     }
 }
 
+/// A side street crossing the route at right angles on a straight. The route goes straight
+/// through; the side street's arms (one or both sides) end in the scenery.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Crossing {
+    /// Arc length of the crossing's centre on the route (m).
+    pub s: f64,
+    /// Centre of the crossing (m).
+    pub x: f64,
+    /// Centre of the crossing (m).
+    pub y: f64,
+    /// Heading of the route there (rad); the side street runs at heading + 90°.
+    pub heading: f64,
+    /// Length of the left arm from the route's centreline (m; 0 = none).
+    pub left: f64,
+    /// Length of the right arm from the route's centreline (m; 0 = none).
+    pub right: f64,
+    /// Half width of the side street's carriageway (m).
+    pub half_width: f64,
+}
+
+impl Crossing {
+    /// Coordinates of (x, y) in the crossing's frame (along the side street, left positive;
+    /// along the route), or `None` when (x, y) is farther than `reach` plus the longer arm from
+    /// the centre (a cheap test first).
+    pub(crate) fn local(&self, x: f64, y: f64, reach: f64) -> Option<(f64, f64)> {
+        let (dx, dy) = (x - self.x, y - self.y);
+        let r = self.left.max(self.right) + reach;
+        if dx.abs() > r || dy.abs() > r {
+            return None;
+        }
+        let (s, c) = self.heading.sin_cos();
+        Some((-dx * s + dy * c, dx * c + dy * s))
+    }
+
+    /// Whether `along` (metres along the side street from the route's centreline) lies on an arm.
+    pub(crate) fn on_arm(&self, along: f64) -> bool {
+        (along >= 0.0 && along <= self.left) || (along < 0.0 && -along <= self.right)
+    }
+}
+
 /// What a static collider is, for the judge.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(crate) enum ColliderKind {
@@ -184,11 +224,14 @@ pub struct World {
     pub(crate) grid: Grid,
     pub(crate) seg_grid: SegGrid,
     pub(crate) obstacles: Vec<Obstacle>,
+    pub(crate) crossings: Vec<Crossing>,
     pub(crate) challenges: Vec<Challenge>,
     pub(crate) colliders: Vec<StaticCollider>,
     pub(crate) params: &'static StyleParams,
     /// Unit vector toward the sun.
     pub(crate) sun: [f32; 3],
+    /// Per cell, the primitives whose shadow may fall there (see [`shadow_grid`]).
+    pub(crate) shadow_grid: Grid,
     pub(crate) texture_seed: u64,
     /// Extent of everything in the world (x0, y0, x1, y1), 2 m margin.
     pub(crate) bounds: [f64; 4],
@@ -280,6 +323,26 @@ impl Rect {
         let ly = -dx * s + dy * c;
         lx.abs() <= self.hx + margin && ly.abs() <= self.hy + margin
     }
+}
+
+/// Buckets each primitive into the cells its shadow on the ground may cover: its footprint swept
+/// away from the sun as far as its top casts (capsule of circles along the sweep).
+fn shadow_grid(prims: &[Prim], sun: [f32; 3], bounds: [f32; 4]) -> Grid {
+    const CELL: f32 = 6.0;
+    let horiz = sun[0].hypot(sun[1]).max(1e-6);
+    let (ux, uy) = (-sun[0] / horiz, -sun[1] / horiz);
+    let slope = sun[2] / horiz;
+    let mut circles = Vec::new();
+    for (i, p) in prims.iter().enumerate() {
+        let (cx, cy, r) = p.circle();
+        let reach = p.z1 / slope;
+        let steps = (reach / (CELL / 2.0)).ceil().max(1.0) as usize;
+        for k in 0..=steps {
+            let t = reach * k as f32 / steps as f32;
+            circles.push((i as u32, cx + ux * t, cy + uy * t, r));
+        }
+    }
+    Grid::from_circles(&circles, bounds, CELL)
 }
 
 /// Builds a closed route: a star-shaped polygon whose corners are rounded with fillets.
@@ -454,8 +517,10 @@ impl World {
             prims: Vec::new(),
             colliders: Vec::new(),
             rects: Vec::new(),
+            crossings: Vec::new(),
         };
         let (obstacles, challenges) = b.obstacles_and_challenges(spec.obstacles_per_lap);
+        b.crossings(&obstacles);
         b.kerbs();
         b.buildings();
         b.fences_and_hedges();
@@ -465,7 +530,10 @@ impl World {
         let sun_el = b.rng.random_range(0.6..0.95f64);
         let texture_seed = b.rng.random::<u64>();
         let Builder {
-            prims, colliders, ..
+            prims,
+            colliders,
+            crossings,
+            ..
         } = b;
         // Bounds: route bbox plus scenery.
         let mut bb = [f64::MAX, f64::MAX, f64::MIN, f64::MIN];
@@ -491,6 +559,7 @@ impl World {
             (sun_el.cos() * sun_az.sin()) as f32,
             sun_el.sin() as f32,
         ];
+        let shadow_grid = shadow_grid(&prims, sun, bounds.map(|v| v as f32));
         Ok(World {
             spec: spec.clone(),
             route,
@@ -500,10 +569,12 @@ impl World {
             grid,
             seg_grid,
             obstacles,
+            crossings,
             challenges,
             colliders,
             params: p,
             sun,
+            shadow_grid,
             texture_seed,
             bounds,
             expert_times: std::sync::OnceLock::new(),
@@ -523,6 +594,12 @@ impl World {
     /// Obstacles, in order of `s`.
     pub fn obstacles(&self) -> &[Obstacle] {
         &self.obstacles
+    }
+
+    /// Side-street crossings the route goes straight through, in order of `s` (they lie on
+    /// straight challenges).
+    pub fn crossings(&self) -> &[Crossing] {
+        &self.crossings
     }
 
     /// Seconds the expert driver takes through challenge `ch` (index into [`World::challenges`]),
@@ -624,6 +701,7 @@ struct Builder<'a> {
     prims: Vec<Prim>,
     colliders: Vec<StaticCollider>,
     rects: Vec<Rect>,
+    crossings: Vec<Crossing>,
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -977,8 +1055,112 @@ impl Builder<'_> {
         }
     }
 
-    /// Kerb colliders along both road edges (pieces of at most 2 m on arcs).
+    /// Side streets across straights, away from turns and obstacle windows, each arm as long as
+    /// the rest of the route allows (up to 45 m); kept clear of buildings and trees.
+    fn crossings(&mut self, obstacles: &[Obstacle]) {
+        let (lo, hi) = self.p.crossings;
+        let want = self.rng.random_range(lo..=hi) as usize;
+        let half_width = self.road_half;
+        let keep_off = OBSTACLE_WINDOW + half_width + 1.0;
+        let mut slots: Vec<(f64, f64)> = Vec::new();
+        for g in &self.route.segs {
+            let end_gap = half_width + self.sidewalk + 4.0;
+            if g.kind != SegKind::Line || g.len < 2.0 * end_gap {
+                continue;
+            }
+            let (mut a, b) = (g.s0 + end_gap, g.s0 + g.len - end_gap);
+            // Split the straight around the obstacle windows.
+            let mut near: Vec<f64> = obstacles
+                .iter()
+                .map(|o| o.s)
+                .filter(|s| *s > a - keep_off && *s < b + keep_off)
+                .collect();
+            near.sort_by(|x, y| x.total_cmp(y));
+            for s in near {
+                if s - keep_off > a {
+                    slots.push((a, s - keep_off));
+                }
+                a = a.max(s + keep_off);
+            }
+            if b > a {
+                slots.push((a, b));
+            }
+        }
+        let mut placed: Vec<Crossing> = Vec::new();
+        for _ in 0..4 * want {
+            if slots.is_empty() || placed.len() == want {
+                break;
+            }
+            let k = self.rng.random_range(0..slots.len());
+            let (a, b) = slots.swap_remove(k);
+            let s = if b > a { self.rng.random_range(a..b) } else { a };
+            let gap = 2.0 * (half_width + self.sidewalk) + 16.0;
+            if s - gap >= a {
+                slots.push((a, s - gap));
+            }
+            if s + gap <= b {
+                slots.push((s + gap, b));
+            }
+            let (x, y, heading) = self.route.point(s);
+            let arm = |side: f64| -> f64 {
+                let (nx, ny) = (-heading.sin() * side, heading.cos() * side);
+                let mut len = 0.0;
+                let mut u = self.road_half + self.sidewalk + 1.0;
+                while u <= 45.0 {
+                    let (px, py) = (x + nx * u, y + ny * u);
+                    let p = self.route.project(px, py);
+                    let ds = (p.s - s).abs().min(self.route.length - (p.s - s).abs());
+                    if ds > 20.0 && p.dist < self.road_half + self.sidewalk + 4.0 + half_width {
+                        break;
+                    }
+                    len = u;
+                    u += 1.0;
+                }
+                if len >= 12.0 {
+                    len
+                } else {
+                    0.0
+                }
+            };
+            let (left, right) = (arm(1.0), arm(-1.0));
+            if left == 0.0 && right == 0.0 {
+                continue;
+            }
+            placed.push(Crossing {
+                s,
+                x,
+                y,
+                heading,
+                left,
+                right,
+                half_width,
+            });
+        }
+        placed.sort_by(|a, b| a.s.total_cmp(&b.s));
+        // The side streets and their sidewalks stay free of scenery.
+        for c in &placed {
+            for (side, len) in [(1.0, c.left), (-1.0, c.right)] {
+                if len == 0.0 {
+                    continue;
+                }
+                let mid = side * len / 2.0;
+                let (sn, cs) = c.heading.sin_cos();
+                self.rects.push(Rect {
+                    cx: c.x - sn * mid,
+                    cy: c.y + cs * mid,
+                    hx: c.half_width + self.sidewalk + 0.5,
+                    hy: len / 2.0 + 1.0,
+                    yaw: c.heading,
+                });
+            }
+        }
+        self.crossings = placed;
+    }
+
+    /// Kerb colliders along both road edges (pieces of at most 2 m on arcs), open where a side
+    /// street joins, and along the side streets' arms.
     fn kerbs(&mut self) {
+        let mut pieces_out: Vec<(f64, f64, f64)> = Vec::new();
         for g in &self.route.segs {
             let pieces = match g.kind {
                 SegKind::Line => 1,
@@ -986,27 +1168,80 @@ impl Builder<'_> {
             };
             for side in [-1.0, 1.0] {
                 let off = side * (self.road_half + 0.15);
-                for k in 0..pieces {
-                    let a = g.s0 + g.len * k as f64 / pieces as f64;
-                    let b = g.s0 + g.len * (k + 1) as f64 / pieces as f64;
-                    let (ax, ay, _) = self.route.offset_point(a, off);
-                    let (bx, by, _) = self
-                        .route
-                        .offset_point(b.min(self.route.length - 1e-9), off);
-                    let len = (bx - ax).hypot(by - ay);
-                    self.colliders.push(StaticCollider {
-                        kind: ColliderKind::Kerb,
-                        shape: ColShape::Box {
-                            cx: (ax + bx) / 2.0,
-                            cy: (ay + by) / 2.0,
-                            hx: len / 2.0 + 0.08,
-                            hy: 0.15,
-                            yaw: (by - ay).atan2(bx - ax),
-                            h: 0.2,
-                        },
-                    });
+                // Spans [a, b) of this edge, cut where a side street opens on this side.
+                let mut spans = vec![(g.s0, g.s0 + g.len)];
+                for c in &self.crossings {
+                    let arm = if side > 0.0 { c.left } else { c.right };
+                    if arm == 0.0 || c.s < g.s0 || c.s > g.s0 + g.len {
+                        continue;
+                    }
+                    let (ca, cb) = (c.s - c.half_width - 0.3, c.s + c.half_width + 0.3);
+                    spans = spans
+                        .into_iter()
+                        .flat_map(|(a, b)| {
+                            let mut v = Vec::new();
+                            if ca > a {
+                                v.push((a, ca.min(b)));
+                            }
+                            if cb < b {
+                                v.push((cb.max(a), b));
+                            }
+                            v
+                        })
+                        .filter(|(a, b)| b - a > 0.05)
+                        .collect();
+                }
+                for (sa, sb) in spans {
+                    let len = sb - sa;
+                    let n = if pieces == 1 {
+                        1
+                    } else {
+                        (len / 2.0).ceil().max(1.0) as usize
+                    };
+                    for k in 0..n {
+                        let a = sa + len * k as f64 / n as f64;
+                        let b = sa + len * (k + 1) as f64 / n as f64;
+                        pieces_out.push((a, b, off));
+                    }
                 }
             }
+        }
+        let mut boxes: Vec<(f64, f64, f64, f64)> = Vec::new();
+        for (a, b, off) in pieces_out {
+            let (ax, ay, _) = self.route.offset_point(a, off);
+            let (bx, by, _) = self
+                .route
+                .offset_point(b.min(self.route.length - 1e-9), off);
+            boxes.push((ax, ay, bx, by));
+        }
+        // Along both sides of each side-street arm, from the route's edge to the arm's end.
+        for c in &self.crossings {
+            let (sn, cs) = c.heading.sin_cos();
+            let at = |along: f64, across: f64| (c.x - sn * along + cs * across, c.y + cs * along + sn * across);
+            for (side, len) in [(1.0, c.left), (-1.0, c.right)] {
+                if len == 0.0 {
+                    continue;
+                }
+                for across in [-(c.half_width + 0.15), c.half_width + 0.15] {
+                    let (ax, ay) = at(side * (self.road_half + 0.3), across);
+                    let (bx, by) = at(side * len, across);
+                    boxes.push((ax, ay, bx, by));
+                }
+            }
+        }
+        for (ax, ay, bx, by) in boxes {
+            let len = (bx - ax).hypot(by - ay);
+            self.colliders.push(StaticCollider {
+                kind: ColliderKind::Kerb,
+                shape: ColShape::Box {
+                    cx: (ax + bx) / 2.0,
+                    cy: (ay + by) / 2.0,
+                    hx: len / 2.0 + 0.08,
+                    hy: 0.15,
+                    yaw: (by - ay).atan2(bx - ax),
+                    h: 0.2,
+                },
+            });
         }
     }
 
@@ -1242,6 +1477,7 @@ mod tests {
     #[test]
     fn every_style_generates_a_valid_world() {
         for style in Style::ALL {
+            let (mut crossings, mut worlds_with) = (0, 0);
             for seed in 0..4 {
                 let w = World::generate(&WorldSpec::new(style, seed)).unwrap();
                 let l = w.route_length();
@@ -1252,6 +1488,20 @@ mod tests {
                     .iter()
                     .any(|c| c.kind == ChallengeKind::Straight));
                 assert!(!w.obstacles().is_empty(), "{style} {seed}: no obstacles");
+                crossings += w.crossings().len();
+                for x in w.crossings() {
+                    // On a straight, clear of every obstacle window, and left or right arm real.
+                    assert!(w.challenges().iter().any(|c| c.kind == ChallengeKind::Straight
+                        && c.start_s < x.s - x.half_width
+                        && c.end_s > x.s + x.half_width));
+                    assert!(w
+                        .challenges()
+                        .iter()
+                        .filter(|c| c.kind == ChallengeKind::Obstacle)
+                        .all(|c| x.s + x.half_width < c.start_s || x.s - x.half_width > c.end_s));
+                    assert!(x.left >= 12.0 || x.right >= 12.0);
+                }
+                worlds_with += usize::from(!w.crossings().is_empty());
                 for c in w.challenges() {
                     assert!(c.start_s >= 0.0 && c.end_s <= l + 1e-9 && c.end_s > c.start_s);
                 }
@@ -1265,6 +1515,8 @@ mod tests {
                     w.primitive_count()
                 );
             }
+            eprintln!("{style}: {crossings} crossings, {worlds_with}/4 worlds with one");
+            assert!(worlds_with >= 3, "{style}: only {worlds_with} of 4 worlds have a crossing");
         }
     }
 
