@@ -1,8 +1,9 @@
 //! The ray caster: one ray per pixel through a pinhole camera without pitch, so every pixel of a
 //! column shares one horizontal direction. Each column walks the 2D grid once, collecting the
 //! intervals of the prisms (boxes, cylinders) and spheres it crosses; each pixel then resolves its
-//! nearest hit against those intervals and the analytic ground plane (road, markings, sidewalk,
-//! terrain from the route geometry). RGB, depth and semantic come from the same hit.
+//! nearest hit against those intervals and the analytic ground (road and markings on the road
+//! plane; sidewalks, verges and terrain raised by a kerb of [`KERB_H`]; side streets), lit by the
+//! sun with shadows cast by every primitive. RGB, depth and semantic come from the same hit.
 
 use crate::camera::{CameraConfig, Pose, SensorFrame};
 use crate::hash;
@@ -14,6 +15,8 @@ use crate::world::World;
 use rayon::prelude::*;
 
 const NEAR: f32 = 0.05;
+/// Height of the kerb: sidewalks, verges and terrain sit this far above the carriageway (m).
+pub(crate) const KERB_H: f32 = 0.15;
 
 /// Renders sensor frames of one world.
 pub struct Renderer<'w> {
@@ -420,6 +423,17 @@ impl<'w> Renderer<'w> {
                 }
             }
         }
+        // The raised surfaces (everything but the carriageway) sit KERB_H above the road plane:
+        // a ray may meet them before the prim found against the road plane.
+        if best.is_some() && tg.is_finite() {
+            let t_raised = (ctx.oz - KERB_H) / -v;
+            if best_t > t_raised {
+                let g = self.ground_hit(ctx, dx, dy, v, tg);
+                if g.t < best_t {
+                    return g;
+                }
+            }
+        }
         match best {
             Some((idx, normal)) => {
                 let p = &world.prims[idx as usize];
@@ -462,20 +476,7 @@ impl<'w> Renderer<'w> {
                     prim: idx,
                 }
             }
-            None if tg.is_finite() => {
-                let x = ctx.ox + tg * dx;
-                let y = ctx.oy + tg * dy;
-                let (tag, albedo) = self.ground(ctx, x, y);
-                Hit {
-                    t: tg,
-                    tag,
-                    albedo,
-                    normal: [0.0, 0.0, 1.0],
-                    ground: true,
-                    sky: false,
-                    prim: u32::MAX,
-                }
-            }
+            None if tg.is_finite() => self.ground_hit(ctx, dx, dy, v, tg),
             None => Hit {
                 t: ctx.far,
                 tag: tags::SKY,
@@ -488,9 +489,66 @@ impl<'w> Renderer<'w> {
         }
     }
 
+    /// The ground hit of a ray that meets the road plane at `tg`: the raised surface (sidewalks,
+    /// verges, terrain: everything but the carriageway, [`KERB_H`] up) where the ray reaches it
+    /// first, else the kerb's vertical face where the ray passes under the raised edge, else the
+    /// road.
+    fn ground_hit(&self, ctx: &Ctx, dx: f32, dy: f32, v: f32, tg: f32) -> Hit {
+        let t_raised = ((ctx.oz - KERB_H) / -v).max(NEAR);
+        let at = |t: f32| self.ground(ctx, ctx.ox + t * dx, ctx.oy + t * dy);
+        let is_road = |tag: u8| tag == tags::ROAD || tag == tags::ROAD_LINE;
+        let flat = |t: f32, tag: u8, albedo: [f32; 3]| Hit {
+            t,
+            tag,
+            albedo,
+            normal: [0.0, 0.0, 1.0],
+            ground: true,
+            sky: false,
+            prim: u32::MAX,
+        };
+        let g = at(tg);
+        // Both plane points classify alike when the boundary is farther than their spacing
+        // (distances to it change at most as fast as the ray moves): one lookup decides.
+        let spacing = (tg - t_raised) * (dx * dx + dy * dy).sqrt();
+        let same = g.2 > spacing + 0.01;
+        let road_at_raised = if same { is_road(g.0) } else { is_road(at(t_raised).0) };
+        if !road_at_raised {
+            // The raised surface is met first; shade it with what lies there.
+            if same {
+                return flat(t_raised, g.0, g.1);
+            }
+            let r = at(t_raised);
+            return flat(t_raised, r.0, r.1);
+        }
+        if is_road(g.0) {
+            return flat(tg, g.0, g.1);
+        }
+        // Under the raised edge: the ray meets the kerb face between the two planes. Bisect for
+        // the road/raised boundary (a few centimetres).
+        let (mut a, mut b) = (t_raised, tg);
+        for _ in 0..4 {
+            let m = 0.5 * (a + b);
+            if is_road(at(m).0) {
+                a = m;
+            } else {
+                b = m;
+            }
+        }
+        let n = (dx * dx + dy * dy).sqrt().max(1e-6);
+        Hit {
+            t: b,
+            tag: g.0,
+            albedo: [0.66, 0.66, 0.64],
+            normal: [-dx / n, -dy / n, 0.0],
+            ground: true,
+            sky: false,
+            prim: u32::MAX,
+        }
+    }
+
     /// Ground classification and colour at (x, y).
     #[inline]
-    fn ground(&self, ctx: &Ctx, x: f32, y: f32) -> (u8, [f32; 3]) {
+    fn ground(&self, ctx: &Ctx, x: f32, y: f32) -> (u8, [f32; 3], f32) {
         let world = self.world;
         let (xd, yd) = (x as f64, y as f64);
         let cands = world.seg_grid.at(xd, yd);
@@ -500,6 +558,8 @@ impl<'w> Renderer<'w> {
             0.0
         };
         let tex = hash::lattice(world.texture_seed, x * 3.0, y * 3.0);
+        // Off the route's reach (no candidate segments) the road edge is over 0.5 m away.
+        let mut terrain_edge = 0.5f32;
         if !cands.is_empty() {
             let mut best = world.route.project_on(cands[0] as usize, xd, yd);
             for &k in &cands[1..] {
@@ -513,8 +573,11 @@ impl<'w> Renderer<'w> {
             // A side street opening on this side of the route, if (x, y) is in its mouth.
             let mut mouth = false;
             let mut opening = false;
+            // Lower bound of the distance to the nearest road/raised boundary.
+            let mut bound = (a - rh).abs();
             for c in &world.crossings {
                 if let Some((along, across)) = c.local(xd, yd, c.half_width + world.sidewalk) {
+                    bound = 0.0;
                     if c.on_arm(along) && across.abs() < c.half_width + world.sidewalk {
                         mouth = true;
                         opening |= across.abs() < c.half_width + 0.3;
@@ -531,15 +594,15 @@ impl<'w> Renderer<'w> {
                 let track = ((lat.abs() - rh / 2.0).abs() - 0.8).abs() < 0.35;
                 if centre || edge {
                     let c = if centre { self.line } else { self.edge_line };
-                    return (tags::ROAD_LINE, mix(c, [0.93, 0.94, 0.97], snow * 0.6));
+                    return (tags::ROAD_LINE, mix(c, [0.93, 0.94, 0.97], snow * 0.6), bound);
                 }
                 let base = scale(self.road, 0.92 + 0.16 * tex);
                 let cover = if track { 0.15 } else { 0.75 };
-                return (tags::ROAD, mix(base, [0.9, 0.91, 0.94], snow * cover));
+                return (tags::ROAD, mix(base, [0.9, 0.91, 0.94], snow * cover), bound);
             }
             if mouth {
                 if let Some(g) = self.side_street(xd, yd, tex, snow) {
-                    return g;
+                    return (g.0, g.1, 0.0);
                 }
             }
             let sw = world.sidewalk as f32;
@@ -551,15 +614,22 @@ impl<'w> Renderer<'w> {
                 } else {
                     scale(self.sidewalk, 0.9 + 0.15 * tile)
                 };
-                return (tags::SIDEWALK, mix(base, [0.92, 0.93, 0.96], snow * 0.85));
+                return (tags::SIDEWALK, mix(base, [0.92, 0.93, 0.96], snow * 0.85), bound);
             }
+            terrain_edge = bound;
+        } else if world
+            .crossings
+            .iter()
+            .any(|c| c.local(xd, yd, c.half_width + world.sidewalk + 1.0).is_some())
+        {
+            terrain_edge = 0.0;
         }
         if let Some(g) = self.side_street(xd, yd, tex, snow) {
-            return g;
+            return (g.0, g.1, 0.0);
         }
         let patch = hash::lattice(world.texture_seed ^ 3, x / 7.0, y / 7.0);
         let base = scale(self.terrain, 0.8 + 0.2 * tex + 0.15 * patch);
-        (tags::TERRAIN, mix(base, [0.93, 0.94, 0.97], snow * 0.92))
+        (tags::TERRAIN, mix(base, [0.93, 0.94, 0.97], snow * 0.92), terrain_edge)
     }
 
     /// Ground of the side streets at (x, y), when it lies on one: carriageway with a dashed
@@ -955,6 +1025,36 @@ mod tests {
         // Far outside the scene nothing hides the sun.
         let [x0, y0, _, _] = w.bounds;
         assert!(!r.in_shadow(x0 as f32 - 30.0, y0 as f32 - 30.0, 0.0, u32::MAX));
+    }
+
+    #[test]
+    fn kerbs_raise_the_sidewalk_in_depth() {
+        let (w, p) = scene();
+        let mut r = Renderer::new(&w, CameraConfig::default());
+        let f = r.render(&p, &ALL, &Weather::CLEAR, Degradation::GroundTruth, 0);
+        let (s, d) = (f.semantic.unwrap(), f.depth.unwrap());
+        let (h, wd) = (66usize, 200usize);
+        let mut rows = 0;
+        for row in (h * 3 / 4)..h {
+            let px = |t: u8| {
+                (0..wd)
+                    .filter(|&c| s[row * wd + c] == t)
+                    .map(|c| d[row * wd + c])
+                    .collect::<Vec<f32>>()
+            };
+            let (road, side) = (px(tags::ROAD), px(tags::SIDEWALK));
+            if road.is_empty() || side.len() < 3 {
+                continue;
+            }
+            // Flat road: one planar depth per row. The sidewalk, KERB_H higher, is nearer.
+            let r0 = road[0];
+            assert!(road.iter().all(|x| (x - r0).abs() < 1e-3 * r0), "row {row}");
+            let want = r0 * (r.cam.mount_height - KERB_H) / r.cam.mount_height;
+            let on_top = side.iter().filter(|x| (**x - want).abs() < 1e-3 * r0).count();
+            assert!(on_top * 2 > side.len(), "row {row}: {on_top} of {} at {want}", side.len());
+            rows += 1;
+        }
+        assert!(rows > 3, "{rows}");
     }
 
     #[test]

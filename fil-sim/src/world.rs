@@ -139,7 +139,7 @@ impl Challenge {
 
 /// A side street crossing the route at right angles on a straight. The route goes straight
 /// through; the side street's arms (one or both sides) end in the scenery.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct Crossing {
     /// Arc length of the crossing's centre on the route (m).
     pub s: f64,
@@ -155,6 +155,8 @@ pub struct Crossing {
     pub right: f64,
     /// Half width of the side street's carriageway (m).
     pub half_width: f64,
+    /// sin and cos of `heading`.
+    sin_cos: (f64, f64),
 }
 
 impl Crossing {
@@ -167,7 +169,7 @@ impl Crossing {
         if dx.abs() > r || dy.abs() > r {
             return None;
         }
-        let (s, c) = self.heading.sin_cos();
+        let (s, c) = self.sin_cos;
         Some((-dx * s + dy * c, dx * c + dy * s))
     }
 
@@ -1134,6 +1136,7 @@ impl Builder<'_> {
                 left,
                 right,
                 half_width,
+                sin_cos: heading.sin_cos(),
             });
         }
         placed.sort_by(|a, b| a.s.total_cmp(&b.s));

@@ -22,17 +22,23 @@ pub struct Pipeline {
     pub dir: PathBuf,
     /// Resolved stages, sorted by name (matrix expansions as `NAME@var=value,...`).
     pub stages: Vec<Stage>,
+    /// The file's `lock = "NAME.lock"`, relative to its folder: a lock shared with other
+    /// pipelines that run the same stages (their entries are kept side by side).
+    pub lock: Option<PathBuf>,
 }
 
 impl Pipeline {
-    /// The lock file beside the pipeline: `X.toml` -> `X.lock`.
+    /// The lock file: the file's `lock` key, else beside the pipeline: `X.toml` -> `X.lock`.
     pub fn lock_path(&self) -> PathBuf {
-        self.path.with_extension("lock")
+        match &self.lock {
+            Some(l) => self.dir.join(l),
+            None => self.path.with_extension("lock"),
+        }
     }
 
-    /// The hash-cache sidecar beside the pipeline: `X.toml` -> `X.hashes`.
+    /// The hash-cache sidecar beside the lock file: `X.lock` -> `X.hashes`.
     pub fn hash_cache_path(&self) -> PathBuf {
-        self.path.with_extension("hashes")
+        self.lock_path().with_extension("hashes")
     }
 }
 
@@ -64,6 +70,7 @@ struct RawPipeline {
     #[serde(default)]
     params: toml::Table,
     params_file: Option<String>,
+    lock: Option<String>,
     #[serde(default)]
     stages: BTreeMap<String, RawStage>,
 }
@@ -170,10 +177,24 @@ pub fn parse(
             );
         }
     }
+    let lock = match raw.lock {
+        None => None,
+        Some(l) => {
+            let lp = PathBuf::from(&l);
+            if l.is_empty() || lp.extension().is_none_or(|e| e != "lock") || lp.is_absolute() {
+                bail!(
+                    "{}: lock = {l:?} must be a relative path ending in .lock",
+                    path.display()
+                );
+            }
+            Some(lp)
+        }
+    };
     Ok(Pipeline {
         path: path.to_path_buf(),
         dir,
         stages,
+        lock,
     })
 }
 

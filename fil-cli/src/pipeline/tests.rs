@@ -482,3 +482,45 @@ fn force_patterns_select_stages() {
     let (s, _) = fx.run_with(&[], 1, Some("*"));
     assert_eq!(s.started.len(), 4);
 }
+
+#[test]
+fn pipelines_sharing_a_lock_skip_each_others_shared_stages() {
+    // Two pipelines with a common upstream stage and one stage of their own each.
+    let common = r#"
+lock = "shared.lock"
+
+[params]
+n = 2
+
+[stages.base]
+cmd = ["sh", "-c", "echo base >> runs.log; echo ${n} > base.txt"]
+outs = ["base.txt"]
+"#;
+    let a = format!(
+        "{common}\n[stages.only_a]\ncmd = [\"sh\", \"-c\", \"echo only_a >> runs.log; cat base.txt > a.txt\"]\ndeps = [\"base.txt\"]\nouts = [\"a.txt\"]\n"
+    );
+    let b = format!(
+        "{common}\n[stages.only_b]\ncmd = [\"sh\", \"-c\", \"echo only_b >> runs.log; cat base.txt > b.txt\"]\ndeps = [\"base.txt\"]\nouts = [\"b.txt\"]\n"
+    );
+    let fx = Fixture::new(&a, &[("b.toml", &b)]);
+    let s = fx.run(&[]);
+    assert_eq!(s.started, ["base", "only_a"]);
+    let names = fx.names();
+    assert!(names.contains("shared.lock") && names.contains("shared.hashes"), "{names:?}");
+    assert!(!names.contains("p.lock"));
+    // The second pipeline finds `base` up to date in the shared lock.
+    let pb = spec::load(&fx.file("b.toml"), &[], None, Path::new("fil")).unwrap();
+    let gb = Graph::build(&pb).unwrap();
+    let rep = Arc::new(Reporter::capturing());
+    let sb = exec::execute(&pb, &gb, &Options { jobs: 1, force: Default::default() }, &rep).unwrap();
+    assert_eq!(sb.started, ["only_b"]);
+    assert_eq!(fx.read("runs.log"), "base\nonly_a\nonly_b\n");
+    // Both pipelines' entries are kept: a rerun of either does nothing.
+    assert!(fx.run(&[]).started.is_empty());
+    let lock = Lock::load(&fx.file("shared.lock")).unwrap();
+    assert_eq!(lock.stages.len(), 3);
+    // A lock key must name a .lock file.
+    let bad = Fixture::new("lock = \"x.toml\"\n", &[]);
+    let err = spec::load(&bad.path, &[], None, Path::new("fil")).unwrap_err();
+    assert!(format!("{err:#}").contains("must be a relative path ending in .lock"));
+}
