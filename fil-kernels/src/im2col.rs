@@ -28,6 +28,28 @@ fn for_each_run(
     }
 }
 
+/// `dst[j] = src[j * s]` for every `j`; `src` holds exactly `(dst.len() - 1) * s + 1` values.
+/// Written per stride so the loops carry no iterator state and vectorise.
+#[inline(always)]
+fn gather(dst: &mut [f32], src: &[f32], s: usize) {
+    let n = dst.len();
+    match s {
+        1 => dst.copy_from_slice(&src[..n]),
+        2 => {
+            let (head, last) = dst.split_at_mut(n - 1);
+            for (d, pair) in head.iter_mut().zip(src.chunks_exact(2)) {
+                *d = pair[0];
+            }
+            last[0] = src[2 * (n - 1)];
+        }
+        _ => {
+            for (j, d) in dst.iter_mut().enumerate() {
+                *d = src[j * s];
+            }
+        }
+    }
+}
+
 /// Fills `col` (`[c*k*k, p1-p0]`, row-major) with the patches of image `x` (`[c, h, w]`) for the
 /// output pixels `p0..p1`.
 pub fn im2col(g: &ConvGeometry, x: &[f32], p0: usize, p1: usize, col: &mut [f32]) {
@@ -58,14 +80,7 @@ pub fn im2col(g: &ConvGeometry, x: &[f32], p0: usize, p1: usize, col: &mut [f32]
                     }
                     // First input column of the run; `a >= lo` guarantees it is inside the image.
                     let i0 = a * s + kj - pad;
-                    if s == 1 {
-                        mid.copy_from_slice(&xrow[i0..i0 + mid.len()]);
-                    } else {
-                        let src = &xrow[i0..i0 + (mid.len() - 1) * s + 1];
-                        for (d, v) in mid.iter_mut().zip(src.iter().step_by(s)) {
-                            *d = *v;
-                        }
-                    }
+                    gather(mid, &xrow[i0..i0 + (mid.len() - 1) * s + 1], s);
                 });
             }
         }

@@ -22,7 +22,12 @@ fn expm1_neg(x: f32) -> f32 {
     let p = p * r + 0.5;
     let em1_r = (p * r) * r + r;
     // 2^n as float bits: (n + 127) << 23, n in [-126, 0].
-    let two_n = f32::from_bits(((t.to_bits() as i32 - MAGIC.to_bits() as i32 + 127) << 23) as u32);
+    let two_n = f32::from_bits(
+        ((t.to_bits() as i32)
+            .wrapping_sub(MAGIC.to_bits() as i32)
+            .wrapping_add(127)
+            << 23) as u32,
+    );
     // exp(x) - 1 = 2^n (exp(r) - 1) + (2^n - 1): exact near zero where n = 0.
     two_n * em1_r + (two_n - 1.0)
 }
