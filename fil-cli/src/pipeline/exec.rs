@@ -37,6 +37,8 @@ pub enum Reason {
         /// Current value.
         new: Option<String>,
     },
+    /// The `fil` binary differs from the one it last ran with.
+    ToolChanged,
     /// Its list of deps differs from the recorded one.
     DepsChanged,
     /// A dep's content changed.
@@ -64,6 +66,7 @@ impl fmt::Display for Reason {
             Reason::ParamChanged { name, old, new } => {
                 write!(f, "param {name} changed: {} -> {}", show(old), show(new))
             }
+            Reason::ToolChanged => write!(f, "the fil binary changed"),
             Reason::DepsChanged => write!(f, "list of deps changed"),
             Reason::DepChanged(p) => write!(f, "dep {p} changed"),
             Reason::DepMissing(p) => write!(f, "dep {p} missing"),
@@ -82,6 +85,8 @@ pub struct Check {
     pub reason: Option<Reason>,
     /// Current dep hashes (`None`: missing).
     pub deps: BTreeMap<String, Option<String>>,
+    /// Current hash of the stage's `fil` binary (`None`: not used, or not a readable file).
+    pub tool: Option<String>,
 }
 
 /// Compares a stage with its lock entry, hashing its deps and outs.
@@ -95,8 +100,12 @@ pub fn check(
     for dep in &stage.deps {
         deps.insert(dep.clone(), hasher.hash(dep)?);
     }
-    let reason = stale_reason(stage, entry, hasher, forced, &deps)?;
-    Ok(Check { reason, deps })
+    let tool = match &stage.tool {
+        Some(t) => hasher.hash(t)?,
+        None => None,
+    };
+    let reason = stale_reason(stage, entry, hasher, forced, &deps, tool.as_ref())?;
+    Ok(Check { reason, deps, tool })
 }
 
 fn stale_reason(
@@ -105,6 +114,7 @@ fn stale_reason(
     hasher: &Hasher,
     forced: bool,
     deps: &BTreeMap<String, Option<String>>,
+    tool: Option<&String>,
 ) -> Result<Option<Reason>> {
     if let Some((dep, _)) = deps.iter().find(|(_, h)| h.is_none()) {
         return Ok(Some(Reason::DepMissing(dep.clone())));
@@ -128,6 +138,9 @@ fn stale_reason(
     }
     if entry.cmd != stage.cmd_record {
         return Ok(Some(Reason::CmdChanged));
+    }
+    if entry.tool.as_ref() != tool {
+        return Ok(Some(Reason::ToolChanged));
     }
     if !entry.deps.keys().eq(deps.keys()) {
         return Ok(Some(Reason::DepsChanged));
@@ -303,6 +316,7 @@ pub fn execute(
                             deps,
                             outs: BTreeMap::new(),
                             params: stage.params.clone(),
+                            tool: checked.tool.clone(),
                         },
                     );
                     let (stage, dir, hasher, rep, tx) = (

@@ -1,7 +1,8 @@
 //! The lock file (what each stage last ran with, by content hash) and the hash cache sidecar.
 //!
 //! `X.lock` is deterministic JSON with sorted keys: per stage the recorded argv, the sha256 of every
-//! dep and out, and the values of the params it reads. `X.hashes` caches file hashes keyed by
+//! dep and out, the values of the params it reads and, for stages that run `${fil}`, the sha256 of
+//! the `fil` binary (a new build reruns them, as make would for a changed compiler). `X.hashes` caches file hashes keyed by
 //! (size, mtime, inode) so unchanged big files are not rehashed. Both are written atomically
 //! (temporary file in the same folder, fsync, rename), so an interrupted run leaves either the old
 //! or the new version, never a torn one.
@@ -51,6 +52,9 @@ pub struct StageLock {
     pub outs: BTreeMap<String, String>,
     /// Param name -> rendered value.
     pub params: BTreeMap<String, String>,
+    /// sha256 of the `fil` binary the stage ran with, when its command runs `${fil}`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tool: Option<String>,
 }
 
 impl Lock {
@@ -329,6 +333,7 @@ mod tests {
                     deps: BTreeMap::from([("z".into(), "1".into()), ("y".into(), "2".into())]),
                     outs: BTreeMap::new(),
                     params: BTreeMap::new(),
+                    tool: None,
                 },
             );
         }

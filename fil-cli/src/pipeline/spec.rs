@@ -62,6 +62,9 @@ pub struct Stage {
     pub outs: Vec<String>,
     /// Values of the params this stage reads: those listed in `params` plus those interpolated.
     pub params: BTreeMap<String, String>,
+    /// The `fil` binary when the command runs it (`${fil}`): an implicit dep, so a new build of
+    /// the toolkit reruns the stages it would compute differently.
+    pub tool: Option<String>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -408,6 +411,10 @@ fn resolve_stage(
             read.insert(p, render_record(v));
         }
     }
+    let tool = cmd_record
+        .iter()
+        .any(|a| a.contains("${fil}"))
+        .then(|| fil.to_string());
     Ok(Stage {
         name,
         base: base.to_string(),
@@ -417,6 +424,7 @@ fn resolve_stage(
         deps,
         outs: outs_sorted,
         params: read,
+        tool,
     })
 }
 

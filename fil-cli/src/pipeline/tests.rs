@@ -524,3 +524,36 @@ outs = ["base.txt"]
     let err = spec::load(&bad.path, &[], None, Path::new("fil")).unwrap_err();
     assert!(format!("{err:#}").contains("must be a relative path ending in .lock"));
 }
+
+#[test]
+fn a_new_fil_binary_reruns_the_stages_that_run_it() {
+    // The fixture's `${fil}` is the file `fil` in the pipeline folder.
+    let text = r#"
+[stages.uses_fil]
+cmd = ["sh", "-c", "echo uses_fil >> runs.log; echo ${fil} > a.txt"]
+outs = ["a.txt"]
+
+[stages.plain]
+cmd = ["sh", "-c", "echo plain >> runs.log; echo x > b.txt"]
+outs = ["b.txt"]
+"#;
+    let fx = Fixture::new(text, &[("fil", "build 1")]);
+    assert_eq!(fx.run(&[]).started, ["plain", "uses_fil"]);
+    assert!(fx.run(&[]).started.is_empty());
+    fx.write("fil", "build 2");
+    let (p, g) = fx.load(&[]);
+    let plan = exec::plan(&p, &g, &BTreeSet::new()).unwrap();
+    let reasons: Vec<(String, Option<Reason>)> = plan
+        .into_iter()
+        .map(|(i, r)| (p.stages[i].name.clone(), r))
+        .collect();
+    assert_eq!(
+        reasons,
+        [
+            ("plain".to_string(), None),
+            ("uses_fil".to_string(), Some(Reason::ToolChanged))
+        ]
+    );
+    assert_eq!(fx.run(&[]).started, ["uses_fil"]);
+    assert_eq!(fx.read("runs.log"), "plain\nuses_fil\nuses_fil\n");
+}
