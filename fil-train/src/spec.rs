@@ -55,7 +55,7 @@ impl ConvLayer {
     /// (too small, or a stride that would drop trailing pixels).
     pub fn out_size(&self, input: u32) -> Option<u32> {
         let padded = input as usize + 2 * self.padding;
-        if padded < self.kernel || (padded - self.kernel) % self.stride != 0 {
+        if padded < self.kernel || !(padded - self.kernel).is_multiple_of(self.stride) {
             return None;
         }
         Some(((padded - self.kernel) / self.stride + 1) as u32)

@@ -91,7 +91,7 @@ pub fn write(dir: &Path, name: &str, s: &Synth) -> (PathBuf, Vec<(String, f32)>)
                     world_seed: s.seed,
                     weather: "clear".into(),
                 },
-                labels: s.labelled.then(|| FrameLabels {
+                labels: s.labelled.then_some(FrameLabels {
                     steering: steer,
                     throttle: 0.5,
                     speed: 6.0,
