@@ -100,7 +100,11 @@ mod tests {
             let t = world.expert_time(i);
             // The expert holds about the cruise speed through every stretch.
             let nominal = c.length() / TARGET_SPEED;
-            assert!(t > 0.0 && (t - nominal).abs() < 0.15 * nominal + 0.1, "{}: {t} vs {nominal}", c.label());
+            assert!(
+                t > 0.0 && (t - nominal).abs() < 0.15 * nominal + 0.1,
+                "{}: {t} vs {nominal}",
+                c.label()
+            );
             turns += usize::from(c.kind == ChallengeKind::Turn);
         }
         assert!(turns > 0);

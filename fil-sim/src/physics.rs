@@ -234,7 +234,11 @@ impl Physics {
                 ((y0 + y1) / 2.0) as f32,
                 -0.5,
             ))
-            .collision_groups(InteractionGroups::new(GROUND, Group::NONE, InteractionTestMode::And))
+            .collision_groups(InteractionGroups::new(
+                GROUND,
+                Group::NONE,
+                InteractionTestMode::And,
+            ))
             .user_data(u128::MAX)
             .build(),
         );
@@ -251,7 +255,8 @@ impl Physics {
                 ))
                 .can_sleep(false),
         );
-        let car_groups = InteractionGroups::new(CAR, Group::ALL.difference(GROUND), InteractionTestMode::And);
+        let car_groups =
+            InteractionGroups::new(CAR, Group::ALL.difference(GROUND), InteractionTestMode::And);
         // Solid body: from the floor pan (0.3 m above the road) to the roof.
         let bottom = 0.3 - BODY_Z;
         let top = HEIGHT as f32 - BODY_Z;
@@ -272,19 +277,15 @@ impl Physics {
         // Contact sensor: the full footprint, from 5 cm above the road to the roof.
         let bottom = 0.05 - BODY_Z;
         let sensor = pw.colliders.insert_with_parent(
-            ColliderBuilder::cuboid(
-                HALF_LENGTH as f32,
-                HALF_WIDTH as f32,
-                (top - bottom) / 2.0,
-            )
-            .translation(Vector::new(0.0, 0.0, (top + bottom) / 2.0))
-            .density(0.0)
-            .sensor(true)
-            .collision_groups(car_groups)
-            .active_collision_types(ActiveCollisionTypes::all())
-            .active_events(ActiveEvents::COLLISION_EVENTS)
-            .user_data(u128::MAX)
-            .build(),
+            ColliderBuilder::cuboid(HALF_LENGTH as f32, HALF_WIDTH as f32, (top - bottom) / 2.0)
+                .translation(Vector::new(0.0, 0.0, (top + bottom) / 2.0))
+                .density(0.0)
+                .sensor(true)
+                .collision_groups(car_groups)
+                .active_collision_types(ActiveCollisionTypes::all())
+                .active_events(ActiveEvents::COLLISION_EVENTS)
+                .user_data(u128::MAX)
+                .build(),
             body,
             &mut pw.bodies,
         );
@@ -546,7 +547,11 @@ mod tests {
         let mut car = Car::at(&start, TARGET_SPEED);
         let mut kerb = false;
         for _ in 0..300 {
-            if phys.step(&mut car, -0.3, 0.02).started.contains(&ColliderKind::Kerb) {
+            if phys
+                .step(&mut car, -0.3, 0.02)
+                .started
+                .contains(&ColliderKind::Kerb)
+            {
                 kerb = true;
                 break;
             }

@@ -511,7 +511,11 @@ impl<'w> Renderer<'w> {
         // (distances to it change at most as fast as the ray moves): one lookup decides.
         let spacing = (tg - t_raised) * (dx * dx + dy * dy).sqrt();
         let same = g.2 > spacing + 0.01;
-        let road_at_raised = if same { is_road(g.0) } else { is_road(at(t_raised).0) };
+        let road_at_raised = if same {
+            is_road(g.0)
+        } else {
+            is_road(at(t_raised).0)
+        };
         if !road_at_raised {
             // The raised surface is met first; shade it with what lies there.
             if same {
@@ -594,11 +598,19 @@ impl<'w> Renderer<'w> {
                 let track = ((lat.abs() - rh / 2.0).abs() - 0.8).abs() < 0.35;
                 if centre || edge {
                     let c = if centre { self.line } else { self.edge_line };
-                    return (tags::ROAD_LINE, mix(c, [0.93, 0.94, 0.97], snow * 0.6), bound);
+                    return (
+                        tags::ROAD_LINE,
+                        mix(c, [0.93, 0.94, 0.97], snow * 0.6),
+                        bound,
+                    );
                 }
                 let base = scale(self.road, 0.92 + 0.16 * tex);
                 let cover = if track { 0.15 } else { 0.75 };
-                return (tags::ROAD, mix(base, [0.9, 0.91, 0.94], snow * cover), bound);
+                return (
+                    tags::ROAD,
+                    mix(base, [0.9, 0.91, 0.94], snow * cover),
+                    bound,
+                );
             }
             if mouth {
                 if let Some(g) = self.side_street(xd, yd, tex, snow) {
@@ -614,14 +626,17 @@ impl<'w> Renderer<'w> {
                 } else {
                     scale(self.sidewalk, 0.9 + 0.15 * tile)
                 };
-                return (tags::SIDEWALK, mix(base, [0.92, 0.93, 0.96], snow * 0.85), bound);
+                return (
+                    tags::SIDEWALK,
+                    mix(base, [0.92, 0.93, 0.96], snow * 0.85),
+                    bound,
+                );
             }
             terrain_edge = bound;
-        } else if world
-            .crossings
-            .iter()
-            .any(|c| c.local(xd, yd, c.half_width + world.sidewalk + 1.0).is_some())
-        {
+        } else if world.crossings.iter().any(|c| {
+            c.local(xd, yd, c.half_width + world.sidewalk + 1.0)
+                .is_some()
+        }) {
             terrain_edge = 0.0;
         }
         if let Some(g) = self.side_street(xd, yd, tex, snow) {
@@ -629,7 +644,11 @@ impl<'w> Renderer<'w> {
         }
         let patch = hash::lattice(world.texture_seed ^ 3, x / 7.0, y / 7.0);
         let base = scale(self.terrain, 0.8 + 0.2 * tex + 0.15 * patch);
-        (tags::TERRAIN, mix(base, [0.93, 0.94, 0.97], snow * 0.92), terrain_edge)
+        (
+            tags::TERRAIN,
+            mix(base, [0.93, 0.94, 0.97], snow * 0.92),
+            terrain_edge,
+        )
     }
 
     /// Ground of the side streets at (x, y), when it lies on one: carriageway with a dashed
@@ -957,7 +976,11 @@ mod tests {
     #[test]
     fn side_streets_are_road_with_a_zebra_crossing() {
         let w = World::generate(&WorldSpec::new(Style::Town, 5)).unwrap();
-        let c = w.crossings().iter().find(|c| c.left > 20.0 || c.right > 20.0).unwrap();
+        let c = w
+            .crossings()
+            .iter()
+            .find(|c| c.left > 20.0 || c.right > 20.0)
+            .unwrap();
         let side = if c.left >= c.right { 1.0 } else { -1.0 };
         // From the crossing's centre, look down the side street.
         let pose = Pose {
@@ -1050,8 +1073,15 @@ mod tests {
             let r0 = road[0];
             assert!(road.iter().all(|x| (x - r0).abs() < 1e-3 * r0), "row {row}");
             let want = r0 * (r.cam.mount_height - KERB_H) / r.cam.mount_height;
-            let on_top = side.iter().filter(|x| (**x - want).abs() < 1e-3 * r0).count();
-            assert!(on_top * 2 > side.len(), "row {row}: {on_top} of {} at {want}", side.len());
+            let on_top = side
+                .iter()
+                .filter(|x| (**x - want).abs() < 1e-3 * r0)
+                .count();
+            assert!(
+                on_top * 2 > side.len(),
+                "row {row}: {on_top} of {} at {want}",
+                side.len()
+            );
             rows += 1;
         }
         assert!(rows > 3, "{rows}");

@@ -37,6 +37,10 @@ pub(crate) struct Segment {
     pub y0: f64,
     pub h0: f64,
     pub kind: SegKind,
+    /// sin and cos of `h0`, and both end points (cached: projections are the renderer's
+    /// innermost ground lookup).
+    sc0: (f64, f64),
+    ends: [(f64, f64); 2],
 }
 
 /// Where a point lies relative to the route.
@@ -51,11 +55,28 @@ pub(crate) struct Projection {
 }
 
 impl Segment {
+    /// A segment of `len` metres from (x0, y0) with heading `h0`, starting at arc length `s0`.
+    pub fn new(s0: f64, len: f64, x0: f64, y0: f64, h0: f64, kind: SegKind) -> Segment {
+        let mut g = Segment {
+            s0,
+            len,
+            x0,
+            y0,
+            h0,
+            kind,
+            sc0: h0.sin_cos(),
+            ends: [(x0, y0); 2],
+        };
+        let (bx, by, _) = g.point(len);
+        g.ends[1] = (bx, by);
+        g
+    }
+
     /// Position and heading at `ds` metres into the segment.
     pub fn point(&self, ds: f64) -> (f64, f64, f64) {
         match self.kind {
             SegKind::Line => {
-                let (s, c) = self.h0.sin_cos();
+                let (s, c) = self.sc0;
                 (self.x0 + ds * c, self.y0 + ds * s, self.h0)
             }
             SegKind::Arc {
@@ -83,7 +104,7 @@ impl Segment {
     pub fn project(&self, x: f64, y: f64) -> (f64, f64, f64) {
         match self.kind {
             SegKind::Line => {
-                let (s, c) = self.h0.sin_cos();
+                let (s, c) = self.sc0;
                 let dx = x - self.x0;
                 let dy = y - self.y0;
                 let along = dx * c + dy * s;
@@ -120,8 +141,7 @@ impl Segment {
                     (ang * radius, lat, lat.abs())
                 } else {
                     // Outside the arc's sweep: nearer end.
-                    let (ax, ay, _) = self.point(0.0);
-                    let (bx, by, _) = self.point(self.len);
+                    let [(ax, ay), (bx, by)] = self.ends;
                     let da = ((x - ax).powi(2) + (y - ay).powi(2)).sqrt();
                     let db = ((x - bx).powi(2) + (y - by).powi(2)).sqrt();
                     if da < db {
@@ -219,31 +239,24 @@ mod tests {
         let mut segs = Vec::new();
         let (mut x, mut y, mut h, mut s) = (0.0, 0.0, 0.0f64, 0.0);
         for _ in 0..4 {
-            let line = Segment {
-                s0: s,
-                len: 20.0,
-                x0: x,
-                y0: y,
-                h0: h,
-                kind: SegKind::Line,
-            };
+            let line = Segment::new(s, 20.0, x, y, h, SegKind::Line);
             let (x1, y1, _) = line.point(20.0);
             segs.push(line);
             s += 20.0;
             let (sn, cs) = h.sin_cos();
-            let arc = Segment {
-                s0: s,
-                len: 10.0 * PI / 2.0,
-                x0: x1,
-                y0: y1,
-                h0: h,
-                kind: SegKind::Arc {
+            let arc = Segment::new(
+                s,
+                10.0 * PI / 2.0,
+                x1,
+                y1,
+                h,
+                SegKind::Arc {
                     cx: x1 - 10.0 * sn,
                     cy: y1 + 10.0 * cs,
                     radius: 10.0,
                     dir: 1.0,
                 },
-            };
+            );
             let (x2, y2, h2) = arc.point(arc.len);
             s += arc.len;
             segs.push(arc);

@@ -413,33 +413,26 @@ fn gen_route(
         }
         let (vx, vy) = verts[i];
         let h = uy.atan2(ux);
-        let line = Segment {
-            s0: s,
-            len,
-            x0: vx + ti * ux,
-            y0: vy + ti * uy,
-            h0: h,
-            kind: SegKind::Line,
-        };
+        let line = Segment::new(s, len, vx + ti * ux, vy + ti * uy, h, SegKind::Line);
         let (ex, ey, _) = line.point(len);
         segs.push(line);
         s += len;
         let d = phi[j].signum();
         let (sn, cs) = h.sin_cos();
         let arc_len = rad[j] * phi[j].abs();
-        segs.push(Segment {
-            s0: s,
-            len: arc_len,
-            x0: ex,
-            y0: ey,
-            h0: h,
-            kind: SegKind::Arc {
+        segs.push(Segment::new(
+            s,
+            arc_len,
+            ex,
+            ey,
+            h,
+            SegKind::Arc {
                 cx: ex - d * rad[j] * sn,
                 cy: ey + d * rad[j] * cs,
                 radius: rad[j],
                 dir: d,
             },
-        });
+        ));
         s += arc_len;
     }
     let route = Route { segs, length: s };
@@ -1095,7 +1088,11 @@ impl Builder<'_> {
             }
             let k = self.rng.random_range(0..slots.len());
             let (a, b) = slots.swap_remove(k);
-            let s = if b > a { self.rng.random_range(a..b) } else { a };
+            let s = if b > a {
+                self.rng.random_range(a..b)
+            } else {
+                a
+            };
             let gap = 2.0 * (half_width + self.sidewalk) + 16.0;
             if s - gap >= a {
                 slots.push((a, s - gap));
@@ -1220,7 +1217,12 @@ impl Builder<'_> {
         // Along both sides of each side-street arm, from the route's edge to the arm's end.
         for c in &self.crossings {
             let (sn, cs) = c.heading.sin_cos();
-            let at = |along: f64, across: f64| (c.x - sn * along + cs * across, c.y + cs * along + sn * across);
+            let at = |along: f64, across: f64| {
+                (
+                    c.x - sn * along + cs * across,
+                    c.y + cs * along + sn * across,
+                )
+            };
             for (side, len) in [(1.0, c.left), (-1.0, c.right)] {
                 if len == 0.0 {
                     continue;
@@ -1494,9 +1496,12 @@ mod tests {
                 crossings += w.crossings().len();
                 for x in w.crossings() {
                     // On a straight, clear of every obstacle window, and left or right arm real.
-                    assert!(w.challenges().iter().any(|c| c.kind == ChallengeKind::Straight
-                        && c.start_s < x.s - x.half_width
-                        && c.end_s > x.s + x.half_width));
+                    assert!(w
+                        .challenges()
+                        .iter()
+                        .any(|c| c.kind == ChallengeKind::Straight
+                            && c.start_s < x.s - x.half_width
+                            && c.end_s > x.s + x.half_width));
                     assert!(w
                         .challenges()
                         .iter()
@@ -1519,7 +1524,10 @@ mod tests {
                 );
             }
             eprintln!("{style}: {crossings} crossings, {worlds_with}/4 worlds with one");
-            assert!(worlds_with >= 3, "{style}: only {worlds_with} of 4 worlds have a crossing");
+            assert!(
+                worlds_with >= 3,
+                "{style}: only {worlds_with} of 4 worlds have a crossing"
+            );
         }
     }
 
