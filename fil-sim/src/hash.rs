@@ -29,19 +29,38 @@ pub(crate) fn normal(h: u64) -> f32 {
     (-2.0 * u1.ln()).sqrt() * (std::f32::consts::TAU * u2).cos()
 }
 
+/// `x.floor() as i64` without the libm call (the baseline x86-64 target has no rounding
+/// instruction); the same value for every finite `x`.
+#[inline(always)]
+fn floor_i64(x: f32) -> i64 {
+    let t = x as i64;
+    if (t as f32) > x {
+        t - 1
+    } else {
+        t
+    }
+}
+
 /// Value noise on an integer lattice in [0, 1): cheap texture for surfaces.
 #[inline]
 pub(crate) fn lattice(seed: u64, x: f32, y: f32) -> f32 {
-    unit(hash3(
-        seed,
-        x.floor() as i64 as u64,
-        y.floor() as i64 as u64,
-    ))
+    unit(hash3(seed, floor_i64(x) as u64, floor_i64(y) as u64))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn fast_floor_matches_floor() {
+        for i in -20_000i32..20_000 {
+            for x in [i as f32 * 0.37, i as f32 * 0.001 - 0.0004, i as f32] {
+                assert_eq!(floor_i64(x), x.floor() as i64, "{x}");
+            }
+        }
+        assert_eq!(floor_i64(-0.0), 0);
+        assert_eq!(floor_i64(f32::NAN), f32::NAN.floor() as i64);
+    }
 
     #[test]
     fn unit_and_normal_are_in_range() {

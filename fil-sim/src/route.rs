@@ -198,8 +198,10 @@ impl Route {
     pub fn project_on(&self, i: usize, x: f64, y: f64) -> Projection {
         let g = &self.segs[i];
         let (ds, lat, dist) = g.project(x, y);
+        // s0 + ds lies in [0, length] (+ rounding): wrap without fmod.
+        let s = g.s0 + ds;
         Projection {
-            s: (g.s0 + ds).rem_euclid(self.length),
+            s: if s >= self.length { s - self.length } else { s },
             lat,
             dist,
         }
