@@ -9,7 +9,8 @@
 //! - **Straight**: failed on a lane departure ("lane-departure": |lateral offset from the ego-lane
 //!   centre| beyond lane/2 - car/2 for more than 0.5 s, not counted inside obstacle windows, where
 //!   the avoidance manoeuvre uses the other lane), off-road, or a collision with anything but an
-//!   obstacle (those count for the obstacle).
+//!   obstacle (those count for the obstacle). Side-street crossings lie inside straights: the
+//!   route goes straight through, and turning into the side street is off-road.
 //!
 //! After a failure the car is put back on the ego lane at the next checkpoint (the next challenge
 //! boundary that is not inside an obstacle window) and the drive goes on; each such reset is an
