@@ -313,6 +313,43 @@ mod tests {
         }
     }
 
+    /// The expert, except that it turns right into the side street at `s_turn`.
+    struct TurnsOff<'w> {
+        expert: ExpertDriver<'w>,
+        s_turn: f64,
+    }
+    impl Driver for TurnsOff<'_> {
+        fn steer(&mut self, f: &SensorFrame, s: &CarState) -> Result<f32, SimError> {
+            if s.lap == 0 && (s.route_s - self.s_turn).abs() < 6.0 {
+                return Ok(-1.0);
+            }
+            self.expert.steer(f, s)
+        }
+    }
+
+    #[test]
+    fn turning_into_a_side_street_is_off_road_on_that_straight() {
+        let (world, c) = (0..20)
+            .find_map(|seed| {
+                let w = World::generate(&WorldSpec::new(Style::Town, seed)).unwrap();
+                let c = w.crossings().iter().find(|c| c.right >= 20.0)?.clone();
+                Some((w, c))
+            })
+            .unwrap();
+        let mut d = TurnsOff {
+            expert: ExpertDriver::new(&world),
+            s_turn: c.s - c.half_width,
+        };
+        let r = drive(&world, &mut d, &cfg(Weather::CLEAR, 1)).unwrap();
+        let failed: Vec<_> = r.outcomes.iter().filter(|o| !o.passed).collect();
+        assert_eq!(failed.len(), 1, "{failed:?}");
+        let ch = &world.challenges()[failed[0].challenge_id as usize];
+        assert_eq!(ch.kind, ChallengeKind::Straight);
+        assert!(ch.start_s < c.s && c.s < ch.end_s);
+        assert_eq!(failed[0].reason.as_deref(), Some("off-road"));
+        assert_eq!(r.interventions, 1);
+    }
+
     #[test]
     fn drive_is_deterministic() {
         let world = World::generate(&WorldSpec::new(Style::Suburb, 2)).unwrap();
