@@ -781,6 +781,28 @@ impl Builder<'_> {
         });
     }
 
+    /// Picks a random slot `(a, b)` of arc lengths and a random position in it; what is left of
+    /// the slot farther than `gap` from that position stays available. `None` when no slot is left.
+    fn take_slot(&mut self, slots: &mut Vec<(f64, f64)>, gap: f64) -> Option<f64> {
+        if slots.is_empty() {
+            return None;
+        }
+        let k = self.rng.random_range(0..slots.len());
+        let (a, b) = slots.swap_remove(k);
+        let s = if b > a {
+            self.rng.random_range(a..b)
+        } else {
+            a
+        };
+        if s - gap >= a {
+            slots.push((a, s - gap));
+        }
+        if s + gap <= b {
+            slots.push((s + gap, b));
+        }
+        Some(s)
+    }
+
     fn route_dist(&self, x: f64, y: f64) -> f64 {
         self.route.project(x, y).dist
     }
@@ -834,25 +856,10 @@ impl Builder<'_> {
             .collect();
         let mut positions: Vec<f64> = Vec::new();
         for _ in 0..per_lap {
-            if slots.is_empty() {
+            let Some(s) = self.take_slot(&mut slots, 2.0 * OBSTACLE_WINDOW + 2.0) else {
                 break;
-            }
-            let k = self.rng.random_range(0..slots.len());
-            let (a, b) = slots.swap_remove(k);
-            let s = if b > a {
-                self.rng.random_range(a..b)
-            } else {
-                a
             };
             positions.push(s);
-            // The rest of the straight stays usable if long enough.
-            let gap = 2.0 * OBSTACLE_WINDOW + 2.0;
-            if s - gap >= a {
-                slots.push((a, s - gap));
-            }
-            if s + gap <= b {
-                slots.push((s + gap, b));
-            }
         }
         positions.sort_by(|a, b| a.total_cmp(b));
         let mix = self.p.obstacle_mix;
@@ -1083,23 +1090,13 @@ impl Builder<'_> {
         }
         let mut placed: Vec<Crossing> = Vec::new();
         for _ in 0..4 * want {
-            if slots.is_empty() || placed.len() == want {
+            if placed.len() == want {
                 break;
             }
-            let k = self.rng.random_range(0..slots.len());
-            let (a, b) = slots.swap_remove(k);
-            let s = if b > a {
-                self.rng.random_range(a..b)
-            } else {
-                a
-            };
             let gap = 2.0 * (half_width + self.sidewalk) + 16.0;
-            if s - gap >= a {
-                slots.push((a, s - gap));
-            }
-            if s + gap <= b {
-                slots.push((s + gap, b));
-            }
+            let Some(s) = self.take_slot(&mut slots, gap) else {
+                break;
+            };
             let (x, y, heading) = self.route.point(s);
             let arm = |side: f64| -> f64 {
                 let (nx, ny) = (-heading.sin() * side, heading.cos() * side);
