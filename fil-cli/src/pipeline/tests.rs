@@ -506,13 +506,25 @@ outs = ["base.txt"]
     let s = fx.run(&[]);
     assert_eq!(s.started, ["base", "only_a"]);
     let names = fx.names();
-    assert!(names.contains("shared.lock") && names.contains("shared.hashes"), "{names:?}");
+    assert!(
+        names.contains("shared.lock") && names.contains("shared.hashes"),
+        "{names:?}"
+    );
     assert!(!names.contains("p.lock"));
     // The second pipeline finds `base` up to date in the shared lock.
     let pb = spec::load(&fx.file("b.toml"), &[], None, Path::new("fil")).unwrap();
     let gb = Graph::build(&pb).unwrap();
     let rep = Arc::new(Reporter::capturing());
-    let sb = exec::execute(&pb, &gb, &Options { jobs: 1, force: Default::default() }, &rep).unwrap();
+    let sb = exec::execute(
+        &pb,
+        &gb,
+        &Options {
+            jobs: 1,
+            force: Default::default(),
+        },
+        &rep,
+    )
+    .unwrap();
     assert_eq!(sb.started, ["only_b"]);
     assert_eq!(fx.read("runs.log"), "base\nonly_a\nonly_b\n");
     // Both pipelines' entries are kept: a rerun of either does nothing.
