@@ -11,6 +11,7 @@ use fil_sim::{
     WorldSpec,
 };
 use fil_train::Policy;
+use rayon::prelude::*;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
@@ -97,83 +98,96 @@ pub fn run(a: &EvaluateArgs) -> Result<()> {
                 .with_context(|| format!("generating {} seed {s}", a.style))
         })
         .collect::<Result<_>>()?;
+    // Every (model, weather, world) drive is independent: run them in parallel (each drive's
+    // inference is one frame at a time, which keeps one core busy at best), then gather the
+    // results in this fixed order, so the output does not depend on scheduling.
+    let (nw, ns) = (weathers.len(), worlds.len());
+    let jobs: Vec<(usize, usize, usize)> = (0..models.len())
+        .flat_map(|m| (0..nw).flat_map(move |w| (0..ns).map(move |s| (m, w, s))))
+        .collect();
+    let pb = progress::bar(jobs.len() as u64, "evaluate");
+    let reports: Vec<fil_sim::DriveReport> = jobs
+        .par_iter()
+        .map(|&(m, w, s)| {
+            let (policy, meta) = &models[m];
+            let (world, seed, weather) = (&worlds[s], seeds[s], weathers[w]);
+            let spec = policy.spec();
+            let cfg = DriveConfig {
+                seed,
+                laps: a.laps,
+                weather,
+                degradation: a.degradation,
+                camera: CameraConfig::new(spec.input_height, spec.input_width)?,
+                modality: modality(policy.sensor()),
+                control_hz: a.control_hz,
+            };
+            let mut driver = PolicyDriver {
+                policy,
+                sensor: policy.sensor(),
+            };
+            let report = fil_sim::drive(world, &mut driver, &cfg).with_context(|| {
+                format!(
+                    "driving {} in {} {weather} seed {seed}",
+                    meta.model_id, a.style
+                )
+            })?;
+            pb.inc(1);
+            Ok(report)
+        })
+        .collect::<Result<_>>()?;
     let mut rows = Vec::new();
     let mut totals: BTreeMap<(String, String), DriveTotals> = BTreeMap::new();
-    let jobs = models.len() * weathers.len() * worlds.len();
-    let pb = progress::bar(jobs as u64, "evaluate");
-    for (policy, meta) in &models {
-        let spec = policy.spec();
-        let camera = CameraConfig::new(spec.input_height, spec.input_width)?;
-        for weather in &weathers {
-            let mut trace = Vec::new();
-            for (world, seed) in worlds.iter().zip(&seeds) {
-                let cfg = DriveConfig {
-                    seed: *seed,
-                    laps: a.laps,
-                    weather: *weather,
-                    degradation: a.degradation,
-                    camera,
-                    modality: modality(policy.sensor()),
-                    control_hz: a.control_hz,
-                };
-                let mut driver = PolicyDriver {
-                    policy,
-                    sensor: policy.sensor(),
-                };
-                let report = fil_sim::drive(world, &mut driver, &cfg).with_context(|| {
-                    format!(
-                        "driving {} in {} {weather} seed {seed}",
-                        meta.model_id, a.style
-                    )
-                })?;
-                let t = totals
-                    .entry((meta.model_id.clone(), weather.to_string()))
-                    .or_default();
-                t.interventions += u64::from(report.interventions);
-                t.distance_m += report.distance_m;
-                t.sim_time_s += report.sim_time_s;
-                let per = report.distance_m / report.outcomes.len().max(1) as f64;
-                for o in &report.outcomes {
-                    rows.push(EvalRow {
-                        model_id: meta.model_id.clone(),
-                        sensor: meta.sensor.name().to_string(),
-                        role: meta.role.to_string(),
-                        style: a.style.to_string(),
-                        seed: *seed,
-                        weather: weather.to_string(),
-                        lap: o.lap,
-                        challenge_kind: serde_json::to_value(o.kind)?
-                            .as_str()
-                            .unwrap_or("")
-                            .to_string(),
-                        challenge_id: o.challenge_id,
-                        passed: o.passed,
-                        failure_reason: o.reason.clone(),
-                        distance_m: per,
-                    });
-                }
-                if trace.is_empty() {
-                    trace = report.trace.clone();
-                }
-                pb.inc(1);
-            }
-            if let Some(dir) = &a.traces {
-                std::fs::create_dir_all(dir)
-                    .with_context(|| format!("creating {}", dir.display()))?;
-                let name = format!("trace-{}-{}", meta.model_id, weather.kind);
-                let pts: Vec<(f64, f64, f64)> = trace
-                    .iter()
-                    .map(|(t, p, e)| (*t, f64::from(*p), f64::from(*e)))
-                    .collect();
-                plot::steering_trace(
-                    &dir.join(format!("{name}.png")),
-                    &format!(
-                        "{} ({}) in {} {}",
-                        meta.model_id, meta.role, a.style, weather
-                    ),
-                    &pts,
-                )?;
-            }
+    let mut traces: BTreeMap<(usize, usize), Vec<(f64, f32, f32)>> = BTreeMap::new();
+    for (&(m, w, s), report) in jobs.iter().zip(&reports) {
+        let (_, meta) = &models[m];
+        let (seed, weather) = (seeds[s], &weathers[w]);
+        let t = totals
+            .entry((meta.model_id.clone(), weather.to_string()))
+            .or_default();
+        t.interventions += u64::from(report.interventions);
+        t.distance_m += report.distance_m;
+        t.sim_time_s += report.sim_time_s;
+        let per = report.distance_m / report.outcomes.len().max(1) as f64;
+        for o in &report.outcomes {
+            rows.push(EvalRow {
+                model_id: meta.model_id.clone(),
+                sensor: meta.sensor.name().to_string(),
+                role: meta.role.to_string(),
+                style: a.style.to_string(),
+                seed,
+                weather: weather.to_string(),
+                lap: o.lap,
+                challenge_kind: serde_json::to_value(o.kind)?
+                    .as_str()
+                    .unwrap_or("")
+                    .to_string(),
+                challenge_id: o.challenge_id,
+                passed: o.passed,
+                failure_reason: o.reason.clone(),
+                distance_m: per,
+            });
+        }
+        // The first world's trace stands for each model x weather.
+        traces.entry((m, w)).or_insert_with(|| report.trace.clone());
+    }
+    if let Some(dir) = &a.traces {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        for ((m, w), trace) in &traces {
+            let (_, meta) = &models[*m];
+            let weather = &weathers[*w];
+            let name = format!("trace-{}-{}", meta.model_id, weather.kind);
+            let pts: Vec<(f64, f64, f64)> = trace
+                .iter()
+                .map(|(t, p, e)| (*t, f64::from(*p), f64::from(*e)))
+                .collect();
+            plot::steering_trace(
+                &dir.join(format!("{name}.png")),
+                &format!(
+                    "{} ({}) in {} {}",
+                    meta.model_id, meta.role, a.style, weather
+                ),
+                &pts,
+            )?;
         }
     }
     pb.finish_and_clear();
