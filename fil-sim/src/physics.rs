@@ -525,8 +525,8 @@ mod tests {
     }
 
     #[test]
-    fn the_solid_body_is_stopped_by_a_building() {
-        // Hold straight at a wall: the body must not pass through it.
+    fn the_solid_body_is_stopped_by_an_obstacle() {
+        // Hold straight at the obstacle: the solid body must not pass through it.
         let world = town();
         let o = &world.obstacles()[0];
         let start = world.pose_at(o.s - 15.0, o.lateral);
