@@ -1,4 +1,4 @@
-//! Prints the simulator's throughput as JSON: `cargo run -p fil-sim --release --example bench [SECONDS]`.
+//! Prints the simulator's throughput as JSON: `cargo run -p fil-sim --release --example bench_sim [SECONDS]`.
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let secs: f64 = std::env::args()
