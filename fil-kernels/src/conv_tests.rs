@@ -223,5 +223,10 @@ fn rejects_bad_arguments() {
 fn wide_patch_matrices_match() {
     // 40 input channels: patch matrices of 360 and 1,000 rows.
     check((2, 40, 24, 30, 6, 3, 1, 1), Activation::Elu, true, true);
-    check((3, 40, 26, 25, 5, 5, 2, 2), Activation::Identity, true, true);
+    check(
+        (3, 40, 26, 25, 5, 5, 2, 2),
+        Activation::Identity,
+        true,
+        true,
+    );
 }
