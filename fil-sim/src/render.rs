@@ -32,6 +32,9 @@ pub struct Renderer<'w> {
     c_rgb: Vec<u8>,
     c_depth: Vec<f32>,
     c_sem: Vec<u8>,
+    /// Horizontal unit direction toward the sun and the rise of a sun ray per metre of it.
+    sun_h: [f32; 2],
+    sun_slope: f32,
 }
 
 #[derive(Clone, Copy)]
@@ -125,6 +128,11 @@ impl<'w> Renderer<'w> {
             c_rgb: vec![0; w * h * 3],
             c_depth: vec![0.0; w * h],
             c_sem: vec![0; w * h],
+            sun_h: {
+                let horiz = world.sun[0].hypot(world.sun[1]).max(1e-6);
+                [world.sun[0] / horiz, world.sun[1] / horiz]
+            },
+            sun_slope: world.sun[2] / world.sun[0].hypot(world.sun[1]).max(1e-6),
         }
     }
 
@@ -695,9 +703,8 @@ impl<'w> Renderer<'w> {
     fn in_shadow(&self, x: f32, y: f32, z: f32, own: u32) -> bool {
         let world = self.world;
         let sun = world.sun;
-        let horiz = sun[0].hypot(sun[1]).max(1e-6);
-        let (hx, hy) = (sun[0] / horiz, sun[1] / horiz);
-        let slope = sun[2] / horiz;
+        let [hx, hy] = self.sun_h;
+        let slope = self.sun_slope;
         for &k in world.shadow_grid.items_at(x, y) {
             if k == own {
                 continue;
