@@ -50,10 +50,56 @@ fn gather(dst: &mut [f32], src: &[f32], s: usize) {
     }
 }
 
+thread_local! {
+    static PHASES: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
 /// Fills `col` (`[c*k*k, p1-p0]`, row-major) with the patches of image `x` (`[c, h, w]`) for the
 /// output pixels `p0..p1`.
 pub fn im2col(g: &ConvGeometry, x: &[f32], p0: usize, p1: usize, col: &mut [f32]) {
+    if g.stride != 2 {
+        return im2col_with(g, x, p0, p1, col, None);
+    }
+    // Stride 2: split every input row into its even and odd columns once, so each patch row is a
+    // contiguous copy from one of them instead of a strided gather (each input value is read
+    // about k*k/4 times).
+    PHASES.with(|cell| match cell.try_borrow_mut() {
+        Ok(mut buf) => {
+            deinterleave(g, x, &mut buf);
+            im2col_with(g, x, p0, p1, col, Some(&buf));
+        }
+        Err(_) => im2col_with(g, x, p0, p1, col, None),
+    })
+}
+
+/// Row by row, `[even columns | odd columns]` of the image `x` into `out` (resized to c*h*w).
+fn deinterleave(g: &ConvGeometry, x: &[f32], out: &mut Vec<f32>) {
+    let (w, half) = (g.w, g.w.div_ceil(2));
+    out.resize(g.c * g.hw(), 0.0);
+    for (src, dst) in x[..g.c * g.hw()]
+        .chunks_exact(w)
+        .zip(out.chunks_exact_mut(w))
+    {
+        let (even, odd) = dst.split_at_mut(half);
+        for (e, pair) in even.iter_mut().zip(src.chunks(2)) {
+            *e = pair[0];
+        }
+        for (o, pair) in odd.iter_mut().zip(src.chunks_exact(2)) {
+            *o = pair[1];
+        }
+    }
+}
+
+fn im2col_with(
+    g: &ConvGeometry,
+    x: &[f32],
+    p0: usize,
+    p1: usize,
+    col: &mut [f32],
+    phases: Option<&[f32]>,
+) {
     let np = p1 - p0;
+    let half = g.w.div_ceil(2);
     let (k, s, pad) = (g.k, g.stride, g.padding);
     debug_assert!(col.len() >= g.ckk() * np && x.len() >= g.c * g.hw());
     for ci in 0..g.c {
@@ -80,7 +126,15 @@ pub fn im2col(g: &ConvGeometry, x: &[f32], p0: usize, p1: usize, col: &mut [f32]
                     }
                     // First input column of the run; `a >= lo` guarantees it is inside the image.
                     let i0 = a * s + kj - pad;
-                    gather(mid, &xrow[i0..i0 + (mid.len() - 1) * s + 1], s);
+                    match phases {
+                        Some(ph) => {
+                            // Column i0 + 2j of the row is entry i0/2 + j of its parity's half.
+                            let prow = &ph[ci * g.hw() + ih * g.w..ci * g.hw() + (ih + 1) * g.w];
+                            let start = (i0 % 2) * half + i0 / 2;
+                            mid.copy_from_slice(&prow[start..start + mid.len()]);
+                        }
+                        None => gather(mid, &xrow[i0..i0 + (mid.len() - 1) * s + 1], s),
+                    }
                 });
             }
         }
