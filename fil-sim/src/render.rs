@@ -572,6 +572,8 @@ impl<'w> Renderer<'w> {
         let tex = hash::lattice(world.texture_seed, x * 3.0, y * 3.0);
         // Off the route's reach (no candidate segments) the road edge is over 0.5 m away.
         let mut terrain_edge = 0.5f32;
+        // Whether a side street may cover (x, y), and whether it was already looked up.
+        let (mut near_crossing, mut side_tried) = (false, false);
         if !cands.is_empty() {
             let mut best = world.route.project_on(cands[0] as usize, xd, yd);
             for &k in &cands[1..] {
@@ -590,6 +592,7 @@ impl<'w> Renderer<'w> {
             for c in &world.crossings {
                 if let Some((along, across)) = c.local(xd, yd, c.half_width + world.sidewalk) {
                     bound = 0.0;
+                    near_crossing = true;
                     if c.on_arm(along) && across.abs() < c.half_width + world.sidewalk {
                         mouth = true;
                         opening |= across.abs() < c.half_width + 0.3;
@@ -621,6 +624,7 @@ impl<'w> Renderer<'w> {
                 );
             }
             if mouth {
+                side_tried = true;
                 if let Some(g) = self.side_street(xd, yd, tex, snow) {
                     return (g.0, g.1, 0.0);
                 }
@@ -646,9 +650,13 @@ impl<'w> Renderer<'w> {
                 .is_some()
         }) {
             terrain_edge = 0.0;
+            near_crossing = true;
         }
-        if let Some(g) = self.side_street(xd, yd, tex, snow) {
-            return (g.0, g.1, 0.0);
+        // (`side_street` finds nothing where no crossing is near.)
+        if near_crossing && !side_tried {
+            if let Some(g) = self.side_street(xd, yd, tex, snow) {
+                return (g.0, g.1, 0.0);
+            }
         }
         let patch = hash::lattice(world.texture_seed ^ 3, x / 7.0, y / 7.0);
         let base = scale(self.terrain, 0.8 + 0.2 * tex + 0.15 * patch);
