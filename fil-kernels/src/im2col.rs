@@ -65,27 +65,35 @@ pub fn im2col(g: &ConvGeometry, x: &[f32], p0: usize, p1: usize, col: &mut [f32]
     // about k*k/4 times).
     PHASES.with(|cell| match cell.try_borrow_mut() {
         Ok(mut buf) => {
-            deinterleave(g, x, &mut buf);
+            // Only the input rows the output pixels p0..p1 read.
+            let (oh0, oh1) = (p0 / g.ow, (p1.max(p0 + 1) - 1) / g.ow);
+            let r0 = (oh0 * 2).saturating_sub(g.padding).min(g.h);
+            let r1 = (oh1 * 2 + g.k).saturating_sub(g.padding).min(g.h);
+            deinterleave(g, x, r0, r1, &mut buf);
             im2col_with(g, x, p0, p1, col, Some(&buf));
         }
         Err(_) => im2col_with(g, x, p0, p1, col, None),
     })
 }
 
-/// Row by row, `[even columns | odd columns]` of the image `x` into `out` (resized to c*h*w).
-fn deinterleave(g: &ConvGeometry, x: &[f32], out: &mut Vec<f32>) {
+/// Rows `r0..r1` of every channel of the image `x`, each as `[even columns | odd columns]`, into
+/// `out` (resized to c*h*w; the other rows are left as they were).
+fn deinterleave(g: &ConvGeometry, x: &[f32], r0: usize, r1: usize, out: &mut Vec<f32>) {
     let (w, half) = (g.w, g.w.div_ceil(2));
     out.resize(g.c * g.hw(), 0.0);
-    for (src, dst) in x[..g.c * g.hw()]
-        .chunks_exact(w)
-        .zip(out.chunks_exact_mut(w))
-    {
-        let (even, odd) = dst.split_at_mut(half);
-        for (e, pair) in even.iter_mut().zip(src.chunks(2)) {
-            *e = pair[0];
-        }
-        for (o, pair) in odd.iter_mut().zip(src.chunks_exact(2)) {
-            *o = pair[1];
+    for ci in 0..g.c {
+        let span = ci * g.hw() + r0 * w..ci * g.hw() + r1 * w;
+        for (src, dst) in x[span.clone()]
+            .chunks_exact(w)
+            .zip(out[span].chunks_exact_mut(w))
+        {
+            let (even, odd) = dst.split_at_mut(half);
+            for (e, pair) in even.iter_mut().zip(src.chunks(2)) {
+                *e = pair[0];
+            }
+            for (o, pair) in odd.iter_mut().zip(src.chunks_exact(2)) {
+                *o = pair[1];
+            }
         }
     }
 }
