@@ -54,22 +54,18 @@ pub(crate) fn measure_expert_times(world: &World) -> Vec<f64> {
     let pose = world.pose_at(s0, world.ego_lane_offset());
     let mut car = Car::at(&pose, TARGET_SPEED);
     let mut phys = Physics::new(world, &pose, TARGET_SPEED);
-    let (mut s_total, mut s_lap, mut t) = (s0, s0, 0.0);
+    // The judge's lap-unwrapped arc length, without its scoring.
+    let mut track = crate::judge::Judge::new(world, 1, s0);
+    let mut t = 0.0;
     let cap = 4.0 * l / TARGET_SPEED + 60.0;
-    while s_total < l && t < cap {
+    while track.s_total < l && t < cap {
         let steer = expert_steer(world, &car, true);
         phys.step(&mut car, steer, CONTROL_DT);
         t += CONTROL_DT;
         let p = car.pose();
         let s = world.route.project(p.x, p.y).s;
-        let mut d = s - s_lap;
-        if d > l / 2.0 {
-            d -= l;
-        } else if d < -l / 2.0 {
-            d += l;
-        }
-        s_total += d;
-        s_lap = s;
+        track.track(s);
+        let s_total = track.s_total;
         for (i, c) in world.challenges().iter().enumerate() {
             if done[i] {
                 continue;
