@@ -118,7 +118,7 @@ fn run(a: &Args) -> Result<(), String> {
         }
     }
     if a.profile {
-        let prof = profile_conv_layers(h, w, n, 10).map_err(|e| e.to_string())?;
+        let prof = profile_conv_layers(h, w, n, 31).map_err(|e| e.to_string())?;
         let (mut f, mut b) = (0.0, 0.0);
         for (i, p) in prof.iter().enumerate() {
             let g = p.geometry;

@@ -267,16 +267,30 @@ pub fn bench_pilotnet_with(
 pub struct LayerProfile {
     /// The layer's geometry.
     pub geometry: ConvGeometry,
-    /// Milliseconds per forward call.
+    /// Median milliseconds per forward call.
     pub forward_ms: f64,
-    /// Milliseconds per backward call (weight, bias and, except for the first layer, input gradient).
+    /// Median milliseconds per backward call (weight, bias and, except for the first layer, input gradient).
     pub backward_ms: f64,
     /// Forward GFLOP/s (2 flops per multiply-add).
     pub forward_gflops: f64,
 }
 
-/// Profiles each conv layer's forward and backward kernels at the benchmark's shapes, `iters`
-/// calls each.
+/// Median milliseconds of `iters` timed calls of `f` (the median shrugs off a busy machine's
+/// slow calls).
+fn median_ms(iters: usize, mut f: impl FnMut()) -> f64 {
+    let mut t: Vec<f64> = (0..iters)
+        .map(|_| {
+            let start = Instant::now();
+            f();
+            start.elapsed().as_secs_f64() * 1e3
+        })
+        .collect();
+    t.sort_by(f64::total_cmp);
+    t[t.len() / 2]
+}
+
+/// Profiles each conv layer's forward and backward kernels at the benchmark's shapes: the median
+/// of `iters` calls each.
 pub fn profile_conv_layers(
     height: usize,
     width: usize,
@@ -294,21 +308,17 @@ pub fn profile_conv_layers(
             .collect();
         let b = noise(g.o, 40 + i as u64);
         let y = conv2d_forward(g, &x, &w, Some(&b), Activation::Elu);
-        let t = Instant::now();
-        for _ in 0..iters {
+        let forward_ms = median_ms(iters, || {
             std::hint::black_box(conv2d_forward(g, &x, &w, Some(&b), Activation::Elu));
-        }
-        let forward_ms = t.elapsed().as_secs_f64() * 1e3 / iters as f64;
+        });
         let needs = Needs {
             input: i > 0,
             weight: true,
             bias: true,
         };
-        let t = Instant::now();
-        for _ in 0..iters {
+        let backward_ms = median_ms(iters, || {
             std::hint::black_box(conv2d_backward(g, &x, &w, &y, &y, Activation::Elu, needs));
-        }
-        let backward_ms = t.elapsed().as_secs_f64() * 1e3 / iters as f64;
+        });
         let forward_gflops = 2.0 * g.macs() as f64 / (forward_ms * 1e6);
         out.push(LayerProfile {
             geometry: *g,

@@ -230,3 +230,70 @@ fn wide_patch_matrices_match() {
         true,
     );
 }
+
+/// Largest |a - b| over max(1, max |b|).
+fn slice_rel_err(a: &[f32], b: &[f32]) -> f32 {
+    assert_eq!(a.len(), b.len());
+    let scale = b.iter().fold(1.0f32, |m, v| m.max(v.abs()));
+    a.iter()
+        .zip(b)
+        .fold(0.0f32, |m, (x, y)| m.max((x - y).abs()))
+        / scale
+}
+
+#[test]
+fn direct_and_gemm_paths_agree() {
+    use crate::kernel::{conv2d_backward_with, conv2d_forward_with, Needs, Path};
+    use crate::ConvGeometry;
+    if Path::best() != Path::Direct {
+        eprintln!("no AVX-512 on this CPU: only the gemm path runs here");
+        return;
+    }
+    let extra: &[Case] = &[
+        (32, 3, 66, 200, 24, 5, 2, 0),
+        (32, 24, 31, 98, 36, 5, 2, 0),
+        (32, 48, 5, 22, 64, 3, 1, 0),
+        (32, 3, 32, 64, 24, 5, 2, 2),
+        (32, 64, 4, 8, 64, 3, 1, 1),
+        (2, 5, 9, 9, 70, 3, 1, 1),
+        (3, 70, 7, 8, 13, 3, 2, 2),
+        (1, 3, 66, 200, 24, 5, 2, 0),
+        (1, 4, 10, 11, 17, 5, 3, 2),
+    ];
+    for &case in CASES.iter().chain(extra) {
+        let (n, c, h, wd, o, k, s, p) = case;
+        let g = ConvGeometry::new(&[n, c, h, wd], &[o, c, k, k], s, p).unwrap();
+        let x = noise(n * c * h * wd, 3);
+        let w: Vec<f32> = noise(o * g.ckk(), 4).iter().map(|v| v * 0.3).collect();
+        let b = noise(o, 5);
+        for act in [Activation::Elu, Activation::Identity] {
+            let yd = conv2d_forward_with(&g, &x, &w, Some(&b), act, Path::Direct);
+            let yg = conv2d_forward_with(&g, &x, &w, Some(&b), act, Path::Gemm);
+            assert!(slice_rel_err(&yd, &yg) <= 1e-5, "forward {case:?}");
+            let gy = noise(yd.len(), 6);
+            for input in [true, false] {
+                let needs = Needs {
+                    input,
+                    weight: true,
+                    bias: true,
+                };
+                let d = conv2d_backward_with(&g, &x, &w, &yd, &gy, act, needs, Path::Direct);
+                let r = conv2d_backward_with(&g, &x, &w, &yg, &gy, act, needs, Path::Gemm);
+                for (name, a, b) in [
+                    ("weight", &d.weight, &r.weight),
+                    ("bias", &d.bias, &r.bias),
+                    ("input", &d.input, &r.input),
+                ] {
+                    match (a, b) {
+                        (Some(a), Some(b)) => {
+                            let e = slice_rel_err(a, b);
+                            assert!(e <= 1e-5, "{name} {case:?} {act:?}: {e}");
+                        }
+                        (None, None) => {}
+                        _ => panic!("{name} {case:?}: one path skipped it"),
+                    }
+                }
+            }
+        }
+    }
+}

@@ -82,7 +82,7 @@ impl ConvGeometry {
         })
     }
 
-    /// Rows of the lowered (im2col) matrix: `c * k * k`.
+    /// Rows of the lowered (patch) matrix: `c * k * k`.
     pub fn ckk(&self) -> usize {
         self.c * self.k * self.k
     }
@@ -101,35 +101,6 @@ impl ConvGeometry {
     pub fn macs(&self) -> usize {
         self.n * self.o * self.ckk() * self.ohw()
     }
-
-    /// For kernel column `kj`, the output columns `ow` whose input column `ow*stride + kj - padding`
-    /// lies inside the image: `lo..hi` (empty when none does).
-    pub(crate) fn valid_cols(&self, kj: usize) -> (usize, usize) {
-        valid_range(self.w, self.ow, self.stride, self.padding, kj)
-    }
-}
-
-/// Output indices `o` in `0..out` with `0 <= o*stride + kpos - padding < size`, as `lo..hi`.
-fn valid_range(
-    size: usize,
-    out: usize,
-    stride: usize,
-    padding: usize,
-    kpos: usize,
-) -> (usize, usize) {
-    // o*stride + kpos >= padding  <=>  o >= ceil((padding - kpos) / stride)
-    let lo = if padding > kpos {
-        (padding - kpos).div_ceil(stride)
-    } else {
-        0
-    };
-    // o*stride + kpos - padding <= size - 1  <=>  o <= (size - 1 + padding - kpos) / stride
-    let hi = if size + padding > kpos {
-        ((size - 1 + padding - kpos) / stride + 1).min(out)
-    } else {
-        0
-    };
-    (lo.min(hi), hi)
 }
 
 #[cfg(test)]
@@ -141,34 +112,6 @@ mod tests {
         let g = ConvGeometry::new(&[32, 3, 66, 200], &[24, 3, 5, 5], 2, 0).unwrap();
         assert_eq!((g.oh, g.ow), (31, 98));
         assert_eq!(g.ckk(), 75);
-    }
-
-    #[test]
-    fn valid_ranges_match_brute_force() {
-        for size in 1..9 {
-            for k in 1..6 {
-                for stride in 1..4 {
-                    for padding in 0..3 {
-                        if size + 2 * padding < k {
-                            continue;
-                        }
-                        let out = (size + 2 * padding - k) / stride + 1;
-                        for kpos in 0..k {
-                            let (lo, hi) = valid_range(size, out, stride, padding, kpos);
-                            for o in 0..out {
-                                let i = (o * stride + kpos) as isize - padding as isize;
-                                let inside = i >= 0 && i < size as isize;
-                                assert_eq!(
-                                    inside,
-                                    o >= lo && o < hi,
-                                    "{size} {k} {stride} {padding} {kpos} {o}"
-                                );
-                            }
-                        }
-                    }
-                }
-            }
-        }
     }
 
     #[test]

@@ -1,11 +1,14 @@
 //! Slice-level convolution kernels on contiguous NCHW data: forward with fused bias + activation,
 //! and the backward pass (input, weight and bias gradients, each optional).
 //!
-//! Lowering: per image, im2col into a per-thread buffer and one GEMM `W[o, c*k*k] x col`. Work is
-//! split over images (or, for fewer images than threads, over pixel ranges of one image) with rayon.
+//! Lowering (see [`crate::lowering`]): images are split into phase planes, their patches copied
+//! into a per-thread patch matrix (several small images side by side), and one GEMM
+//! `W[o, c*k*k] x col` runs per patch matrix. Work is split over images (or, for fewer images
+//! than threads, over pixel ranges of one image) with rayon.
 
+use crate::direct;
 use crate::geometry::ConvGeometry;
-use crate::im2col::{col2im_add, im2col};
+use crate::lowering::Lowering;
 use crate::matmul::{gemm_into, with_scratch, SendPtr, View};
 use crate::simd;
 use rayon::prelude::*;
@@ -20,12 +23,64 @@ pub enum Activation {
     Elu,
 }
 
-/// Fewest output pixels worth a task of their own when one image is split across threads.
+/// Fewest wide pixels worth a task of their own when one image is split across threads.
 const MIN_PIXELS_PER_TASK: usize = 64;
+/// Patch-matrix columns a GEMM should have at least: images whose outputs are smaller are
+/// lowered side by side into one patch matrix (one GEMM for several images).
+const TARGET_COLUMNS: usize = 512;
+/// Most floats of a patch matrix that batches several images (about 1 MiB, half this CPU's L2).
+const BATCHED_COL_FLOATS: usize = 1 << 18;
 
-/// True when the patch matrix of an image is the image itself (1x1 kernel, stride 1, no padding).
-fn lowering_is_identity(g: &ConvGeometry) -> bool {
-    g.k == 1 && g.stride == 1 && g.padding == 0
+/// Images lowered together per task: enough for [`TARGET_COLUMNS`] within
+/// [`BATCHED_COL_FLOATS`], with a task count that is a multiple of `threads` where the batch
+/// allows.
+fn images_per_task(l: &Lowering, threads: usize) -> usize {
+    let per_image = (l.g.ckk() * l.nq).max(1);
+    let wanted = TARGET_COLUMNS
+        .div_ceil(l.nq.max(1))
+        .min(BATCHED_COL_FLOATS / per_image)
+        .max(1);
+    let tasks = l.g.n.div_ceil(wanted).next_multiple_of(threads).min(l.g.n);
+    l.g.n.div_ceil(tasks.max(1))
+}
+
+/// One image's share of a batched patch matrix: wide pixels `q0..q1` of image `img`, in columns
+/// starting at `c0`.
+#[derive(Clone, Copy)]
+struct Segment {
+    img: usize,
+    q0: usize,
+    q1: usize,
+    c0: usize,
+}
+
+/// Which implementation computes the products of a convolution.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Path {
+    /// AVX-512 implicit-GEMM kernels that read the phase planes directly ([`crate::direct`]).
+    Direct,
+    /// Patch matrices multiplied by the `gemm` crate (any CPU).
+    Gemm,
+}
+
+impl Path {
+    /// The fastest path this CPU runs: [`Path::Direct`] where AVX-512F is present.
+    pub fn best() -> Self {
+        if direct::available() {
+            Path::Direct
+        } else {
+            Path::Gemm
+        }
+    }
+
+    /// `self`, or [`Path::Gemm`] where this CPU cannot run it.
+    fn usable(self) -> Self {
+        if direct::available() {
+            self
+        } else {
+            Path::Gemm
+        }
+    }
 }
 
 /// Forward pass: returns `act(conv(x, w) + b)` as `[n, o, oh, ow]`.
@@ -38,74 +93,180 @@ pub fn conv2d_forward(
     b: Option<&[f32]>,
     act: Activation,
 ) -> Vec<f32> {
+    conv2d_forward_with(g, x, w, b, act, Path::best())
+}
+
+/// [`conv2d_forward`] on the chosen [`Path`] (the `gemm` one where the CPU lacks AVX-512).
+pub fn conv2d_forward_with(
+    g: &ConvGeometry,
+    x: &[f32],
+    w: &[f32],
+    b: Option<&[f32]>,
+    act: Activation,
+    path: Path,
+) -> Vec<f32> {
+    let path = path.usable();
     let (ckk, ohw, chw) = (g.ckk(), g.ohw(), g.c * g.hw());
     assert!(x.len() >= g.n * chw && w.len() >= g.o * ckk);
     assert!(b.is_none_or(|b| b.len() >= g.o));
+    let l = Lowering::new(g);
     let mut out = vec![0.0f32; g.n * g.o * ohw];
     let threads = rayon::current_num_threads().max(1);
-    let parts = if g.n >= threads {
-        1
+    // Either several whole images per task, or (fewer images than threads) parts of one image.
+    let (per_task, parts) = if g.n >= threads {
+        (images_per_task(&l, threads), 1)
     } else {
-        threads
+        let parts = threads
             .div_ceil(g.n)
-            .min(ohw.div_ceil(MIN_PIXELS_PER_TASK))
-            .max(1)
+            .min(l.nq.div_ceil(MIN_PIXELS_PER_TASK))
+            .max(1);
+        (1, parts)
+    };
+    let segments = |t: usize| -> Vec<Segment> {
+        if parts > 1 {
+            let (img, part) = (t / parts, t % parts);
+            let (q0, q1) = (l.nq * part / parts, l.nq * (part + 1) / parts);
+            return vec![Segment { img, q0, q1, c0: 0 }];
+        }
+        let i0 = t * per_task;
+        (i0..g.n.min(i0 + per_task))
+            .enumerate()
+            .map(|(j, img)| Segment {
+                img,
+                q0: 0,
+                q1: l.nq,
+                c0: j * l.nq,
+            })
+            .collect()
+    };
+    let tasks = if parts > 1 {
+        g.n * parts
+    } else {
+        g.n.div_ceil(per_task)
     };
     let out_ptr = SendPtr(out.as_mut_ptr());
-    let identity = lowering_is_identity(g);
-    let tile = |t: usize| {
-        let (img, part) = (t / parts, t % parts);
-        let (p0, p1) = (ohw * part / parts, ohw * (part + 1) / parts);
-        let np = p1 - p0;
-        if np == 0 {
+    let wp = (path == Path::Direct).then(|| direct::pack_forward(w, g.o, ckk));
+    let task = |t: usize| {
+        let segs = segments(t);
+        if let Some(wp) = &wp {
+            // Straight from the planes, one image at a time.
+            let most = segs.iter().map(|s| s.q1 - s.q0).max().unwrap_or(0);
+            let ld = direct::padded(most);
+            let planes_len = l.planes_len();
+            with_scratch(planes_len + direct::forward_rows(g.o) * ld, |buf| {
+                let (planes, yw) = buf.split_at_mut(planes_len);
+                for s in &segs {
+                    l.fill_planes(&x[s.img * chw..(s.img + 1) * chw], planes);
+                    direct::forward(&l, planes, wp, s.q0, s.q1, yw, ld);
+                    // SAFETY: this task alone writes image s.img's output pixels q0..q1.
+                    unsafe { write_outputs(&l, s, yw, ld, 0, out_ptr, b, act) };
+                }
+            });
             return;
         }
-        let xi = &x[img * chw..(img + 1) * chw];
-        let scratch = if identity { 0 } else { ckk * np };
-        with_scratch(scratch, |col| {
-            let rhs = if identity {
-                // SAFETY: p0 < ohw = h*w, rows of length h*w.
-                View {
-                    ptr: unsafe { xi.as_ptr().add(p0) },
-                    rs: ohw as isize,
-                    cs: 1,
-                }
-            } else {
-                im2col(g, xi, p0, p1, col);
-                View {
-                    ptr: col.as_ptr(),
-                    rs: np as isize,
-                    cs: 1,
-                }
-            };
+        let cols: usize = segs.iter().map(|s| s.q1 - s.q0).sum();
+        if cols == 0 {
+            return;
+        }
+        let planes_len = l.planes_len();
+        with_scratch(planes_len + ckk * cols + g.o * cols, |buf| {
+            let (planes, rest) = buf.split_at_mut(planes_len);
+            let (col, yw) = rest.split_at_mut(ckk * cols);
+            for s in &segs {
+                l.fill_planes(&x[s.img * chw..(s.img + 1) * chw], planes);
+                l.lower(planes, s.q0, s.q1, col, cols, s.c0);
+            }
             let lhs = View {
                 ptr: w.as_ptr(),
                 rs: ckk as isize,
                 cs: 1,
             };
-            // SAFETY: this task alone writes out[img, :, p0..p1]; all views are in bounds.
-            unsafe {
-                let dst = out_ptr.get().add(img * g.o * ohw + p0);
-                gemm_into(g.o, np, ckk, dst, ohw, false, lhs, rhs);
-                for oc in 0..g.o {
-                    let row = std::slice::from_raw_parts_mut(dst.add(oc * ohw), np);
-                    let bias = b.map_or(0.0, |b| b[oc]);
-                    match act {
-                        Activation::Elu => simd::bias_elu(row, bias),
-                        Activation::Identity if bias != 0.0 => simd::bias_add(row, bias),
-                        Activation::Identity => {}
-                    }
-                }
+            let rhs = View {
+                ptr: col.as_ptr(),
+                rs: cols as isize,
+                cs: 1,
+            };
+            // SAFETY: yw holds o*cols floats; the views are in bounds.
+            unsafe { gemm_into(g.o, cols, ckk, yw.as_mut_ptr(), cols, false, lhs, rhs) };
+            for s in &segs {
+                // SAFETY: this task alone writes image s.img's output pixels q0..q1.
+                unsafe { write_outputs(&l, s, yw, cols, s.c0, out_ptr, b, act) };
             }
         });
     };
-    let tasks = g.n * parts;
     if tasks == 1 || threads == 1 {
-        (0..tasks).for_each(tile);
+        (0..tasks).for_each(task);
     } else {
-        (0..tasks).into_par_iter().for_each(tile);
+        (0..tasks).into_par_iter().for_each(task);
     }
     out
+}
+
+/// Writes `act(yw + b)` for segment `s` to the output: `yw` row `oc` (length `ld`) holds the
+/// segment's wide pixels from column `c0`; the padding pixels are dropped.
+///
+/// # Safety
+/// `out` must hold `[n, o, oh, ow]` floats, and no one else may write the segment's pixels.
+#[allow(clippy::too_many_arguments)]
+unsafe fn write_outputs(
+    l: &Lowering,
+    s: &Segment,
+    yw: &[f32],
+    ld: usize,
+    c0: usize,
+    out: SendPtr,
+    b: Option<&[f32]>,
+    act: Activation,
+) {
+    let (g, ohw) = (&l.g, l.g.ohw());
+    for oc in 0..g.o {
+        let src = &yw[oc * ld + c0..oc * ld + c0 + (s.q1 - s.q0)];
+        let dst = std::slice::from_raw_parts_mut(out.get().add((s.img * g.o + oc) * ohw), ohw);
+        let (mut lo, mut hi) = (ohw, 0);
+        for_each_output_run(l, s.q0, s.q1, |q, p, len| {
+            dst[p..p + len].copy_from_slice(&src[q - s.q0..q - s.q0 + len]);
+            lo = lo.min(p);
+            hi = hi.max(p + len);
+        });
+        // The segment's output pixels are one contiguous run: one epilogue call.
+        if lo < hi {
+            let row = &mut dst[lo..hi];
+            let bias = b.map_or(0.0, |b| b[oc]);
+            match act {
+                Activation::Elu => simd::bias_elu(row, bias),
+                Activation::Identity if bias != 0.0 => simd::bias_add(row, bias),
+                Activation::Identity => {}
+            }
+        }
+    }
+}
+
+/// Copies one channel's compact output rows (`ow` wide) into wide rows of `pw`, with zeros on
+/// the padding pixels and on the rest of `dst`.
+fn spread_row(src: &[f32], ow: usize, pw: usize, dst: &mut [f32]) {
+    let rows = src.len() / ow.max(1);
+    for (row, s) in dst.chunks_exact_mut(pw).zip(src.chunks_exact(ow)) {
+        let (real, pad) = row.split_at_mut(ow);
+        real.copy_from_slice(s);
+        pad.fill(0.0);
+    }
+    dst[rows * pw..].fill(0.0);
+}
+
+/// Calls `f(q, p, len)` for each run of real output pixels among the wide pixels `q0..q1`: wide
+/// pixel `q` is output pixel `p`, and so are the next `len - 1` of each.
+fn for_each_output_run(l: &Lowering, q0: usize, q1: usize, mut f: impl FnMut(usize, usize, usize)) {
+    let (pw, ow) = (l.pw, l.g.ow);
+    let mut q = q0;
+    while q < q1 {
+        let (y, x) = (q / pw, q % pw);
+        let end = q1.min((y + 1) * pw);
+        let len = end.min(y * pw + ow).saturating_sub(q);
+        if len > 0 {
+            f(q, y * ow + x, len);
+        }
+        q = end;
+    }
 }
 
 /// Which gradients [`conv2d_backward`] should compute.
@@ -141,98 +302,202 @@ pub fn conv2d_backward(
     act: Activation,
     needs: Needs,
 ) -> Grads {
+    conv2d_backward_with(g, x, w, y, gy, act, needs, Path::best())
+}
+
+/// [`conv2d_backward`] on the chosen [`Path`] (the `gemm` one where the CPU lacks AVX-512).
+#[allow(clippy::too_many_arguments)]
+pub fn conv2d_backward_with(
+    g: &ConvGeometry,
+    x: &[f32],
+    w: &[f32],
+    y: &[f32],
+    gy: &[f32],
+    act: Activation,
+    needs: Needs,
+    path: Path,
+) -> Grads {
+    let path = path.usable();
     let (ckk, ohw, chw, oohw) = (g.ckk(), g.ohw(), g.c * g.hw(), g.o * g.ohw());
     assert!(x.len() >= g.n * chw && w.len() >= g.o * ckk);
     assert!(gy.len() >= g.n * oohw && (act == Activation::Identity || y.len() >= g.n * oohw));
     if !(needs.input || needs.weight || needs.bias) {
         return Grads::default();
     }
+    let l = Lowering::new(g);
     let threads = rayon::current_num_threads().max(1);
-    // A few more groups than threads lets rayon balance when the machine is busy; each group owns a
-    // partial weight gradient, summed at the end.
-    let groups = g.n.min(2 * threads).max(1);
+    let per_chunk = images_per_task(&l, threads);
+    let chunks = g.n.div_ceil(per_chunk);
+    // A few more groups than threads lets rayon balance when the machine is busy; each group owns
+    // a partial weight gradient, summed at the end in group order.
+    let groups = chunks.min(2 * threads).max(1);
     let mut dx = if needs.input {
         vec![0.0f32; g.n * chw]
     } else {
         Vec::new()
     };
     let dx_ptr = SendPtr(dx.as_mut_ptr());
-    let identity = lowering_is_identity(g);
+    let lower_needed = needs.input || needs.weight;
     let group = |gi: usize| -> (Vec<f32>, Vec<f32>) {
-        let (i0, i1) = (g.n * gi / groups, g.n * (gi + 1) / groups);
+        let (c0, c1) = (chunks * gi / groups, chunks * (gi + 1) / groups);
         let mut dw = vec![0.0f32; if needs.weight { g.o * ckk } else { 0 }];
         let mut db = vec![0.0f32; if needs.bias { g.o } else { 0 }];
-        let gz_len = if act == Activation::Elu { oohw } else { 0 };
-        let col_len = if identity && !needs.input {
-            0
-        } else {
-            ckk * ohw
-        };
-        with_scratch(gz_len + col_len, |buf| {
-            let (gz_buf, col) = buf.split_at_mut(gz_len);
-            for img in i0..i1 {
-                let gyi = &gy[img * oohw..(img + 1) * oohw];
-                let gz: &[f32] = match act {
-                    Activation::Elu => {
-                        simd::elu_grad(gyi, &y[img * oohw..(img + 1) * oohw], gz_buf);
-                        gz_buf
-                    }
-                    Activation::Identity => gyi,
-                };
-                if needs.bias {
-                    for (oc, d) in db.iter_mut().enumerate() {
-                        *d += simd::sum(&gz[oc * ohw..(oc + 1) * ohw]);
+        let most = per_chunk.min(g.n) * l.nq;
+        let planes_len = if lower_needed { l.planes_len() } else { 0 };
+        let col_len = if lower_needed { ckk * most } else { 0 };
+        with_scratch(planes_len + col_len + g.o * most + oohw, |buf| {
+            let (planes, rest) = buf.split_at_mut(planes_len);
+            let (col, gz_buf) = rest.split_at_mut(col_len);
+            for chunk in c0..c1 {
+                let (i0, i1) = (chunk * per_chunk, g.n.min((chunk + 1) * per_chunk));
+                let cols = (i1 - i0) * l.nq;
+                // gz[o, wide pixels of each image]: the gradient before the activation, zero on
+                // the padding columns (computed per image on the compact layout, then spread).
+                let (gz, compact) = gz_buf.split_at_mut(g.o * cols);
+                for (j, img) in (i0..i1).enumerate() {
+                    let at = img * oohw..(img + 1) * oohw;
+                    let gzi: &[f32] = match act {
+                        Activation::Elu => {
+                            simd::elu_grad(&gy[at.clone()], &y[at], &mut compact[..oohw]);
+                            &compact[..oohw]
+                        }
+                        Activation::Identity => &gy[at],
+                    };
+                    for oc in 0..g.o {
+                        let dst = &mut gz[oc * cols + j * l.nq..oc * cols + (j + 1) * l.nq];
+                        for (row, src) in dst
+                            .chunks_exact_mut(l.pw)
+                            .zip(gzi[oc * ohw..(oc + 1) * ohw].chunks_exact(g.ow))
+                        {
+                            let (real, pad) = row.split_at_mut(g.ow);
+                            real.copy_from_slice(src);
+                            pad.fill(0.0);
+                        }
                     }
                 }
-                let xi = &x[img * chw..(img + 1) * chw];
+                if needs.bias {
+                    for (oc, d) in db.iter_mut().enumerate() {
+                        *d += simd::sum(&gz[oc * cols..(oc + 1) * cols]);
+                    }
+                }
                 let gz_view = View {
                     ptr: gz.as_ptr(),
-                    rs: ohw as isize,
+                    rs: cols as isize,
                     cs: 1,
                 };
                 if needs.weight {
-                    // dW[o, r] += sum_p gz[o, p] * col[r, p]
-                    let colt = if identity {
-                        View {
-                            ptr: xi.as_ptr(),
-                            rs: 1,
-                            cs: ohw as isize,
-                        }
-                    } else {
-                        im2col(g, xi, 0, ohw, col);
-                        View {
-                            ptr: col.as_ptr(),
-                            rs: 1,
-                            cs: ohw as isize,
-                        }
+                    for (j, img) in (i0..i1).enumerate() {
+                        l.fill_planes(&x[img * chw..(img + 1) * chw], planes);
+                        l.lower(planes, 0, l.nq, col, cols, j * l.nq);
+                    }
+                    // dW[o, r] += sum_q gz[o, q] * col[r, q]
+                    let colt = View {
+                        ptr: col.as_ptr(),
+                        rs: 1,
+                        cs: cols as isize,
                     };
+                    let acc = chunk > c0;
                     // SAFETY: dw is this group's own buffer of o*ckk floats.
-                    unsafe {
-                        gemm_into(g.o, ckk, ohw, dw.as_mut_ptr(), ckk, img > i0, gz_view, colt)
-                    };
+                    unsafe { gemm_into(g.o, ckk, cols, dw.as_mut_ptr(), ckk, acc, gz_view, colt) };
                 }
                 if needs.input {
-                    // dcol[r, p] = sum_o w[o, r] * gz[o, p], then scatter back onto dx.
+                    // dcol[r, q] = sum_o w[o, r] * gz[o, q], then back onto the planes and dx.
                     let wt = View {
                         ptr: w.as_ptr(),
                         rs: 1,
                         cs: ckk as isize,
                     };
-                    // SAFETY: col holds ckk*ohw floats; this task alone owns image `img` of dx.
+                    // SAFETY: col holds ckk*cols floats.
                     unsafe {
-                        gemm_into(ckk, ohw, g.o, col.as_mut_ptr(), ohw, false, wt, gz_view);
-                        let dxi = std::slice::from_raw_parts_mut(dx_ptr.get().add(img * chw), chw);
-                        col2im_add(g, col, dxi);
+                        gemm_into(ckk, cols, g.o, col.as_mut_ptr(), cols, false, wt, gz_view)
+                    };
+                    for (j, img) in (i0..i1).enumerate() {
+                        planes.fill(0.0);
+                        l.lower_adjoint(col, cols, j * l.nq, planes);
+                        // SAFETY: this group alone owns image `img` of dx.
+                        let dxi = unsafe {
+                            std::slice::from_raw_parts_mut(dx_ptr.get().add(img * chw), chw)
+                        };
+                        l.unfill_planes(planes, dxi);
                     }
                 }
             }
         });
         (dw, db)
     };
-    let partials: Vec<(Vec<f32>, Vec<f32>)> = if groups == 1 || threads == 1 {
-        (0..groups).map(group).collect()
-    } else {
-        (0..groups).into_par_iter().map(group).collect()
+    let wi = (path == Path::Direct && needs.input).then(|| direct::pack_igrad(w, g.o, ckk));
+    let groups_direct = g.n.min(2 * threads).max(1);
+    // The direct path: one image at a time, straight from (and onto) the planes.
+    let group_direct = |gi: usize| -> (Vec<f32>, Vec<f32>) {
+        let (i0, i1) = (g.n * gi / groups_direct, g.n * (gi + 1) / groups_direct);
+        let (lanes, rows) = (direct::wgrad_lanes(g.o), direct::wgrad_rows(ckk));
+        let mut dwt = vec![0.0f32; if needs.weight { rows * lanes } else { 0 }];
+        let mut db = vec![0.0f32; if needs.bias { g.o } else { 0 }];
+        let ldq = direct::padded(l.nq);
+        let planes_len = if lower_needed { l.planes_len() } else { 0 };
+        let gzt_len = if needs.weight { l.nq * lanes } else { 0 };
+        with_scratch(planes_len + g.o * ldq + gzt_len + oohw, |buf| {
+            let (planes, rest) = buf.split_at_mut(planes_len);
+            let (gz, rest) = rest.split_at_mut(g.o * ldq);
+            let (gzt, compact) = rest.split_at_mut(gzt_len);
+            for img in i0..i1 {
+                let at = img * oohw..(img + 1) * oohw;
+                let gzi: &[f32] = match act {
+                    Activation::Elu => {
+                        simd::elu_grad(&gy[at.clone()], &y[at], &mut compact[..oohw]);
+                        &compact[..oohw]
+                    }
+                    Activation::Identity => &gy[at],
+                };
+                // gz[o, wide pixel] (rows of ldq), zero on the padding pixels and the tail.
+                for oc in 0..g.o {
+                    let dst = &mut gz[oc * ldq..(oc + 1) * ldq];
+                    spread_row(&gzi[oc * ohw..(oc + 1) * ohw], g.ow, l.pw, dst);
+                }
+                if needs.bias {
+                    for (oc, d) in db.iter_mut().enumerate() {
+                        *d += simd::sum(&gzi[oc * ohw..(oc + 1) * ohw]);
+                    }
+                }
+                if needs.weight {
+                    // Pixel-major copy for the weight gradient's channel lanes.
+                    gzt.fill(0.0);
+                    for oc in 0..g.o {
+                        for (q, &v) in gz[oc * ldq..oc * ldq + l.nq].iter().enumerate() {
+                            gzt[q * lanes + oc] = v;
+                        }
+                    }
+                    l.fill_planes(&x[img * chw..(img + 1) * chw], planes);
+                    direct::wgrad(&l, planes, gzt, &mut dwt);
+                }
+                if let Some(wi) = &wi {
+                    planes.fill(0.0);
+                    direct::igrad(&l, gz, ldq, wi, planes);
+                    // SAFETY: this group alone owns image `img` of dx.
+                    let dxi =
+                        unsafe { std::slice::from_raw_parts_mut(dx_ptr.get().add(img * chw), chw) };
+                    l.unfill_planes(planes, dxi);
+                }
+            }
+        });
+        let mut dw = vec![0.0f32; if needs.weight { g.o * ckk } else { 0 }];
+        for (oc, row) in dw.chunks_exact_mut(ckk.max(1)).enumerate() {
+            for (r, d) in row.iter_mut().enumerate() {
+                *d = dwt[r * lanes + oc];
+            }
+        }
+        (dw, db)
+    };
+    let partials: Vec<(Vec<f32>, Vec<f32>)> = match path {
+        Path::Direct if groups_direct == 1 || threads == 1 => {
+            (0..groups_direct).map(group_direct).collect()
+        }
+        Path::Direct => (0..groups_direct)
+            .into_par_iter()
+            .map(group_direct)
+            .collect(),
+        Path::Gemm if groups == 1 || threads == 1 => (0..groups).map(group).collect(),
+        Path::Gemm => (0..groups).into_par_iter().map(group).collect(),
     };
     let mut parts = partials.into_iter();
     let (mut dw, mut db) = parts.next().unwrap_or_default();

@@ -1,20 +1,24 @@
 //! Fast CPU 2-D convolutions for candle 0.11.
 //!
 //! [`conv2d`] and [`conv2d_elu`] are drop-in, differentiable replacements for candle's `conv2d`
-//! on NCHW f32 CPU tensors (square kernels, equal stride and padding in both dimensions). They
-//! lower each image with im2col onto the `gemm` crate (AVX-512 kernels where the CPU has them),
-//! fuse bias and ELU into the GEMM epilogue, split work over images with rayon, reuse per-thread
-//! scratch buffers, and skip the input gradient when the input is not tracked (the network input).
-//! Unlike candle 0.11's, the backward pass works for every size, stride and padding.
+//! on NCHW f32 CPU tensors (square kernels, equal stride and padding in both dimensions). Each
+//! image is split once into its zero-padded stride phases (`lowering`), in which every patch row
+//! is a contiguous slice. On CPUs with AVX-512 the products run as implicit GEMMs straight from
+//! those planes (`direct`: no patch matrix, bias and ELU fused in the epilogue, the input gradient
+//! added straight onto the planes); elsewhere patch matrices are copied out and multiplied by the
+//! `gemm` crate. Work is split over images with rayon, scratch buffers are reused per thread, and
+//! the input gradient is skipped when the input is not tracked (the network input). Unlike candle
+//! 0.11's, the backward pass works for every size, stride and padding.
 //!
 //! [`bench`] holds a PilotNet-shaped training and inference benchmark.
 
 pub mod bench;
 mod conv;
+mod direct;
 mod error;
 pub mod geometry;
-mod im2col;
 pub mod kernel;
+mod lowering;
 mod matmul;
 pub mod simd;
 

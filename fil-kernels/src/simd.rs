@@ -1,4 +1,4 @@
-//! Element-wise epilogues (bias, ELU and their gradients), compiled three times (AVX-512, AVX2+FMA,
+//! Element-wise loops (bias, ELU and their gradients, the lowering's copies), compiled three times (AVX-512, AVX2+FMA,
 //! baseline) and picked at run time from the CPU's features.
 
 /// `exp(x) - 1` for `x <= 0`, vectorisable (no calls, no branches); absolute error below 2e-7.
@@ -79,6 +79,29 @@ fn sum_generic(v: &[f32]) -> f32 {
     acc.iter().sum::<f32>() + rest.iter().sum::<f32>()
 }
 
+#[inline(always)]
+fn split2_generic(src: &[f32], even: &mut [f32], odd: &mut [f32]) {
+    for ((e, o), pair) in even.iter_mut().zip(odd.iter_mut()).zip(src.chunks_exact(2)) {
+        *e = pair[0];
+        *o = pair[1];
+    }
+}
+
+#[inline(always)]
+fn interleave2_generic(even: &[f32], odd: &[f32], dst: &mut [f32]) {
+    for ((pair, &e), &o) in dst.chunks_exact_mut(2).zip(even).zip(odd) {
+        pair[0] = e;
+        pair[1] = o;
+    }
+}
+
+#[inline(always)]
+fn add_assign_generic(dst: &mut [f32], src: &[f32]) {
+    for (d, v) in dst.iter_mut().zip(src) {
+        *d += *v;
+    }
+}
+
 macro_rules! dispatch {
     ($(#[$m:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),*) $(-> $ret:ty)? => $generic:ident) => {
         $(#[$m])*
@@ -148,6 +171,18 @@ dispatch!(
     pub fn elu_grad(g: &[f32], y: &[f32], out: &mut [f32]) => elu_grad_generic
 );
 dispatch!(
+    /// `even[i] = src[2i]`, `odd[i] = src[2i + 1]` for `i` below the shortest of the three.
+    pub fn split2(src: &[f32], even: &mut [f32], odd: &mut [f32]) => split2_generic
+);
+dispatch!(
+    /// `dst[2i] = even[i]`, `dst[2i + 1] = odd[i]` for `i` below the shortest of the three.
+    pub fn interleave2(even: &[f32], odd: &[f32], dst: &mut [f32]) => interleave2_generic
+);
+dispatch!(
+    /// `dst[i] += src[i]`.
+    pub fn add_assign(dst: &mut [f32], src: &[f32]) => add_assign_generic
+);
+dispatch!(
     /// Sum of a slice.
     pub fn sum(v: &[f32]) -> f32 => sum_generic
 );
@@ -192,6 +227,22 @@ mod tests {
             let d = if z[i] > 0.0 { 1.0 } else { z[i].exp() };
             assert!((out[i] - g[i] * d).abs() < 1e-6);
         }
+    }
+
+    #[test]
+    fn split_and_interleave_are_inverse() {
+        let src: Vec<f32> = (0..21).map(|i| i as f32).collect();
+        let (mut e, mut o) = (vec![0.0; 10], vec![0.0; 10]);
+        split2(&src, &mut e, &mut o);
+        assert_eq!(e, (0..10).map(|i| (2 * i) as f32).collect::<Vec<_>>());
+        assert_eq!(o, (0..10).map(|i| (2 * i + 1) as f32).collect::<Vec<_>>());
+        let mut back = vec![-1.0; 21];
+        interleave2(&e, &o, &mut back);
+        assert_eq!(&back[..20], &src[..20]);
+        assert_eq!(back[20], -1.0);
+        let mut d = vec![1.0; 19];
+        add_assign(&mut d, &src[..19]);
+        assert_eq!(d, (0..19).map(|i| i as f32 + 1.0).collect::<Vec<_>>());
     }
 
     #[test]
