@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Side-by-side training/inference throughput: `fil bench train` against PyTorch CPU (scripts/bench_torch.py)
-on the same PilotNet-style network, input size, batch and thread count, interleaved run by run on the same
-machine; prints the medians and the fil/torch ratios as JSON.
+on the same PilotNet-style network, network input (fil's crop of --size), batch and thread count, interleaved
+run by run on the same machine; prints the medians and the fil/torch ratios as JSON.
 
     python3 scripts/bench_vs_torch.py --fil target/debug/fil --python /path/to/venv/bin/python --size 66x200
 
@@ -37,10 +37,13 @@ def main():
     for _ in range(a.runs):
         fil_runs.append(run_json([a.fil, "bench", "train", "--size", a.size, "--batch", str(a.batch),
                                   "--threads", str(a.threads), "--seconds", str(a.seconds), "--repeat", "1", "--json"]))
-        torch_runs.append(run_json([a.python, os.path.join(here, "bench_torch.py"), "--size", a.size, "--batch",
+        # PyTorch gets the input fil's network sees: the raw size after fil's centre crop
+        # (66x200 -> 61x197, 32x64 -> 31x63), so both run the same convolutions.
+        net = f"{int(fil_runs[-1]['network_input_height'])}x{int(fil_runs[-1]['network_input_width'])}"
+        torch_runs.append(run_json([a.python, os.path.join(here, "bench_torch.py"), "--size", net, "--batch",
                                     str(a.batch), "--threads", str(a.threads), "--seconds", str(a.seconds)]))
     med = lambda runs, k: statistics.median(r[k] for r in runs)
-    result = {"size": a.size, "batch": a.batch, "threads": a.threads, "runs": a.runs,
+    result = {"size": a.size, "network_input": net, "batch": a.batch, "threads": a.threads, "runs": a.runs,
               "fil": {k: med(fil_runs, k) for k in KEYS}, "torch": {k: med(torch_runs, k) for k in KEYS}}
     result["ratio_fil_over_torch"] = {k: result["fil"][k] / result["torch"][k] for k in KEYS}
     print(json.dumps(result))

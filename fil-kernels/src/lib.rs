@@ -10,10 +10,13 @@
 //! the input gradient is skipped when the input is not tracked (the network input). Unlike candle
 //! 0.11's, the backward pass works for every size, stride and padding.
 //!
+//! [`dense`] holds the fully connected layers' forward and backward passes.
+//!
 //! [`bench`] holds a PilotNet-shaped training and inference benchmark.
 
 pub mod bench;
 mod conv;
+pub mod dense;
 mod direct;
 mod error;
 pub mod geometry;

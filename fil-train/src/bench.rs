@@ -4,12 +4,12 @@
 use std::collections::BTreeSet;
 use std::time::Instant;
 
-use candle_nn::{AdamW, Optimizer, ParamsAdamW};
 use fil_formats::Sensor;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
+use crate::adam::{Adam, AdamConfig};
 use crate::error::TrainError;
 use crate::loader::Sample;
 use crate::policy::Policy;
@@ -63,13 +63,12 @@ pub fn bench(
         .collect::<Result<Vec<_>, TrainError>>()?;
     let trainable: BTreeSet<String> = policy.vars().keys().cloned().collect();
     let vars: Vec<_> = policy.vars().values().cloned().collect();
-    let mut opt = [AdamW::new(
-        vars.clone(),
-        ParamsAdamW {
-            weight_decay: 0.0,
-            ..Default::default()
-        },
-    )?];
+    let named: Vec<_> = policy
+        .vars()
+        .iter()
+        .map(|(n, v)| (n.clone(), v.clone()))
+        .collect();
+    let mut opt = [Adam::new(named, AdamConfig::with_lr(1e-3))];
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()

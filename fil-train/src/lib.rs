@@ -4,10 +4,14 @@
 //! - [`preprocess`]: per-sensor input encoding shared by training and inference.
 //! - [`policy`]: parameters, seeded init, forward pass, inference, save/load.
 //! - [`train`]: behavioural cloning, guide training on fused labels, layer transfer.
+//! - `backprop`: the hand-written forward and backward passes that training and inference run.
+//! - [`adam`]: the optimizer (Adam with the L2 term folded in, one pass per tensor).
 //! - [`fusion`]: the cloud's pseudo-label rules (median, mean, trimmed mean, weighted).
 //! - [`bench`]: throughput measurements for `fil bench train`.
 //! - [`layers`]: the primitive layers; all convolutions go through [`layers::conv2d`].
 
+pub mod adam;
+mod backprop;
 pub mod bench;
 pub mod error;
 pub mod fusion;

@@ -1,6 +1,8 @@
 //! The steering policy: parameters, seeded initialisation, forward pass, inference, save and load.
 
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::BTreeMap;
+#[cfg(test)]
+use std::collections::BTreeSet;
 use std::path::Path;
 
 use candle_core::{DType, Device, Tensor, Var};
@@ -8,7 +10,9 @@ use fil_formats::{FrameReader, ImageSpec, ModelMeta, NamedTensor, Role, Sensor, 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+use crate::backprop::Net;
 use crate::error::TrainError;
+#[cfg(test)]
 use crate::layers;
 use crate::preprocess::Normaliser;
 use crate::spec::PolicySpec;
@@ -221,10 +225,6 @@ impl Policy {
         &self.vars
     }
 
-    pub(crate) fn device(&self) -> &Device {
-        &self.device
-    }
-
     /// Floats per encoded, cropped input (`C * crop.height * crop.width`).
     pub fn encoded_len(&self) -> usize {
         self.spec.in_channels as usize
@@ -253,9 +253,11 @@ impl Policy {
         }
     }
 
-    /// Forward pass on encoded inputs `[N, C, h, w]` -> `[N]` steering. Parameters named in
+    /// Forward pass on encoded inputs `[N, C, h, w]` -> `[N]` steering, on candle tensors with
+    /// autograd: the reference for [`crate::backprop`], which training and inference use. Parameters named in
     /// `trainable` are tracked for gradients; all others enter detached (no gradient is computed
     /// for them, nor for the layers below the lowest trainable one).
+    #[cfg(test)]
     pub(crate) fn forward(
         &self,
         x: &Tensor,
@@ -315,18 +317,8 @@ impl Policy {
         buf: Vec<f32>,
         count: usize,
     ) -> Result<Vec<f32>, TrainError> {
-        let s = &self.spec;
-        let x = Tensor::from_vec(
-            buf,
-            (
-                count,
-                s.in_channels as usize,
-                s.crop.height as usize,
-                s.crop.width as usize,
-            ),
-            &self.device,
-        )?;
-        Ok(self.forward(&x, &BTreeSet::new())?.to_vec1::<f32>()?)
+        let net = Net::load(&self.spec, &self.vars)?;
+        Ok(net.forward(&buf, count)?.output().to_vec())
     }
 
     /// One frame, for closed-loop driving: the same preprocessing and forward pass as training.

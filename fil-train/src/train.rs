@@ -3,7 +3,8 @@
 //!
 //! Objective per step (formula 5 of the paper, formula 1–2 with `l2 = 0`):
 //! `loss = mean((pi(x) - y)^2) + l2/2 * sum(theta^2)` over the trainable parameters, minimised with
-//! Adam (candle's `AdamW` with weight decay 0, since the L2 term is explicit). Frozen parameters are
+//! Adam ([`crate::adam`]: candle's `AdamW` update with weight decay 0, the L2 term's gradient
+//! `l2 * theta` added to each gradient in the same pass). Frozen parameters are
 //! not given to any optimizer and enter the graph detached, so they come out bitwise unchanged and
 //! no gradient is computed below the lowest trainable layer.
 //!
@@ -30,14 +31,15 @@ use std::str::FromStr;
 use std::sync::Arc;
 use std::time::Instant;
 
-use candle_core::{Tensor, Var};
-use candle_nn::{AdamW, Optimizer, ParamsAdamW};
+use candle_core::Var;
 use fil_formats::{FrameReader, FusionTable, TrainLogRow};
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
+use crate::adam::{sum_of_squares, Adam, AdamConfig};
+use crate::backprop::Net;
 use crate::error::TrainError;
 use crate::loader::{LabelSource, Msg, Pass, Plan, Sample, Split};
 use crate::policy::{check_dataset, Policy};
@@ -302,24 +304,17 @@ pub fn train(
     }
 
     let vars = policy.vars();
-    let pick = |feature: bool| -> Vec<Var> {
+    let pick = |feature: bool| -> Vec<(String, Var)> {
         vars.iter()
             .filter(|(n, _)| trainable.contains(*n) && n.starts_with("conv") == feature)
-            .map(|(_, v)| v.clone())
+            .map(|(n, v)| (n.clone(), v.clone()))
             .collect()
-    };
-    let adam = |lr: f64| ParamsAdamW {
-        lr,
-        beta1: 0.9,
-        beta2: 0.999,
-        eps: 1e-8,
-        weight_decay: 0.0,
     };
     let mut optimizers = Vec::new();
     for (feature, lr) in [(true, cfg.lr), (false, cfg.lr_decision.unwrap_or(cfg.lr))] {
         let vs = pick(feature);
         if !vs.is_empty() {
-            optimizers.push(AdamW::new(vs, adam(lr))?);
+            optimizers.push(Adam::new(vs, AdamConfig::with_lr(lr)));
         }
     }
     let l2_vars: Vec<Var> = vars
@@ -503,21 +498,13 @@ fn flip(x: &mut [f32], (_, _, w): (usize, usize, usize)) {
     }
 }
 
-pub(crate) fn stack(
-    batch: &[Sample],
-    dims: (usize, usize, usize),
-) -> candle_core::Result<(Tensor, Tensor)> {
+pub(crate) fn stack(batch: &[Sample], dims: (usize, usize, usize)) -> (Vec<f32>, Vec<f32>) {
     let n = dims.0 * dims.1 * dims.2;
     let mut xs = Vec::with_capacity(n * batch.len());
     for s in batch {
         xs.extend_from_slice(&s.x);
     }
-    let ys: Vec<f32> = batch.iter().map(|s| s.y).collect();
-    let dev = candle_core::Device::Cpu;
-    Ok((
-        Tensor::from_vec(xs, (batch.len(), dims.0, dims.1, dims.2), &dev)?,
-        Tensor::from_vec(ys, batch.len(), &dev)?,
-    ))
+    (xs, batch.iter().map(|s| s.y).collect())
 }
 
 /// One optimizer step; returns the objective.
@@ -525,26 +512,38 @@ pub(crate) fn step(
     policy: &Policy,
     trainable: &BTreeSet<String>,
     l2_vars: &[Var],
-    optimizers: &mut [AdamW],
+    optimizers: &mut [Adam],
     batch: &[Sample],
     dims: (usize, usize, usize),
     l2: f64,
 ) -> Result<f64, TrainError> {
-    let (x, y) = stack(batch, dims)?;
-    let pred = policy.forward(&x, trainable)?;
-    let mut loss = (pred - y)?.sqr()?.mean_all()?;
+    let n = batch.len();
+    let (x, y) = stack(batch, dims);
+    let net = Net::load(policy.spec(), policy.vars())?;
+    let acts = net.forward(&x, n)?;
+    let pred = acts.output();
+    let mut loss = pred
+        .iter()
+        .zip(&y)
+        .map(|(&p, &t)| ((p - t) as f64).powi(2))
+        .sum::<f64>()
+        / n.max(1) as f64;
+    // d mean((p - y)^2) / dp
+    let dout: Vec<f32> = pred
+        .iter()
+        .zip(&y)
+        .map(|(&p, &t)| 2.0 * (p - t) / n.max(1) as f32)
+        .collect();
+    // The L2 term's gradient, l2 * theta, is added inside the optimizer step; its value is added
+    // to the objective here, at the parameters the gradient was taken at.
     if l2 > 0.0 {
-        let mut sq = Tensor::zeros((), candle_core::DType::F32, policy.device())?;
-        for v in l2_vars {
-            sq = (sq + v.as_tensor().sqr()?.sum_all()?)?;
-        }
-        loss = (loss + (sq * (l2 / 2.0))?)?;
+        loss += l2 / 2.0 * sum_of_squares(l2_vars)?;
     }
-    let grads = loss.backward()?;
+    let grads = net.backward(&acts, &x, &dout, trainable);
     for opt in optimizers.iter_mut() {
-        opt.step(&grads)?;
+        opt.step(&grads, l2)?;
     }
-    Ok(loss.to_scalar::<f32>()? as f64)
+    Ok(loss)
 }
 
 /// Validation MSE and MAE over the held-out rows (no L2 term).

@@ -133,6 +133,9 @@ fn once(a: &BenchArgs) -> Result<BTreeMap<&'static str, f64>> {
             out.insert("train_samples_per_s", b.train_samples_per_s);
             out.insert("infer_samples_per_s", b.infer_samples_per_s);
             out.insert("infer1_frames_per_s", b.infer1_frames_per_s);
+            // What the network sees after the centre crop, so a reference run can use the same.
+            out.insert("network_input_height", spec.crop.height as f64);
+            out.insert("network_input_width", spec.crop.width as f64);
         }
         BenchWhat::Fuse { scenes, size } => {
             let (h, w) = parse_size(size)?;

@@ -1,0 +1,334 @@
+//! The policy's forward and backward passes written out by hand on `fil-kernels` slices, for
+//! training steps and inference.
+//!
+//! The network is a chain (conv + ELU layers, flatten, dense + ELU layers, a tanh output), so its
+//! backward pass needs no graph: each layer's output is kept from the forward pass and the
+//! gradient walks back down the chain. This skips what candle's autograd adds on top of the
+//! kernels (a zero tensor and an addition for every gradient it stores, one allocation per
+//! element-wise operation), which cost about as much as the convolutions' own backward pass.
+//! Gradients are computed only for trainable parameters, and none below the lowest trainable
+//! layer. `Policy::forward` (candle autograd) is the reference the tests compare with.
+
+use std::collections::{BTreeMap, BTreeSet};
+
+use candle_core::Var;
+use fil_kernels::dense::{linear_backward, linear_forward};
+use fil_kernels::kernel::{conv2d_backward, conv2d_forward, Activation, Needs};
+use fil_kernels::{simd, ConvGeometry};
+
+use crate::error::TrainError;
+use crate::spec::PolicySpec;
+
+/// One layer's parameters, copied out of the policy's variables.
+struct Layer {
+    weight: String,
+    bias: String,
+    w: Vec<f32>,
+    b: Vec<f32>,
+}
+
+/// The network's parameters and shapes.
+pub(crate) struct Net {
+    spec: PolicySpec,
+    convs: Vec<Layer>,
+    fcs: Vec<Layer>,
+}
+
+/// Every layer's output from [`Net::forward`] (`fc.last()` is the steering).
+pub(crate) struct Activations {
+    n: usize,
+    geoms: Vec<ConvGeometry>,
+    conv: Vec<Vec<f32>>,
+    fc: Vec<Vec<f32>>,
+}
+
+impl Activations {
+    /// The network's output, one steering value per input.
+    pub fn output(&self) -> &[f32] {
+        self.fc.last().map_or(&[], |v| v.as_slice())
+    }
+}
+
+fn data(vars: &BTreeMap<String, Var>, name: &str) -> Result<Vec<f32>, TrainError> {
+    let v = vars
+        .get(name)
+        .ok_or_else(|| TrainError::Spec(format!("missing parameter {name}")))?;
+    Ok(v.as_tensor().flatten_all()?.to_vec1::<f32>()?)
+}
+
+impl Net {
+    /// The current parameters of a policy with this spec.
+    pub fn load(spec: &PolicySpec, vars: &BTreeMap<String, Var>) -> Result<Self, TrainError> {
+        let layer = |prefix: String| -> Result<Layer, TrainError> {
+            let (weight, bias) = (format!("{prefix}.weight"), format!("{prefix}.bias"));
+            Ok(Layer {
+                w: data(vars, &weight)?,
+                b: data(vars, &bias)?,
+                weight,
+                bias,
+            })
+        };
+        Ok(Self {
+            spec: spec.clone(),
+            convs: (0..spec.conv.len())
+                .map(|i| layer(format!("conv{i}")))
+                .collect::<Result<_, _>>()?,
+            fcs: (0..spec.fc.len())
+                .map(|i| layer(format!("fc{i}")))
+                .collect::<Result<_, _>>()?,
+        })
+    }
+
+    /// Forward pass on `n` encoded, cropped inputs (`x` is `[n, C, h, w]`).
+    pub fn forward(&self, x: &[f32], n: usize) -> Result<Activations, TrainError> {
+        let s = &self.spec;
+        let mut shape = [
+            n,
+            s.in_channels as usize,
+            s.crop.height as usize,
+            s.crop.width as usize,
+        ];
+        if x.len() != shape.iter().product::<usize>() {
+            return Err(TrainError::Spec(format!(
+                "input of {} floats for {n} images of {shape:?}",
+                x.len()
+            )));
+        }
+        let (mut geoms, mut conv) = (Vec::new(), Vec::<Vec<f32>>::new());
+        for (l, p) in s.conv.iter().zip(&self.convs) {
+            let wshape = [l.out_channels, shape[1], l.kernel, l.kernel];
+            let g = ConvGeometry::new(&shape, &wshape, l.stride, l.padding)
+                .map_err(|e| TrainError::Spec(e.to_string()))?;
+            let input = conv.last().map_or(x, |v| v.as_slice());
+            conv.push(conv2d_forward(&g, input, &p.w, Some(&p.b), Activation::Elu));
+            shape = [n, g.o, g.oh, g.ow];
+            geoms.push(g);
+        }
+        let mut width = shape[1] * shape[2] * shape[3];
+        let mut fc = Vec::<Vec<f32>>::new();
+        for (i, (&out, p)) in s.fc.iter().zip(&self.fcs).enumerate() {
+            let input = fc.last().or(conv.last()).map_or(x, |v| v.as_slice());
+            if p.w.len() != out * width {
+                return Err(TrainError::Spec(format!(
+                    "{}: {} weights for {out} x {width}",
+                    p.weight,
+                    p.w.len()
+                )));
+            }
+            let mut y = linear_forward(input, &p.w, &p.b, n, width, out);
+            if i + 1 == s.fc.len() {
+                y.iter_mut().for_each(|v| *v = v.tanh());
+            } else {
+                simd::bias_elu(&mut y, 0.0);
+            }
+            fc.push(y);
+            width = out;
+        }
+        Ok(Activations { n, geoms, conv, fc })
+    }
+
+    /// Gradients of the parameters named in `trainable`, from the forward pass `a` on input `x`
+    /// and the gradient `dout` of the objective with respect to the output.
+    pub fn backward(
+        &self,
+        a: &Activations,
+        x: &[f32],
+        dout: &[f32],
+        trainable: &BTreeSet<String>,
+    ) -> BTreeMap<String, Vec<f32>> {
+        let n = a.n;
+        let mut grads = BTreeMap::new();
+        // Layers in chain order (convs, then dense); below the lowest trainable one nothing is
+        // needed, not even an input gradient.
+        let trains = |l: &Layer| (trainable.contains(&l.weight), trainable.contains(&l.bias));
+        let chain: Vec<&Layer> = self.convs.iter().chain(&self.fcs).collect();
+        let Some(lowest) = chain.iter().position(|l| {
+            let (w, b) = trains(l);
+            w || b
+        }) else {
+            return grads;
+        };
+        let nc = self.convs.len();
+        // Gradient with respect to the current layer's pre-activation (dense layers) or output
+        // (conv layers, whose kernel applies the ELU derivative itself).
+        let last = a.fc.len() - 1;
+        let mut g: Vec<f32> = dout
+            .iter()
+            .zip(&a.fc[last])
+            .map(|(&d, &y)| d * (1.0 - y * y))
+            .collect();
+        for i in (0..self.fcs.len()).rev() {
+            let p = &self.fcs[i];
+            let out = self.spec.fc[i];
+            let input: &[f32] = if i > 0 {
+                &a.fc[i - 1]
+            } else {
+                a.conv.last().map_or(x, |v| v.as_slice())
+            };
+            let width = input.len() / n.max(1);
+            let (w, b) = trains(p);
+            let gr = linear_backward(input, &p.w, &g, (n, width, out), nc + i > lowest, w || b);
+            if let (true, Some(dw)) = (w, gr.weight) {
+                grads.insert(p.weight.clone(), dw);
+            }
+            if let (true, Some(db)) = (b, gr.bias) {
+                grads.insert(p.bias.clone(), db);
+            }
+            let Some(dx) = gr.input else {
+                return grads;
+            };
+            g = if i > 0 {
+                let mut dz = vec![0.0; dx.len()];
+                simd::elu_grad(&dx, &a.fc[i - 1], &mut dz);
+                dz
+            } else {
+                dx
+            };
+        }
+        for i in (0..nc).rev() {
+            let p = &self.convs[i];
+            let (w, b) = trains(p);
+            let input = if i > 0 { &a.conv[i - 1] } else { x };
+            let needs = Needs {
+                input: i > lowest,
+                weight: w,
+                bias: b,
+            };
+            let gr = conv2d_backward(
+                &a.geoms[i],
+                input,
+                &p.w,
+                &a.conv[i],
+                &g,
+                Activation::Elu,
+                needs,
+            );
+            if let Some(dw) = gr.weight {
+                grads.insert(p.weight.clone(), dw);
+            }
+            if let Some(db) = gr.bias {
+                grads.insert(p.bias.clone(), db);
+            }
+            match gr.input {
+                Some(dx) => g = dx,
+                None => break,
+            }
+        }
+        grads
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::policy::Policy;
+    use crate::preprocess::Normaliser;
+    use candle_core::{Device, Tensor};
+    use fil_formats::Sensor;
+
+    /// Largest |a - b| over max(1e-3, max |b|).
+    fn rel(a: &[f32], b: &[f32]) -> f32 {
+        assert_eq!(a.len(), b.len());
+        let scale = b.iter().fold(1e-3f32, |m, v| m.max(v.abs()));
+        a.iter()
+            .zip(b)
+            .fold(0.0f32, |m, (x, y)| m.max((x - y).abs()))
+            / scale
+    }
+
+    fn inputs(len: usize, seed: u64) -> Vec<f32> {
+        let mut s = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+        (0..len)
+            .map(|_| {
+                s ^= s << 13;
+                s ^= s >> 7;
+                s ^= s << 17;
+                (s >> 40) as f32 / (1u64 << 23) as f32 - 1.0
+            })
+            .collect()
+    }
+
+    /// The hand-written passes against candle autograd on the same policy, input and targets.
+    fn compare(spec: PolicySpec, n: usize, trainable: impl Fn(&str) -> bool) {
+        let policy = Policy::new(spec.clone(), Normaliser::standard(spec.sensor), 3).unwrap();
+        let trainable: BTreeSet<String> = policy
+            .vars()
+            .keys()
+            .filter(|k| trainable(k))
+            .cloned()
+            .collect();
+        let dims = [
+            n,
+            spec.in_channels as usize,
+            spec.crop.height as usize,
+            spec.crop.width as usize,
+        ];
+        let x = inputs(dims.iter().product(), 5);
+        let y = inputs(n, 6);
+        let xt = Tensor::from_vec(x.clone(), &dims, &Device::Cpu).unwrap();
+        let yt = Tensor::from_vec(y.clone(), n, &Device::Cpu).unwrap();
+        let pred = policy.forward(&xt, &trainable).unwrap();
+        let reference = pred.sub(&yt).unwrap().sqr().unwrap().mean_all().unwrap();
+        let store = reference.backward().unwrap();
+
+        let net = Net::load(policy.spec(), policy.vars()).unwrap();
+        let acts = net.forward(&x, n).unwrap();
+        assert!(rel(acts.output(), &pred.to_vec1::<f32>().unwrap()) < 1e-5);
+        let dout: Vec<f32> = acts
+            .output()
+            .iter()
+            .zip(&y)
+            .map(|(p, t)| 2.0 * (p - t) / n as f32)
+            .collect();
+        let grads = net.backward(&acts, &x, &dout, &trainable);
+        assert_eq!(
+            grads.keys().cloned().collect::<BTreeSet<_>>(),
+            trainable,
+            "a gradient for exactly the trainable parameters"
+        );
+        for (name, g) in &grads {
+            let want = store
+                .get(policy.vars()[name].as_tensor())
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .to_vec1::<f32>()
+                .unwrap();
+            let e = rel(g, &want);
+            assert!(e < 1e-4, "{name}: {e}");
+        }
+    }
+
+    #[test]
+    fn gradients_match_candle_autograd() {
+        let all = |_: &str| true;
+        compare(PolicySpec::pilotnet(Sensor::Rgb, 32, 64).unwrap(), 4, all);
+        compare(
+            PolicySpec::pilotnet(Sensor::Depth, 66, 200).unwrap(),
+            2,
+            all,
+        );
+        compare(PolicySpec::vgg(Sensor::Semantic, 24, 40).unwrap(), 3, all);
+    }
+
+    #[test]
+    fn frozen_layers_get_no_gradient() {
+        let spec = PolicySpec::pilotnet(Sensor::Rgb, 32, 64).unwrap();
+        compare(spec.clone(), 3, |k| k.starts_with("fc"));
+        compare(spec.clone(), 3, |k| {
+            k.starts_with("fc2") || k.starts_with("fc3")
+        });
+        compare(spec.clone(), 3, |k| {
+            k == "conv3.weight" || k.starts_with("fc0")
+        });
+        compare(spec, 2, |_| false);
+    }
+
+    #[test]
+    fn a_wrong_input_size_is_an_error() {
+        let spec = PolicySpec::pilotnet(Sensor::Rgb, 32, 64).unwrap();
+        let policy = Policy::new(spec.clone(), Normaliser::standard(spec.sensor), 3).unwrap();
+        let net = Net::load(policy.spec(), policy.vars()).unwrap();
+        assert!(net.forward(&[0.0; 10], 1).is_err());
+    }
+}
