@@ -5,8 +5,8 @@
 //! wide pixels of one patch row is one or two unaligned vector loads. Each kernel keeps a tile of
 //! 24 accumulators in registers:
 //!
-//! - forward, `y[o, q] = sum_r w[o, r] * patch[r, q]`: 32 pixels x 12 output channels, the weights
-//!   packed once per call in blocks of 12 channels;
+//! - forward, `y[o, q] = sum_r w[o, r] * patch[r, q]`: 32 pixels x 12 output channels, the
+//!   weights broadcast from their rows as they are;
 //! - weight gradient, `dw[o, r] = sum_q gz[o, q] * patch[r, q]`: up to 64 output channels (vector
 //!   lanes, from a pixel-major copy of `gz`) x 6 to 24 patch rows, accumulated over the pixels;
 //! - input gradient, `dpatch[r, q] = sum_o w[o, r] * gz[o, q]`: 32 pixels x 12 patch rows, added
@@ -34,18 +34,56 @@ pub(crate) fn available() -> bool {
     crate::simd::level() == crate::simd::Level::V4
 }
 
-/// Weights `[o, ckk]` repacked in blocks of [`NR`] output channels, `[block][r][NR]`, zero-padded.
-pub(crate) fn pack_forward(w: &[f32], o: usize, ckk: usize) -> Vec<f32> {
-    let mut p = vec![0.0; o.div_ceil(NR) * ckk * NR];
-    for (block, dst) in p.chunks_exact_mut(ckk * NR).enumerate() {
-        let rows = &w[block * NR * ckk..o.min((block + 1) * NR) * ckk];
-        for (r, d) in dst.chunks_exact_mut(NR).enumerate() {
-            for (j, v) in d.iter_mut().zip(rows.chunks_exact(ckk)) {
-                *j = v[r];
+/// The forward's weights: `[o, ckk]` as they are (for a single image, where repacking would cost
+/// more than it saves), or repacked in blocks of [`NR`] channels, `[block][r][NR]`, zero-padded,
+/// so each tile reads one contiguous stream.
+pub(crate) enum Weights<'a> {
+    /// `[o, ckk]`, row-major.
+    Rows(&'a [f32]),
+    /// [`Weights::pack`]'s layout.
+    Packed(Vec<f32>),
+}
+
+impl<'a> Weights<'a> {
+    /// Packs `w` (`[o, ckk]`) into blocks of [`NR`] channels.
+    pub fn pack(w: &[f32], o: usize, ckk: usize) -> Self {
+        let mut p = vec![0.0; o.div_ceil(NR) * ckk * NR];
+        for (block, dst) in p.chunks_exact_mut(ckk * NR).enumerate() {
+            let rows = &w[block * NR * ckk..o.min((block + 1) * NR) * ckk];
+            for (r, d) in dst.chunks_exact_mut(NR).enumerate() {
+                for (j, v) in d.iter_mut().zip(rows.chunks_exact(ckk)) {
+                    *j = v[r];
+                }
             }
         }
+        Weights::Packed(p)
     }
-    p
+
+    /// Whether the data holds what `o` channels of `ckk` weights need.
+    fn fits(&self, o: usize, ckk: usize) -> bool {
+        match self {
+            Weights::Rows(w) => w.len() >= o * ckk,
+            Weights::Packed(p) => p.len() >= o.div_ceil(NR) * ckk * NR,
+        }
+    }
+
+    /// Where channel `block * NR + j`'s weight of patch row `r` is: `ptrs[j] + r * stride`
+    /// (channels past `o` point at real weights; their outputs are garbage).
+    fn block(&self, block: usize, o: usize, ckk: usize) -> ([*const f32; NR], usize) {
+        match self {
+            Weights::Rows(w) => (
+                std::array::from_fn(|j| {
+                    let oc = block * NR + j;
+                    w[if oc < o { oc * ckk } else { 0 }..].as_ptr()
+                }),
+                1,
+            ),
+            Weights::Packed(p) => (
+                std::array::from_fn(|j| p[block * ckk * NR + j..].as_ptr()),
+                NR,
+            ),
+        }
+    }
 }
 
 /// Rows of the forward's output buffer: `o` rounded up to 4.
@@ -61,11 +99,11 @@ pub(crate) fn padded(n: usize) -> usize {
 /// `yw[oc * ld + p] = sum_r w[oc, r] * patch[r, q0 + p]` for `p` in `0..padded(q1 - q0)` and
 /// every `oc` below [`forward_rows`]`(o)` (rows and pixels past the real ones hold garbage).
 ///
-/// `wp` is [`pack_forward`]'s output, `planes` one image's planes.
+/// `planes` is one image's planes.
 pub(crate) fn forward(
     l: &Lowering,
     planes: &[f32],
-    wp: &[f32],
+    w: &Weights,
     q0: usize,
     q1: usize,
     yw: &mut [f32],
@@ -74,16 +112,18 @@ pub(crate) fn forward(
     let (o, ckk, n) = (l.g.o, l.g.ckk(), q1 - q0);
     assert!(available() && q0 <= q1 && q1 <= l.nq && planes.len() >= l.planes_len());
     assert!(ld >= padded(n) && yw.len() >= forward_rows(o) * ld);
-    assert!(wp.len() >= o.div_ceil(NR) * ckk * NR && padded(n) - n < PLANE_SLACK);
+    assert!(w.fits(o, ckk) && padded(n) - n < PLANE_SLACK);
     // SAFETY: AVX-512F is present; every read is below offsets[r] + q1 + 15 < planes.len()
-    // (the slack), every write inside yw's forward_rows(o) rows of ld >= padded(n) floats.
+    // (the slack) or inside w (Weights::block), every write inside yw's forward_rows(o) rows of
+    // ld >= padded(n) floats.
     #[cfg(target_arch = "x86_64")]
     unsafe {
         let a = planes.as_ptr().add(q0);
         for p in (0..n).step_by(2 * L) {
             let two = n - p > L;
             for block in 0..o.div_ceil(NR) {
-                let w = wp.as_ptr().add(block * ckk * NR);
+                let (ptrs, ws) = w.block(block, o, ckk);
+                let w = &(ptrs, ws);
                 let out = yw.as_mut_ptr().add(block * NR * ld + p);
                 let rows = (o - block * NR).min(NR).next_multiple_of(4);
                 let offs = &l.offsets;
@@ -107,7 +147,7 @@ pub(crate) fn forward(
 unsafe fn fwd_tile<const MV: usize, const N: usize>(
     a: *const f32,
     offsets: &[usize],
-    w: *const f32,
+    (w, ws): &([*const f32; NR], usize),
     out: *mut f32,
     ld: usize,
 ) {
@@ -121,9 +161,8 @@ unsafe fn fwd_tile<const MV: usize, const N: usize>(
         } else {
             a0
         };
-        let bp = w.add(r * NR);
         for j in 0..N {
-            let b = _mm512_set1_ps(*bp.add(j));
+            let b = _mm512_set1_ps(*w[j].add(r * ws));
             acc[0][j] = _mm512_fmadd_ps(a0, b, acc[0][j]);
             if MV > 1 {
                 acc[MV - 1][j] = _mm512_fmadd_ps(a1, b, acc[MV - 1][j]);
@@ -147,8 +186,8 @@ pub(crate) fn wgrad_rows(ckk: usize) -> usize {
     ckk.next_multiple_of(24)
 }
 
-/// `dwt[r * lanes + oc] += sum_q gzt[q * lanes + oc] * patch[r, q]` over the wide pixels `0..nq`
-/// of one image, for every `r` below [`wgrad_rows`]`(ckk)` (rows past `ckk` hold garbage) and
+/// `dwt[r * lanes + oc] += sum_q gzt[q * lanes + oc] * patch[r, q]` over the real wide pixels
+/// of one image (the padding ones have a zero gradient), for every `r` below [`wgrad_rows`]`(ckk)` (rows past `ckk` hold garbage) and
 /// `oc` below `lanes = `[`wgrad_lanes`]`(o)`.
 ///
 /// `gzt` is the output gradient pixel-major, zero on the padding pixels and channels.
@@ -160,6 +199,8 @@ pub(crate) fn wgrad(l: &Lowering, planes: &[f32], gzt: &[f32], dwt: &mut [f32]) 
     assert!(gzt.len() >= nq * lanes && dwt.len() >= rows * lanes);
     // Patch rows past ckk read row 0's pixels (in bounds); their sums land in dwt's spare rows.
     let offset = |r: usize| if r < ckk { l.offsets[r] } else { 0 };
+    // Only the real pixels: the padding ones have a zero gradient.
+    let pix = (l.g.oh, l.pw, l.g.ow);
     // SAFETY: AVX-512F is present; reads stay below offsets[r] + nq <= planes.len() and
     // gzt[nq * lanes]; writes inside dwt's rows x lanes.
     #[cfg(target_arch = "x86_64")]
@@ -169,10 +210,10 @@ pub(crate) fn wgrad(l: &Lowering, planes: &[f32], gzt: &[f32], dwt: &mut [f32]) 
             let mv = ((lanes - c0) / L).min(WG_LANES / L);
             let gz = gzt.as_ptr().add(c0);
             match mv {
-                4 => wgrad_rows_of::<4, 6>(base, &offset, rows, gz, lanes, nq, dwt, c0),
-                3 => wgrad_rows_of::<3, 8>(base, &offset, rows, gz, lanes, nq, dwt, c0),
-                2 => wgrad_rows_of::<2, 12>(base, &offset, rows, gz, lanes, nq, dwt, c0),
-                _ => wgrad_rows_of::<1, 24>(base, &offset, rows, gz, lanes, nq, dwt, c0),
+                4 => wgrad_rows_of::<4, 6>(base, &offset, rows, gz, lanes, pix, dwt, c0),
+                3 => wgrad_rows_of::<3, 8>(base, &offset, rows, gz, lanes, pix, dwt, c0),
+                2 => wgrad_rows_of::<2, 12>(base, &offset, rows, gz, lanes, pix, dwt, c0),
+                _ => wgrad_rows_of::<1, 24>(base, &offset, rows, gz, lanes, pix, dwt, c0),
             }
         }
     }
@@ -188,7 +229,7 @@ unsafe fn wgrad_rows_of<const MV: usize, const N: usize>(
     rows: usize,
     gz: *const f32,
     lanes: usize,
-    nq: usize,
+    (oh, pw, ow): (usize, usize, usize),
     dwt: &mut [f32],
     c0: usize,
 ) {
@@ -201,36 +242,38 @@ unsafe fn wgrad_rows_of<const MV: usize, const N: usize>(
                 row[j] = _mm512_loadu_ps(out.add(j * lanes + L * v));
             }
         }
-        for q in 0..nq {
-            // Loads as plain values (not an array), so they stay in registers.
-            let gp = gz.add(q * lanes);
-            let a0 = _mm512_loadu_ps(gp);
-            let a1 = if MV > 1 {
-                _mm512_loadu_ps(gp.add(L))
-            } else {
-                a0
-            };
-            let a2 = if MV > 2 {
-                _mm512_loadu_ps(gp.add(2 * L))
-            } else {
-                a0
-            };
-            let a3 = if MV > 3 {
-                _mm512_loadu_ps(gp.add(3 * L))
-            } else {
-                a0
-            };
-            for j in 0..N {
-                let bj = _mm512_set1_ps(*b[j].add(q));
-                acc[0][j] = _mm512_fmadd_ps(a0, bj, acc[0][j]);
-                if MV > 1 {
-                    acc[1.min(MV - 1)][j] = _mm512_fmadd_ps(a1, bj, acc[1.min(MV - 1)][j]);
-                }
-                if MV > 2 {
-                    acc[2.min(MV - 1)][j] = _mm512_fmadd_ps(a2, bj, acc[2.min(MV - 1)][j]);
-                }
-                if MV > 3 {
-                    acc[3.min(MV - 1)][j] = _mm512_fmadd_ps(a3, bj, acc[3.min(MV - 1)][j]);
+        for y in 0..oh {
+            for q in y * pw..y * pw + ow {
+                // Loads as plain values (not an array), so they stay in registers.
+                let gp = gz.add(q * lanes);
+                let a0 = _mm512_loadu_ps(gp);
+                let a1 = if MV > 1 {
+                    _mm512_loadu_ps(gp.add(L))
+                } else {
+                    a0
+                };
+                let a2 = if MV > 2 {
+                    _mm512_loadu_ps(gp.add(2 * L))
+                } else {
+                    a0
+                };
+                let a3 = if MV > 3 {
+                    _mm512_loadu_ps(gp.add(3 * L))
+                } else {
+                    a0
+                };
+                for j in 0..N {
+                    let bj = _mm512_set1_ps(*b[j].add(q));
+                    acc[0][j] = _mm512_fmadd_ps(a0, bj, acc[0][j]);
+                    if MV > 1 {
+                        acc[1.min(MV - 1)][j] = _mm512_fmadd_ps(a1, bj, acc[1.min(MV - 1)][j]);
+                    }
+                    if MV > 2 {
+                        acc[2.min(MV - 1)][j] = _mm512_fmadd_ps(a2, bj, acc[2.min(MV - 1)][j]);
+                    }
+                    if MV > 3 {
+                        acc[3.min(MV - 1)][j] = _mm512_fmadd_ps(a3, bj, acc[3.min(MV - 1)][j]);
+                    }
                 }
             }
         }

@@ -145,10 +145,14 @@ pub fn conv2d_forward_with(
         g.n.div_ceil(per_task)
     };
     let out_ptr = SendPtr(out.as_mut_ptr());
-    let wp = (path == Path::Direct).then(|| direct::pack_forward(w, g.o, ckk));
+    // Repacked once for a batch; as they are for one image, where packing would cost more.
+    let weights = match path {
+        Path::Direct if g.n > 1 => direct::Weights::pack(w, g.o, ckk),
+        _ => direct::Weights::Rows(w),
+    };
     let task = |t: usize| {
         let segs = segments(t);
-        if let Some(wp) = &wp {
+        if path == Path::Direct {
             // Straight from the planes, one image at a time.
             let most = segs.iter().map(|s| s.q1 - s.q0).max().unwrap_or(0);
             let ld = direct::padded(most);
@@ -157,7 +161,7 @@ pub fn conv2d_forward_with(
                 let (planes, yw) = buf.split_at_mut(planes_len);
                 for s in &segs {
                     l.fill_planes(&x[s.img * chw..(s.img + 1) * chw], planes);
-                    direct::forward(&l, planes, wp, s.q0, s.q1, yw, ld);
+                    direct::forward(&l, planes, &weights, s.q0, s.q1, yw, ld);
                     // SAFETY: this task alone writes image s.img's output pixels q0..q1.
                     unsafe { write_outputs(&l, s, yw, ld, 0, out_ptr, b, act) };
                 }
