@@ -245,6 +245,25 @@ unsafe fn write_outputs(
     }
 }
 
+/// The gradient before the activation for the outputs `at`: `gy` itself for the identity, else
+/// computed into `scratch` from the ELU outputs `y`.
+fn pre_activation_grad<'a>(
+    act: Activation,
+    gy: &'a [f32],
+    y: &[f32],
+    at: std::ops::Range<usize>,
+    scratch: &'a mut [f32],
+) -> &'a [f32] {
+    match act {
+        Activation::Elu => {
+            let out = &mut scratch[..at.len()];
+            simd::elu_grad(&gy[at.clone()], &y[at], out);
+            out
+        }
+        Activation::Identity => &gy[at],
+    }
+}
+
 /// Copies one channel's compact output rows (`ow` wide) into wide rows of `pw`, with zeros on
 /// the padding pixels and on the rest of `dst`.
 fn spread_row(src: &[f32], ow: usize, pw: usize, dst: &mut [f32]) {
@@ -359,14 +378,8 @@ pub fn conv2d_backward_with(
                 // the padding columns (computed per image on the compact layout, then spread).
                 let (gz, compact) = gz_buf.split_at_mut(g.o * cols);
                 for (j, img) in (i0..i1).enumerate() {
-                    let at = img * oohw..(img + 1) * oohw;
-                    let gzi: &[f32] = match act {
-                        Activation::Elu => {
-                            simd::elu_grad(&gy[at.clone()], &y[at], &mut compact[..oohw]);
-                            &compact[..oohw]
-                        }
-                        Activation::Identity => &gy[at],
-                    };
+                    let gzi =
+                        pre_activation_grad(act, gy, y, img * oohw..(img + 1) * oohw, compact);
                     for oc in 0..g.o {
                         let dst = &mut gz[oc * cols + j * l.nq..oc * cols + (j + 1) * l.nq];
                         for (row, src) in dst
@@ -445,14 +458,7 @@ pub fn conv2d_backward_with(
             let (gz, rest) = rest.split_at_mut(g.o * ldq);
             let (gzt, compact) = rest.split_at_mut(gzt_len);
             for img in i0..i1 {
-                let at = img * oohw..(img + 1) * oohw;
-                let gzi: &[f32] = match act {
-                    Activation::Elu => {
-                        simd::elu_grad(&gy[at.clone()], &y[at], &mut compact[..oohw]);
-                        &compact[..oohw]
-                    }
-                    Activation::Identity => &gy[at],
-                };
+                let gzi = pre_activation_grad(act, gy, y, img * oohw..(img + 1) * oohw, compact);
                 // gz[o, wide pixel] (rows of ldq), zero on the padding pixels and the tail.
                 for oc in 0..g.o {
                     let dst = &mut gz[oc * ldq..(oc + 1) * ldq];
