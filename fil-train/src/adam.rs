@@ -10,9 +10,10 @@
 
 use std::collections::BTreeMap;
 
-use candle_core::{CpuStorage, Storage, Tensor, Var};
+use candle_core::{Tensor, Var};
 
 use crate::error::TrainError;
+use crate::view::TensorData;
 
 /// Adam's constants (PyTorch's and candle's defaults but the learning rate).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -54,26 +55,16 @@ pub struct Adam {
     steps: i32,
 }
 
-/// Runs `f` on the f32 data of a contiguous CPU tensor, without copying it.
-fn with_data<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> Result<R, TrainError> {
-    let (storage, layout) = t.storage_and_layout();
-    let (Storage::Cpu(CpuStorage::F32(data)), Some((a, b))) =
-        (&*storage, layout.contiguous_offsets())
-    else {
-        return Err(TrainError::Config(
-            "Adam needs contiguous f32 CPU tensors".into(),
-        ));
-    };
-    Ok(f(&data[a..b]))
-}
-
 /// `sum(theta^2)` over the parameters, in f64.
 pub fn sum_of_squares(vars: &[Var]) -> Result<f64, TrainError> {
     let mut total = 0.0;
     for v in vars {
-        total += with_data(v.as_tensor(), |d| {
-            d.iter().map(|&x| (x as f64) * (x as f64)).sum::<f64>()
-        })?;
+        let d = TensorData::of(v.as_tensor())?;
+        total += d
+            .as_slice()
+            .iter()
+            .map(|&x| (x as f64) * (x as f64))
+            .sum::<f64>();
     }
     Ok(total)
 }
@@ -122,9 +113,17 @@ impl Adam {
                     slot.m.len()
                 )));
             }
-            let next = with_data(slot.var.as_tensor(), |theta| {
-                let mut next = Vec::with_capacity(theta.len());
-                for (((&t, &g), m), v) in theta.iter().zip(g).zip(&mut slot.m).zip(&mut slot.v) {
+            // The read view ends with this block, before `set` takes the write lock.
+            let next = {
+                let theta = TensorData::of(slot.var.as_tensor())?;
+                let mut next = Vec::with_capacity(g.len());
+                for (((&t, &g), m), v) in theta
+                    .as_slice()
+                    .iter()
+                    .zip(g)
+                    .zip(&mut slot.m)
+                    .zip(&mut slot.v)
+                {
                     let g = if l2 != 0.0 { g + l2 * t } else { g };
                     *m = *m * b1 + g * (1.0 - b1);
                     *v = *v * b2 + g * g * (1.0 - b2);
@@ -132,7 +131,7 @@ impl Adam {
                     next.push(t - step * lr);
                 }
                 next
-            })?;
+            };
             let shape = slot.var.shape().clone();
             slot.var
                 .set(&Tensor::from_vec(next, shape, slot.var.device())?)?;

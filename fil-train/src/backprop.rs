@@ -18,20 +18,21 @@ use fil_kernels::{simd, ConvGeometry};
 
 use crate::error::TrainError;
 use crate::spec::PolicySpec;
+use crate::view::TensorData;
 
-/// One layer's parameters, copied out of the policy's variables.
-struct Layer {
+/// One layer's parameters, borrowed from the policy's variables.
+struct Layer<'a> {
     weight: String,
     bias: String,
-    w: Vec<f32>,
-    b: Vec<f32>,
+    w: TensorData<'a>,
+    b: TensorData<'a>,
 }
 
-/// The network's parameters and shapes.
-pub(crate) struct Net {
+/// The network's parameters (read-locked while the `Net` lives) and shapes.
+pub(crate) struct Net<'a> {
     spec: PolicySpec,
-    convs: Vec<Layer>,
-    fcs: Vec<Layer>,
+    convs: Vec<Layer<'a>>,
+    fcs: Vec<Layer<'a>>,
 }
 
 /// Every layer's output from [`Net::forward`] (`fc.last()` is the steering).
@@ -49,21 +50,30 @@ impl Activations {
     }
 }
 
-fn data(vars: &BTreeMap<String, Var>, name: &str) -> Result<Vec<f32>, TrainError> {
-    let v = vars
-        .get(name)
-        .ok_or_else(|| TrainError::Spec(format!("missing parameter {name}")))?;
-    Ok(v.as_tensor().flatten_all()?.to_vec1::<f32>()?)
-}
-
-impl Net {
-    /// The current parameters of a policy with this spec.
-    pub fn load(spec: &PolicySpec, vars: &BTreeMap<String, Var>) -> Result<Self, TrainError> {
-        let layer = |prefix: String| -> Result<Layer, TrainError> {
+impl<'a> Net<'a> {
+    /// The current parameters of a policy with this spec, borrowed (no copy); each must have
+    /// the size the spec gives it.
+    pub fn load(spec: &PolicySpec, vars: &'a BTreeMap<String, Var>) -> Result<Self, TrainError> {
+        let shapes = spec.param_shapes();
+        let data = |name: &str| -> Result<TensorData<'a>, TrainError> {
+            let v = vars
+                .get(name)
+                .ok_or_else(|| TrainError::Spec(format!("missing parameter {name}")))?;
+            let d = TensorData::of(v.as_tensor())?;
+            let want: usize = shapes.get(name).map_or(0, |s| s.iter().product());
+            if d.as_slice().len() != want {
+                return Err(TrainError::Spec(format!(
+                    "{name} has {} values, the architecture {want}",
+                    d.as_slice().len()
+                )));
+            }
+            Ok(d)
+        };
+        let layer = |prefix: String| -> Result<Layer<'a>, TrainError> {
             let (weight, bias) = (format!("{prefix}.weight"), format!("{prefix}.bias"));
             Ok(Layer {
-                w: data(vars, &weight)?,
-                b: data(vars, &bias)?,
+                w: data(&weight)?,
+                b: data(&bias)?,
                 weight,
                 bias,
             })
@@ -100,7 +110,13 @@ impl Net {
             let g = ConvGeometry::new(&shape, &wshape, l.stride, l.padding)
                 .map_err(|e| TrainError::Spec(e.to_string()))?;
             let input = conv.last().map_or(x, |v| v.as_slice());
-            conv.push(conv2d_forward(&g, input, &p.w, Some(&p.b), Activation::Elu));
+            conv.push(conv2d_forward(
+                &g,
+                input,
+                p.w.as_slice(),
+                Some(p.b.as_slice()),
+                Activation::Elu,
+            ));
             shape = [n, g.o, g.oh, g.ow];
             geoms.push(g);
         }
@@ -108,14 +124,7 @@ impl Net {
         let mut fc = Vec::<Vec<f32>>::new();
         for (i, (&out, p)) in s.fc.iter().zip(&self.fcs).enumerate() {
             let input = fc.last().or(conv.last()).map_or(x, |v| v.as_slice());
-            if p.w.len() != out * width {
-                return Err(TrainError::Spec(format!(
-                    "{}: {} weights for {out} x {width}",
-                    p.weight,
-                    p.w.len()
-                )));
-            }
-            let mut y = linear_forward(input, &p.w, &p.b, n, width, out);
+            let mut y = linear_forward(input, p.w.as_slice(), p.b.as_slice(), n, width, out);
             if i + 1 == s.fc.len() {
                 y.iter_mut().for_each(|v| *v = v.tanh());
             } else {
@@ -140,8 +149,8 @@ impl Net {
         let mut grads = BTreeMap::new();
         // Layers in chain order (convs, then dense); below the lowest trainable one nothing is
         // needed, not even an input gradient.
-        let trains = |l: &Layer| (trainable.contains(&l.weight), trainable.contains(&l.bias));
-        let chain: Vec<&Layer> = self.convs.iter().chain(&self.fcs).collect();
+        let trains = |l: &Layer<'_>| (trainable.contains(&l.weight), trainable.contains(&l.bias));
+        let chain: Vec<&Layer<'_>> = self.convs.iter().chain(&self.fcs).collect();
         let Some(lowest) = chain.iter().position(|l| {
             let (w, b) = trains(l);
             w || b
@@ -167,7 +176,14 @@ impl Net {
             };
             let width = input.len() / n.max(1);
             let (w, b) = trains(p);
-            let gr = linear_backward(input, &p.w, &g, (n, width, out), nc + i > lowest, w || b);
+            let gr = linear_backward(
+                input,
+                p.w.as_slice(),
+                &g,
+                (n, width, out),
+                nc + i > lowest,
+                w || b,
+            );
             if let (true, Some(dw)) = (w, gr.weight) {
                 grads.insert(p.weight.clone(), dw);
             }
@@ -197,7 +213,7 @@ impl Net {
             let gr = conv2d_backward(
                 &a.geoms[i],
                 input,
-                &p.w,
+                p.w.as_slice(),
                 &a.conv[i],
                 &g,
                 Activation::Elu,

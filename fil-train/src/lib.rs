@@ -23,6 +23,7 @@ pub mod spec;
 #[cfg(test)]
 mod testdata;
 pub mod train;
+mod view;
 
 pub use bench::{bench, TrainBench};
 pub use error::TrainError;

@@ -540,6 +540,8 @@ pub(crate) fn step(
         loss += l2 / 2.0 * sum_of_squares(l2_vars)?;
     }
     let grads = net.backward(&acts, &x, &dout, trainable);
+    // The net read-locks the parameters; the optimizer writes them.
+    drop(net);
     for opt in optimizers.iter_mut() {
         opt.step(&grads, l2)?;
     }
