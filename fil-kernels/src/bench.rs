@@ -70,8 +70,9 @@ pub fn pilotnet_geometries(
     Ok(out)
 }
 
-/// Deterministic values in [-1, 1) from a seed (xorshift), for weights and data.
-fn noise(len: usize, seed: u64) -> Vec<f32> {
+/// Deterministic values in [-1, 1) from a seed (xorshift), for weights and data (benchmarks and
+/// tests).
+pub fn noise(len: usize, seed: u64) -> Vec<f32> {
     let mut s = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
     (0..len)
         .map(|_| {

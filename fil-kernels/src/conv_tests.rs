@@ -4,21 +4,9 @@
 //! conv2d runs with padding 0 on a size where its backward is correct; every shape is then
 //! comparable, including those that trip candle 0.11's backward.
 
+use crate::bench::noise;
 use crate::{conv2d_act, Activation};
 use candle_core::{DType, Device, Tensor, Var};
-
-/// Deterministic values in [-1, 1).
-fn noise(len: usize, seed: u64) -> Vec<f32> {
-    let mut s = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
-    (0..len)
-        .map(|_| {
-            s ^= s << 13;
-            s ^= s >> 7;
-            s ^= s << 17;
-            (s >> 40) as f32 / (1u64 << 23) as f32 - 1.0
-        })
-        .collect()
-}
 
 fn tensor(shape: &[usize], seed: u64) -> Tensor {
     let len = shape.iter().product();

@@ -1,10 +1,13 @@
 //! Slice-level convolution kernels on contiguous NCHW data: forward with fused bias + activation,
 //! and the backward pass (input, weight and bias gradients, each optional).
 //!
-//! Lowering (see [`crate::lowering`]): images are split into phase planes, their patches copied
-//! into a per-thread patch matrix (several small images side by side), and one GEMM
-//! `W[o, c*k*k] x col` runs per patch matrix. Work is split over images (or, for fewer images
-//! than threads, over pixel ranges of one image) with rayon.
+//! Every image is first split into its zero-padded stride phases ([`crate::lowering`]). Then one
+//! of two [`Path`]s computes the products: [`Path::Direct`] (AVX-512) runs the implicit-GEMM
+//! kernels of [`crate::direct`] straight on the planes, one image at a time; [`Path::Gemm`] (any
+//! CPU) copies patches into a per-thread patch matrix (several small images side by side) and
+//! multiplies it with the `gemm` crate. Work is split over images (or, for fewer images than
+//! threads, over pixel ranges of one image) with rayon; partial weight gradients are summed in a
+//! fixed order, so results do not depend on scheduling.
 
 use crate::direct;
 use crate::geometry::ConvGeometry;
@@ -198,12 +201,22 @@ pub fn conv2d_forward_with(
             }
         });
     };
-    if tasks == 1 || threads == 1 {
-        (0..tasks).for_each(task);
-    } else {
-        (0..tasks).into_par_iter().for_each(task);
-    }
+    run_tasks(tasks, threads, task);
     out
+}
+
+/// `f(0), .., f(tasks - 1)` in order of the results, on rayon's pool unless there is one task or
+/// one thread.
+fn run_tasks<T: Send>(
+    tasks: usize,
+    threads: usize,
+    f: impl Fn(usize) -> T + Sync + Send,
+) -> Vec<T> {
+    if tasks <= 1 || threads <= 1 {
+        (0..tasks).map(f).collect()
+    } else {
+        (0..tasks).into_par_iter().map(f).collect()
+    }
 }
 
 /// Writes `act(yw + b)` for segment `s` to the output: `yw` row `oc` (length `ld`) holds the
@@ -382,14 +395,7 @@ pub fn conv2d_backward_with(
                         pre_activation_grad(act, gy, y, img * oohw..(img + 1) * oohw, compact);
                     for oc in 0..g.o {
                         let dst = &mut gz[oc * cols + j * l.nq..oc * cols + (j + 1) * l.nq];
-                        for (row, src) in dst
-                            .chunks_exact_mut(l.pw)
-                            .zip(gzi[oc * ohw..(oc + 1) * ohw].chunks_exact(g.ow))
-                        {
-                            let (real, pad) = row.split_at_mut(g.ow);
-                            real.copy_from_slice(src);
-                            pad.fill(0.0);
-                        }
+                        spread_row(&gzi[oc * ohw..(oc + 1) * ohw], g.ow, l.pw, dst);
                     }
                 }
                 if needs.bias {
@@ -498,16 +504,9 @@ pub fn conv2d_backward_with(
         }
         (dw, db)
     };
-    let partials: Vec<(Vec<f32>, Vec<f32>)> = match path {
-        Path::Direct if groups_direct == 1 || threads == 1 => {
-            (0..groups_direct).map(group_direct).collect()
-        }
-        Path::Direct => (0..groups_direct)
-            .into_par_iter()
-            .map(group_direct)
-            .collect(),
-        Path::Gemm if groups == 1 || threads == 1 => (0..groups).map(group).collect(),
-        Path::Gemm => (0..groups).into_par_iter().map(group).collect(),
+    let partials = match path {
+        Path::Direct => run_tasks(groups_direct, threads, group_direct),
+        Path::Gemm => run_tasks(groups, threads, group),
     };
     let mut parts = partials.into_iter();
     let (mut dw, mut db) = parts.next().unwrap_or_default();

@@ -241,6 +241,7 @@ mod tests {
     use crate::preprocess::Normaliser;
     use candle_core::{Device, Tensor};
     use fil_formats::Sensor;
+    use fil_kernels::bench::noise;
 
     /// Largest |a - b| over max(1e-3, max |b|).
     fn rel(a: &[f32], b: &[f32]) -> f32 {
@@ -250,18 +251,6 @@ mod tests {
             .zip(b)
             .fold(0.0f32, |m, (x, y)| m.max((x - y).abs()))
             / scale
-    }
-
-    fn inputs(len: usize, seed: u64) -> Vec<f32> {
-        let mut s = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
-        (0..len)
-            .map(|_| {
-                s ^= s << 13;
-                s ^= s >> 7;
-                s ^= s << 17;
-                (s >> 40) as f32 / (1u64 << 23) as f32 - 1.0
-            })
-            .collect()
     }
 
     /// The hand-written passes against candle autograd on the same policy, input and targets.
@@ -279,8 +268,8 @@ mod tests {
             spec.crop.height as usize,
             spec.crop.width as usize,
         ];
-        let x = inputs(dims.iter().product(), 5);
-        let y = inputs(n, 6);
+        let x = noise(dims.iter().product(), 5);
+        let y = noise(n, 6);
         let xt = Tensor::from_vec(x.clone(), &dims, &Device::Cpu).unwrap();
         let yt = Tensor::from_vec(y.clone(), n, &Device::Cpu).unwrap();
         let pred = policy.forward(&xt, &trainable).unwrap();

@@ -1,6 +1,7 @@
-//! The network's primitive layers. Every convolution of every policy goes through [`conv2d`], so the
-//! convolution backend can be switched in one place: the `fil-kernels` CPU kernels (im2col + gemm,
-//! fused bias and ELU, a backward pass for every size, stride and padding).
+//! The network's primitive layers on candle tensors (differentiable with candle's autograd), on the
+//! `fil-kernels` convolutions (fused bias and ELU, a backward pass for every size, stride and
+//! padding). Training and inference run the hand-written passes of `backprop` on the same kernels;
+//! these layers build `Policy::forward`, the autograd reference those passes are tested against.
 
 use candle_core::{Result, Tensor};
 

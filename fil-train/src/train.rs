@@ -17,9 +17,8 @@
 //! no validation split).
 //!
 //! Threads: each training step and validation batch runs inside a rayon pool of `threads` threads
-//! (0 = all cores); candle's conv2d and gemm's matmul parallelise over the current rayon pool.
-//! gemm's split count follows candle's `get_num_threads()` (`RAYON_NUM_THREADS`, else the physical
-//! core count) but only the pool's threads execute it. The loader is one extra thread.
+//! (0 = all cores); the convolutions of [`crate::backprop`] split their images over that pool (the
+//! dense layers and the Adam pass are single-threaded). The loader is one extra thread.
 //!
 //! Determinism: everything random (split, group order, shuffle buffer, augmentation flips) comes from
 //! one ChaCha8 stream on the training thread seeded with `seed`; the loader yields samples in a fixed
