@@ -17,7 +17,7 @@
 //! no validation split).
 //!
 //! Threads: each training step and validation batch runs inside a rayon pool of `threads` threads
-//! (0 = all cores); the convolutions of [`crate::backprop`] split their images over that pool (the
+//! (0 = all cores); the convolutions of the hand-written passes (`backprop`) split their images over that pool (the
 //! dense layers and the Adam pass are single-threaded). The loader is one extra thread.
 //!
 //! Determinism: everything random (split, group order, shuffle buffer, augmentation flips) comes from
