@@ -1,9 +1,9 @@
 //! Slice-level convolution kernels on contiguous NCHW data: forward with fused bias + activation,
 //! and the backward pass (input, weight and bias gradients, each optional).
 //!
-//! Every image is first split into its zero-padded stride phases ([`crate::lowering`]). Then one
+//! Every image is first split into its zero-padded stride phases (`lowering`). Then one
 //! of two [`Path`]s computes the products: [`Path::Direct`] (AVX-512) runs the implicit-GEMM
-//! kernels of [`crate::direct`] straight on the planes, one image at a time; [`Path::Gemm`] (any
+//! kernels of `direct` straight on the planes, one image at a time; [`Path::Gemm`] (any
 //! CPU) copies patches into a per-thread patch matrix (several small images side by side) and
 //! multiplies it with the `gemm` crate. Work is split over images (or, for fewer images than
 //! threads, over pixel ranges of one image) with rayon; partial weight gradients are summed in a
@@ -60,7 +60,7 @@ struct Segment {
 /// Which implementation computes the products of a convolution.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Path {
-    /// AVX-512 implicit-GEMM kernels that read the phase planes directly ([`crate::direct`]).
+    /// AVX-512 implicit-GEMM kernels that read the phase planes directly (`direct`).
     Direct,
     /// Patch matrices multiplied by the `gemm` crate (any CPU).
     Gemm,
