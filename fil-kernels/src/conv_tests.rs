@@ -247,10 +247,19 @@ fn direct_and_gemm_paths_agree() {
         (3, 70, 7, 8, 13, 3, 2, 2),
         (1, 3, 66, 200, 24, 5, 2, 0),
         (1, 4, 10, 11, 17, 5, 3, 2),
+        // Small outputs: channels on the vector lanes (1, 2 + 2, 3 and 3 + 2 vectors).
+        (3, 12, 4, 8, 16, 3, 1, 1),
+        (3, 12, 4, 8, 64, 3, 1, 1),
+        (3, 12, 4, 8, 40, 3, 1, 1),
+        (3, 12, 4, 8, 80, 3, 1, 1),
+        (2, 36, 7, 15, 48, 5, 2, 2),
     ];
+    let mut lanes = 0;
     for &case in CASES.iter().chain(extra) {
         let (n, c, h, wd, o, k, s, p) = case;
         let g = ConvGeometry::new(&[n, c, h, wd], &[o, c, k, k], s, p).unwrap();
+        lanes +=
+            usize::from(n > 1 && crate::direct::lanes_pay(&crate::lowering::Lowering::new(&g)));
         let x = noise(n * c * h * wd, 3);
         let w: Vec<f32> = noise(o * g.ckk(), 4).iter().map(|v| v * 0.3).collect();
         let b = noise(o, 5);
@@ -284,4 +293,8 @@ fn direct_and_gemm_paths_agree() {
             }
         }
     }
+    assert!(
+        lanes >= 5,
+        "only {lanes} cases took the channel-lane forward"
+    );
 }

@@ -5,8 +5,9 @@
 //! wide pixels of one patch row is one or two unaligned vector loads. Each kernel keeps a tile of
 //! 24 accumulators in registers:
 //!
-//! - forward, `y[o, q] = sum_r w[o, r] * patch[r, q]`: 32 pixels x 12 output channels, the
-//!   weights broadcast from their rows as they are;
+//! - forward, `y[o, q] = sum_r w[o, r] * patch[r, q]`: 32 pixels x 12 output channels (or, for
+//!   small outputs, 16 to 48 channels on the lanes x 8 real pixels of a row), the weights
+//!   repacked once per batch (read as they are for one image);
 //! - weight gradient, `dw[o, r] = sum_q gz[o, q] * patch[r, q]`: up to 64 output channels (vector
 //!   lanes, from a pixel-major copy of `gz`) x 6 to 24 patch rows, accumulated over the pixels;
 //! - input gradient, `dpatch[r, q] = sum_o w[o, r] * gz[o, q]`: 32 pixels x 12 patch rows, added
@@ -67,21 +68,16 @@ impl<'a> Weights<'a> {
         }
     }
 
-    /// Where channel `block * NR + j`'s weight of patch row `r` is: `ptrs[j] + r * stride`
-    /// (channels past `o` point at real weights; their outputs are garbage).
-    fn block(&self, block: usize, o: usize, ckk: usize) -> ([*const f32; NR], usize) {
+    /// Where channel `block * NR + j`'s weights are: for [`Weights::Rows`], patch row `r` at
+    /// `ptrs[j] + r` (channels past `o` point at real weights; their outputs are garbage); for
+    /// [`Weights::Packed`], at `ptrs[0] + r * NR + j`.
+    fn block(&self, block: usize, o: usize, ckk: usize) -> [*const f32; NR] {
         match self {
-            Weights::Rows(w) => (
-                std::array::from_fn(|j| {
-                    let oc = block * NR + j;
-                    w[if oc < o { oc * ckk } else { 0 }..].as_ptr()
-                }),
-                1,
-            ),
-            Weights::Packed(p) => (
-                std::array::from_fn(|j| p[block * ckk * NR + j..].as_ptr()),
-                NR,
-            ),
+            Weights::Rows(w) => std::array::from_fn(|j| {
+                let oc = block * NR + j;
+                w[if oc < o { oc * ckk } else { 0 }..].as_ptr()
+            }),
+            Weights::Packed(p) => [p[block * ckk * NR..].as_ptr(); NR],
         }
     }
 }
@@ -103,7 +99,7 @@ pub(crate) fn padded(n: usize) -> usize {
 pub(crate) fn forward(
     l: &Lowering,
     planes: &[f32],
-    w: &Weights,
+    w_src: &Weights,
     q0: usize,
     q1: usize,
     yw: &mut [f32],
@@ -112,7 +108,7 @@ pub(crate) fn forward(
     let (o, ckk, n) = (l.g.o, l.g.ckk(), q1 - q0);
     assert!(available() && q0 <= q1 && q1 <= l.nq && planes.len() >= l.planes_len());
     assert!(ld >= padded(n) && yw.len() >= forward_rows(o) * ld);
-    assert!(w.fits(o, ckk) && padded(n) - n < PLANE_SLACK);
+    assert!(w_src.fits(o, ckk) && padded(n) - n < PLANE_SLACK);
     // SAFETY: AVX-512F is present; every read is below offsets[r] + q1 + 15 < planes.len()
     // (the slack) or inside w (Weights::block), every write inside yw's forward_rows(o) rows of
     // ld >= padded(n) floats.
@@ -122,32 +118,42 @@ pub(crate) fn forward(
         for p in (0..n).step_by(2 * L) {
             let two = n - p > L;
             for block in 0..o.div_ceil(NR) {
-                let (ptrs, ws) = w.block(block, o, ckk);
-                let w = &(ptrs, ws);
+                let w = &w_src.block(block, o, ckk);
                 let out = yw.as_mut_ptr().add(block * NR * ld + p);
                 let rows = (o - block * NR).min(NR).next_multiple_of(4);
                 let offs = &l.offsets;
+                let packed = matches!(w_src, Weights::Packed(_));
+                macro_rules! tile {
+                    ($mv:literal, $n:literal) => {
+                        if packed {
+                            fwd_tile::<$mv, $n, true>(a.add(p), offs, w, out, ld)
+                        } else {
+                            fwd_tile::<$mv, $n, false>(a.add(p), offs, w, out, ld)
+                        }
+                    };
+                }
                 match (two, rows) {
-                    (true, 12) => fwd_tile::<2, 12>(a.add(p), offs, w, out, ld),
-                    (true, 8) => fwd_tile::<2, 8>(a.add(p), offs, w, out, ld),
-                    (true, _) => fwd_tile::<2, 4>(a.add(p), offs, w, out, ld),
-                    (false, 12) => fwd_tile::<1, 12>(a.add(p), offs, w, out, ld),
-                    (false, 8) => fwd_tile::<1, 8>(a.add(p), offs, w, out, ld),
-                    (false, _) => fwd_tile::<1, 4>(a.add(p), offs, w, out, ld),
+                    (true, 12) => tile!(2, 12),
+                    (true, 8) => tile!(2, 8),
+                    (true, _) => tile!(2, 4),
+                    (false, 12) => tile!(1, 12),
+                    (false, 8) => tile!(1, 8),
+                    (false, _) => tile!(1, 4),
                 }
             }
         }
     }
 }
 
-/// One forward tile: `MV` vectors of pixels x `N` output channels, over every patch row.
+/// One forward tile: `MV` vectors of pixels x `N` output channels, over every patch row (weights
+/// as [`Weights::block`] gives them).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 #[allow(clippy::needless_range_loop)] // two accumulator rows indexed by the same unrolled j
-unsafe fn fwd_tile<const MV: usize, const N: usize>(
+unsafe fn fwd_tile<const MV: usize, const N: usize, const PACKED: bool>(
     a: *const f32,
     offsets: &[usize],
-    (w, ws): &([*const f32; NR], usize),
+    w: &[*const f32; NR],
     out: *mut f32,
     ld: usize,
 ) {
@@ -162,7 +168,12 @@ unsafe fn fwd_tile<const MV: usize, const N: usize>(
             a0
         };
         for j in 0..N {
-            let b = _mm512_set1_ps(*w[j].add(r * ws));
+            // Packed: one pointer and constant offsets (fewer registers in the loop).
+            let b = _mm512_set1_ps(if PACKED {
+                *w[0].add(r * NR + j)
+            } else {
+                *w[j].add(r)
+            });
             acc[0][j] = _mm512_fmadd_ps(a0, b, acc[0][j]);
             if MV > 1 {
                 acc[MV - 1][j] = _mm512_fmadd_ps(a1, b, acc[MV - 1][j]);
@@ -172,6 +183,122 @@ unsafe fn fwd_tile<const MV: usize, const N: usize>(
     for j in 0..N {
         for (v, row) in acc.iter().enumerate() {
             _mm512_storeu_ps(out.add(j * ld + L * v), row[j]);
+        }
+    }
+}
+
+/// Pixels per channel-lane forward tile: consecutive pixels of one output row.
+const LANE_PIXELS: usize = 8;
+
+/// Whether the channel-lane forward ([`forward_lanes`]) costs clearly fewer vector operations
+/// than the pixel-lane one for this convolution: small outputs, where whole pixel vectors would
+/// be mostly padding, and channel counts that fill whole vectors.
+pub(crate) fn lanes_pay(l: &Lowering) -> bool {
+    let g = &l.g;
+    let pixel = padded(l.nq) / L * forward_rows(g.o);
+    let lanes = wgrad_lanes(g.o) / L * g.oh * g.ow.next_multiple_of(LANE_PIXELS);
+    10 * lanes < 9 * pixel
+}
+
+/// Weights `[o, ckk]` transposed to `[r][lanes]` (`lanes = `[`wgrad_lanes`]`(o)`, zeros past
+/// `o`), for [`forward_lanes`].
+pub(crate) fn pack_lanes(w: &[f32], o: usize, ckk: usize) -> Vec<f32> {
+    let lanes = wgrad_lanes(o);
+    let mut p = vec![0.0; ckk * lanes];
+    for (oc, row) in w.chunks_exact(ckk).take(o).enumerate() {
+        for (r, &v) in row.iter().enumerate() {
+            p[r * lanes + oc] = v;
+        }
+    }
+    p
+}
+
+/// Floats of [`forward_lanes`]'s output: every output pixel plus one tile's overhang, times the
+/// lanes.
+pub(crate) fn lanes_out_len(l: &Lowering) -> usize {
+    (l.g.ohw() + LANE_PIXELS) * wgrad_lanes(l.g.o)
+}
+
+/// The forward with output channels on the vector lanes: `yt[p * lanes + oc] = sum_r w[oc, r] *
+/// patch[r, p]` for every real output pixel `p` of one image (pixel-major; entries past the real
+/// channels, and past the last pixel, are garbage). Only real pixels are computed, in tiles of
+/// [`LANE_PIXELS`] consecutive pixels of one output row.
+///
+/// `wt` is [`pack_lanes`]'s output, `planes` the image's planes.
+pub(crate) fn forward_lanes(l: &Lowering, planes: &[f32], wt: &[f32], yt: &mut [f32]) {
+    let g = &l.g;
+    let (lanes, ckk) = (wgrad_lanes(g.o), g.ckk());
+    assert!(available() && planes.len() >= l.planes_len());
+    assert!(wt.len() >= ckk * lanes && yt.len() >= lanes_out_len(l));
+    assert!(LANE_PIXELS <= PLANE_SLACK);
+    // SAFETY: AVX-512F is present; plane reads stay below offsets[r] + nq + LANE_PIXELS, inside
+    // the slack; weight reads below ckk * lanes; writes below (ohw + LANE_PIXELS) * lanes.
+    #[cfg(target_arch = "x86_64")]
+    unsafe {
+        for y in 0..g.oh {
+            for x0 in (0..g.ow).step_by(LANE_PIXELS) {
+                let a = planes.as_ptr().add(y * l.pw + x0);
+                let out = yt.as_mut_ptr().add((y * g.ow + x0) * lanes);
+                let mut c0 = 0;
+                while c0 < lanes {
+                    // Two or three vectors of channels per tile (four would leave no registers).
+                    let left = (lanes - c0) / L;
+                    let mv = if left == 4 { 2 } else { left.min(3) };
+                    let (w, o) = (wt.as_ptr().add(c0), out.add(c0));
+                    match mv {
+                        3 => lanes_tile::<3>(a, &l.offsets, w, lanes, o),
+                        2 => lanes_tile::<2>(a, &l.offsets, w, lanes, o),
+                        _ => lanes_tile::<1>(a, &l.offsets, w, lanes, o),
+                    }
+                    c0 += mv * L;
+                }
+            }
+        }
+    }
+}
+
+/// One channel-lane forward tile: `MV` vectors of channels x [`LANE_PIXELS`] pixels, over every
+/// patch row.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::needless_range_loop)] // accumulator rows indexed by the same unrolled j
+unsafe fn lanes_tile<const MV: usize>(
+    a: *const f32,
+    offsets: &[usize],
+    w: *const f32,
+    lanes: usize,
+    out: *mut f32,
+) {
+    let mut acc = [[_mm512_setzero_ps(); LANE_PIXELS]; MV];
+    for (r, &off) in offsets.iter().enumerate() {
+        // Loads as plain values (not an array), so they stay in registers.
+        let wp = w.add(r * lanes);
+        let w0 = _mm512_loadu_ps(wp);
+        let w1 = if MV > 1 {
+            _mm512_loadu_ps(wp.add(L))
+        } else {
+            w0
+        };
+        let w2 = if MV > 2 {
+            _mm512_loadu_ps(wp.add(2 * L))
+        } else {
+            w0
+        };
+        let ap = a.add(off);
+        for j in 0..LANE_PIXELS {
+            let b = _mm512_set1_ps(*ap.add(j));
+            acc[0][j] = _mm512_fmadd_ps(w0, b, acc[0][j]);
+            if MV > 1 {
+                acc[1.min(MV - 1)][j] = _mm512_fmadd_ps(w1, b, acc[1.min(MV - 1)][j]);
+            }
+            if MV > 2 {
+                acc[2.min(MV - 1)][j] = _mm512_fmadd_ps(w2, b, acc[2.min(MV - 1)][j]);
+            }
+        }
+    }
+    for j in 0..LANE_PIXELS {
+        for (v, row) in acc.iter().enumerate() {
+            _mm512_storeu_ps(out.add(j * lanes + L * v), row[j]);
         }
     }
 }

@@ -149,12 +149,40 @@ pub fn conv2d_forward_with(
     };
     let out_ptr = SendPtr(out.as_mut_ptr());
     // Repacked once for a batch; as they are for one image, where packing would cost more.
+    // Small outputs of whole images put the channels on the vector lanes instead.
+    let lanes = (path == Path::Direct && g.n > 1 && parts == 1 && direct::lanes_pay(&l))
+        .then(|| direct::pack_lanes(w, g.o, ckk));
     let weights = match path {
-        Path::Direct if g.n > 1 => direct::Weights::pack(w, g.o, ckk),
+        Path::Direct if g.n > 1 && lanes.is_none() => direct::Weights::pack(w, g.o, ckk),
         _ => direct::Weights::Rows(w),
     };
     let task = |t: usize| {
         let segs = segments(t);
+        if let Some(wt) = &lanes {
+            let planes_len = l.planes_len();
+            let n_lanes = direct::wgrad_lanes(g.o);
+            with_scratch(planes_len + direct::lanes_out_len(&l), |buf| {
+                let (planes, yt) = buf.split_at_mut(planes_len);
+                for s in &segs {
+                    l.fill_planes(&x[s.img * chw..(s.img + 1) * chw], planes);
+                    direct::forward_lanes(&l, planes, wt, yt);
+                    for oc in 0..g.o {
+                        // SAFETY: this task alone writes image s.img's outputs.
+                        let dst = unsafe {
+                            std::slice::from_raw_parts_mut(
+                                out_ptr.get().add((s.img * g.o + oc) * ohw),
+                                ohw,
+                            )
+                        };
+                        for (p, d) in dst.iter_mut().enumerate() {
+                            *d = yt[p * n_lanes + oc];
+                        }
+                        epilogue(dst, b.map_or(0.0, |b| b[oc]), act);
+                    }
+                }
+            });
+            return;
+        }
         if path == Path::Direct {
             // Straight from the planes, one image at a time.
             let most = segs.iter().map(|s| s.q1 - s.q0).max().unwrap_or(0);
@@ -247,14 +275,17 @@ unsafe fn write_outputs(
         });
         // The segment's output pixels are one contiguous run: one epilogue call.
         if lo < hi {
-            let row = &mut dst[lo..hi];
-            let bias = b.map_or(0.0, |b| b[oc]);
-            match act {
-                Activation::Elu => simd::bias_elu(row, bias),
-                Activation::Identity if bias != 0.0 => simd::bias_add(row, bias),
-                Activation::Identity => {}
-            }
+            epilogue(&mut dst[lo..hi], b.map_or(0.0, |b| b[oc]), act);
         }
+    }
+}
+
+/// `row = act(row + bias)`.
+fn epilogue(row: &mut [f32], bias: f32, act: Activation) {
+    match act {
+        Activation::Elu => simd::bias_elu(row, bias),
+        Activation::Identity if bias != 0.0 => simd::bias_add(row, bias),
+        Activation::Identity => {}
     }
 }
 
