@@ -230,7 +230,7 @@ pub(crate) fn forward_lanes(l: &Lowering, planes: &[f32], wt: &[f32], yt: &mut [
     let (lanes, ckk) = (wgrad_lanes(g.o), g.ckk());
     assert!(available() && planes.len() >= l.planes_len());
     assert!(wt.len() >= ckk * lanes && yt.len() >= lanes_out_len(l));
-    assert!(LANE_PIXELS <= PLANE_SLACK);
+    const { assert!(LANE_PIXELS <= PLANE_SLACK) };
     // SAFETY: AVX-512F is present; plane reads stay below offsets[r] + nq + LANE_PIXELS, inside
     // the slack; weight reads below ckk * lanes; writes below (ohw + LANE_PIXELS) * lanes.
     #[cfg(target_arch = "x86_64")]
