@@ -53,7 +53,29 @@ enum Command {
     Bench(cmd::bench::BenchArgs),
 }
 
+/// Keeps large freed blocks in glibc's heap instead of unmapping them: training and inference
+/// allocate and free the same layer-sized buffers (megabytes) every batch, and fresh mappings
+/// cost a page fault per 4 KiB on first touch plus cross-CPU TLB flushes on release.
+#[cfg(all(target_os = "linux", target_env = "gnu"))]
+fn keep_large_blocks() {
+    extern "C" {
+        fn mallopt(param: i32, value: i32) -> i32;
+    }
+    const M_TRIM_THRESHOLD: i32 = -1;
+    const M_MMAP_THRESHOLD: i32 = -3;
+    // SAFETY: mallopt only changes allocator tunables; called before any thread is started.
+    unsafe {
+        // 32 MiB is the largest mmap threshold glibc accepts on 64-bit.
+        mallopt(M_MMAP_THRESHOLD, 32 << 20);
+        mallopt(M_TRIM_THRESHOLD, 512 << 20);
+    }
+}
+
+#[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+fn keep_large_blocks() {}
+
 fn main() -> std::process::ExitCode {
+    keep_large_blocks();
     // candle's elementwise thread pool spins while rayon (gemm, the conv kernels) works; on small
     // machines one elementwise thread is markedly faster. An explicit setting wins.
     if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
