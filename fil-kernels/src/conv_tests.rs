@@ -253,6 +253,9 @@ fn direct_and_gemm_paths_agree() {
         (3, 12, 4, 8, 40, 3, 1, 1),
         (3, 12, 4, 8, 80, 3, 1, 1),
         (2, 36, 7, 15, 48, 5, 2, 2),
+        // Rows that are not whole tiles, over several blocks of patch rows.
+        (3, 12, 3, 5, 64, 3, 1, 1),
+        (3, 40, 3, 6, 48, 3, 1, 1),
     ];
     let mut lanes = 0;
     for &case in CASES.iter().chain(extra) {
