@@ -67,6 +67,9 @@ impl fil_sim::Driver for PolicyDriver<'_> {
     }
 }
 
+/// One control step of a drive's trace: (time, the driver's steer, the expert's steer).
+type Step = (f64, f32, f32);
+
 /// Runs `fil evaluate`.
 pub fn run(a: &EvaluateArgs) -> Result<()> {
     let seeds: Vec<u64> = parse_list(&a.seed, "seed", |s| {
@@ -137,7 +140,8 @@ pub fn run(a: &EvaluateArgs) -> Result<()> {
         .collect::<Result<_>>()?;
     let mut rows = Vec::new();
     let mut totals: BTreeMap<(String, String), DriveTotals> = BTreeMap::new();
-    let mut traces: BTreeMap<(usize, usize), Vec<(f64, f32, f32)>> = BTreeMap::new();
+    // (model, weather) -> the first seed's trace.
+    let mut traces: BTreeMap<(usize, usize), &[Step]> = BTreeMap::new();
     for (&(m, w, s), report) in jobs.iter().zip(&reports) {
         let (_, meta) = &models[m];
         let (seed, weather) = (seeds[s], &weathers[w]);
@@ -168,7 +172,7 @@ pub fn run(a: &EvaluateArgs) -> Result<()> {
             });
         }
         // The first world's trace stands for each model x weather.
-        traces.entry((m, w)).or_insert_with(|| report.trace.clone());
+        traces.entry((m, w)).or_insert(&report.trace);
     }
     if let Some(dir) = &a.traces {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
