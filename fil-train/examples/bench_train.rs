@@ -1,7 +1,7 @@
 //! Prints `fil_train::bench` results as JSON: `cargo run -p fil-train --example bench_train -- [H W BATCH THREADS SECONDS]`.
 
 use fil_formats::Sensor;
-use fil_train::{bench, PolicySpec};
+use fil_train::{bench, Measure, PolicySpec};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let a: Vec<String> = std::env::args().skip(1).collect();
@@ -14,7 +14,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         num(4, 9.0),
     );
     let spec = PolicySpec::pilotnet(Sensor::Rgb, h, w)?;
-    let b = bench(&spec, batch, threads, secs)?;
+    let b = bench(&spec, batch, threads, secs, &Measure::ALL)?;
     println!("{}", serde_json::to_string(&b)?);
     Ok(())
 }

@@ -17,24 +17,43 @@ use crate::preprocess::Normaliser;
 use crate::spec::PolicySpec;
 use crate::train::step;
 
-/// Measured throughput.
+/// One of the three measurements of [`bench`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Measure {
+    /// Training steps: forward, backward, Adam step, L2 term; all layers trainable.
+    Train,
+    /// Batch inference (`predict_raw`, preprocessing included).
+    Infer,
+    /// Batch-1 inference (`predict_one`, as in closed-loop driving).
+    Infer1,
+}
+
+impl Measure {
+    /// All three, in the order they run.
+    pub const ALL: [Measure; 3] = [Measure::Train, Measure::Infer, Measure::Infer1];
+}
+
+/// Measured throughput; `None` for what was not measured.
 #[derive(Clone, Debug, Serialize)]
 pub struct TrainBench {
     /// Training samples per second (forward, backward, Adam step, L2 term; all layers trainable).
-    pub train_samples_per_s: f64,
+    pub train_samples_per_s: Option<f64>,
     /// Batch inference samples per second (`predict_raw`, preprocessing included).
-    pub infer_samples_per_s: f64,
+    pub infer_samples_per_s: Option<f64>,
     /// Batch-1 inference frames per second (`predict_one`, as in closed-loop driving).
-    pub infer1_frames_per_s: f64,
+    pub infer1_frames_per_s: Option<f64>,
 }
 
-/// Runs each of the three measurements for about `seconds / 3` (after one warm-up iteration, and at
-/// least two timed iterations) in a rayon pool of `threads` threads (0 = all cores).
+/// Runs each measurement of `which` for about `seconds / which.len()` (after one warm-up
+/// iteration, and at least two timed iterations) in a rayon pool of `threads` threads (0 = all
+/// cores).
 pub fn bench(
     spec: &PolicySpec,
     batch: usize,
     threads: usize,
     seconds: f64,
+    which: &[Measure],
 ) -> Result<TrainBench, TrainError> {
     if batch == 0 {
         return Err(TrainError::Config(
@@ -73,18 +92,30 @@ pub fn bench(
         .num_threads(threads)
         .build()
         .map_err(|e| TrainError::Thread(e.to_string()))?;
-    let budget = (seconds / 3.0).max(0.0);
+    let budget = (seconds / which.len().max(1) as f64).max(0.0);
+    let wants = |m: Measure| which.contains(&m);
     pool.install(|| {
-        let train = per_second(budget, batch, || {
-            step(&policy, &trainable, &vars, &mut opt, &samples, dims, 1e-5).map(|_| ())
-        })?;
-        let infer = per_second(budget, batch, || policy.predict_raw(&refs).map(|_| ()))?;
-        let infer1 = per_second(budget, 1, || policy.predict_one(refs[0]).map(|_| ()))?;
-        Ok(TrainBench {
-            train_samples_per_s: train,
-            infer_samples_per_s: infer,
-            infer1_frames_per_s: infer1,
-        })
+        let mut out = TrainBench {
+            train_samples_per_s: None,
+            infer_samples_per_s: None,
+            infer1_frames_per_s: None,
+        };
+        if wants(Measure::Train) {
+            out.train_samples_per_s = Some(per_second(budget, batch, || {
+                step(&policy, &trainable, &vars, &mut opt, &samples, dims, 1e-5).map(|_| ())
+            })?);
+        }
+        if wants(Measure::Infer) {
+            out.infer_samples_per_s = Some(per_second(budget, batch, || {
+                policy.predict_raw(&refs).map(|_| ())
+            })?);
+        }
+        if wants(Measure::Infer1) {
+            out.infer1_frames_per_s = Some(per_second(budget, 1, || {
+                policy.predict_one(refs[0]).map(|_| ())
+            })?);
+        }
+        Ok(out)
     })
 }
 
@@ -123,12 +154,16 @@ mod tests {
     #[test]
     fn bench_reports_positive_rates() {
         let spec = PolicySpec::pilotnet(Sensor::Rgb, 32, 64).unwrap();
-        let b = bench(&spec, 4, 1, 0.0).unwrap();
-        assert!(
-            b.train_samples_per_s > 0.0
-                && b.infer_samples_per_s > 0.0
-                && b.infer1_frames_per_s > 0.0
-        );
-        assert!(bench(&spec, 0, 1, 0.0).is_err());
+        let b = bench(&spec, 4, 1, 0.0, &Measure::ALL).unwrap();
+        let rates = [
+            b.train_samples_per_s,
+            b.infer_samples_per_s,
+            b.infer1_frames_per_s,
+        ];
+        assert!(rates.iter().all(|r| r.is_some_and(|r| r > 0.0)));
+        let b = bench(&spec, 4, 1, 0.0, &[Measure::Infer]).unwrap();
+        assert!(b.train_samples_per_s.is_none() && b.infer1_frames_per_s.is_none());
+        assert!(b.infer_samples_per_s.is_some_and(|r| r > 0.0));
+        assert!(bench(&spec, 0, 1, 0.0, &Measure::ALL).is_err());
     }
 }

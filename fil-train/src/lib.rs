@@ -25,7 +25,7 @@ mod testdata;
 pub mod train;
 mod view;
 
-pub use bench::{bench, TrainBench};
+pub use bench::{bench, Measure, TrainBench};
 pub use error::TrainError;
 pub use fusion::{fuse, spread, FusionRule};
 pub use policy::{check_dataset, output_json, predict_dataset, Policy};

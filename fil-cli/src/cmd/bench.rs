@@ -6,7 +6,7 @@ use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
 use fil_formats::{Frame, FrameMeta, FrameReader, FrameWriter, ImageSpec, Sensor};
 use fil_sim::{CameraConfig, Degradation, DriveConfig, Style, Weather, World, WorldSpec};
-use fil_train::{FusionRule, Normaliser, Policy, PolicySpec};
+use fil_train::{FusionRule, Measure, Normaliser, Policy, PolicySpec};
 use std::collections::BTreeMap;
 use std::time::Instant;
 
@@ -46,9 +46,12 @@ pub enum BenchWhat {
         /// Threads (0 = all cores).
         #[arg(long, default_value_t = 0)]
         threads: usize,
-        /// Seconds per measurement.
+        /// Seconds for all measurements together.
         #[arg(long, default_value_t = 5.0)]
         seconds: f64,
+        /// Measure only these (comma-separated; default: all three).
+        #[arg(long, value_enum, value_delimiter = ',')]
+        only: Vec<MeasureArg>,
     },
     /// Fusion throughput: scenes/s labelled by three models (rgb, depth, semantic).
     Fuse {
@@ -68,6 +71,27 @@ pub enum BenchWhat {
         #[arg(long, default_value_t = 1)]
         laps: u32,
     },
+}
+
+/// A measurement of `fil bench train`.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum MeasureArg {
+    /// Training samples/s.
+    Train,
+    /// Batch inference samples/s.
+    Infer,
+    /// Batch-1 inference frames/s.
+    Infer1,
+}
+
+impl From<MeasureArg> for Measure {
+    fn from(m: MeasureArg) -> Self {
+        match m {
+            MeasureArg::Train => Measure::Train,
+            MeasureArg::Infer => Measure::Infer,
+            MeasureArg::Infer1 => Measure::Infer1,
+        }
+    }
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -126,13 +150,26 @@ fn once(a: &BenchArgs) -> Result<BTreeMap<&'static str, f64>> {
             batch,
             threads,
             seconds,
+            only,
         } => {
             let (h, w) = parse_size(size)?;
             let spec = PolicySpec::pilotnet(Sensor::Rgb, h, w)?;
-            let b = fil_train::bench(&spec, *batch, *threads, *seconds)?;
-            out.insert("train_samples_per_s", b.train_samples_per_s);
-            out.insert("infer_samples_per_s", b.infer_samples_per_s);
-            out.insert("infer1_frames_per_s", b.infer1_frames_per_s);
+            let which: Vec<Measure> = if only.is_empty() {
+                Measure::ALL.to_vec()
+            } else {
+                only.iter().map(|&m| m.into()).collect()
+            };
+            let b = fil_train::bench(&spec, *batch, *threads, *seconds, &which)?;
+            let rates = [
+                ("train_samples_per_s", b.train_samples_per_s),
+                ("infer_samples_per_s", b.infer_samples_per_s),
+                ("infer1_frames_per_s", b.infer1_frames_per_s),
+            ];
+            for (k, v) in rates {
+                if let Some(v) = v {
+                    out.insert(k, v);
+                }
+            }
             // What the network sees after the centre crop, so a reference run can use the same.
             out.insert("network_input_height", spec.crop.height as f64);
             out.insert("network_input_width", spec.crop.width as f64);
