@@ -102,6 +102,51 @@ fn add_assign_generic(dst: &mut [f32], src: &[f32]) {
     }
 }
 
+/// The constants of one Adam update (see [`adam_update`]), all in f32 as applied.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AdamStep {
+    /// Learning rate.
+    pub lr: f32,
+    /// First-moment decay.
+    pub beta1: f32,
+    /// Second-moment decay.
+    pub beta2: f32,
+    /// Added to the root of the second moment.
+    pub eps: f32,
+    /// `1 / (1 - beta1^t)`.
+    pub scale_m: f32,
+    /// `1 / (1 - beta2^t)`.
+    pub scale_v: f32,
+    /// L2 coefficient: `l2 * theta` is added to the gradient.
+    pub l2: f32,
+}
+
+#[inline(always)]
+fn adam_update_generic(theta: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], c: AdamStep) {
+    let (d1, d2) = (1.0 - c.beta1, 1.0 - c.beta2);
+    for (((t, &g), m), v) in theta.iter_mut().zip(g).zip(m).zip(v) {
+        let g = if c.l2 != 0.0 { g + c.l2 * *t } else { g };
+        *m = *m * c.beta1 + g * d1;
+        *v = *v * c.beta2 + g * g * d2;
+        let step = (*m * c.scale_m) / ((*v * c.scale_v).sqrt() + c.eps);
+        *t -= step * c.lr;
+    }
+}
+
+#[inline(always)]
+fn sum_squares_generic(v: &[f32]) -> f64 {
+    // Eight independent f64 partial sums in a fixed order, so the compiler can vectorise.
+    let mut acc = [0.0f64; 8];
+    let chunks = v.chunks_exact(8);
+    let rest = chunks.remainder();
+    for c in chunks {
+        for (a, &x) in acc.iter_mut().zip(c) {
+            *a += (x as f64) * (x as f64);
+        }
+    }
+    acc.iter().sum::<f64>() + rest.iter().map(|&x| (x as f64) * (x as f64)).sum::<f64>()
+}
+
 macro_rules! dispatch {
     ($(#[$m:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),*) $(-> $ret:ty)? => $generic:ident) => {
         $(#[$m])*
@@ -183,6 +228,17 @@ dispatch!(
     pub fn add_assign(dst: &mut [f32], src: &[f32]) => add_assign_generic
 );
 dispatch!(
+    /// One Adam step on a parameter slice: with `g + l2 theta` as the gradient,
+    /// `m = b1 m + (1 - b1) g`, `v = b2 v + (1 - b2) g^2`,
+    /// `theta -= lr (m scale_m) / (sqrt(v scale_v) + eps)`, element by element (so any split of
+    /// the slices gives the same result).
+    pub fn adam_update(theta: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], c: AdamStep) => adam_update_generic
+);
+dispatch!(
+    /// Sum of squares of a slice, in f64.
+    pub fn sum_squares(v: &[f32]) -> f64 => sum_squares_generic
+);
+dispatch!(
     /// Sum of a slice.
     pub fn sum(v: &[f32]) -> f32 => sum_generic
 );
@@ -250,5 +306,41 @@ mod tests {
         let v: Vec<f32> = (0..37).map(|i| i as f32).collect();
         assert_eq!(sum(&v), 666.0);
         assert_eq!(sum(&[]), 0.0);
+    }
+
+    #[test]
+    fn adam_update_is_the_scalar_formula() {
+        let c = AdamStep {
+            lr: 1e-3,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+            scale_m: 1.0 / (1.0 - 0.9f32.powi(3)),
+            scale_v: 1.0 / (1.0 - 0.999f32.powi(3)),
+            l2: 0.01,
+        };
+        let n = 53;
+        let theta: Vec<f32> = (0..n).map(|i| (i as f32 * 0.37).sin()).collect();
+        let g: Vec<f32> = (0..n).map(|i| (i as f32 * 0.91).cos()).collect();
+        let m0: Vec<f32> = (0..n).map(|i| i as f32 * 1e-3).collect();
+        let v0: Vec<f32> = (0..n).map(|i| i as f32 * 1e-5).collect();
+        let (mut t, mut m, mut v) = (theta.clone(), m0.clone(), v0.clone());
+        adam_update(&mut t, &g, &mut m, &mut v, c);
+        for i in 0..n {
+            let gi = g[i] + c.l2 * theta[i];
+            let mi = m0[i] * c.beta1 + gi * (1.0 - c.beta1);
+            let vi = v0[i] * c.beta2 + gi * gi * (1.0 - c.beta2);
+            let ti = theta[i] - (mi * c.scale_m) / ((vi * c.scale_v).sqrt() + c.eps) * c.lr;
+            // Bit for bit: the vector code does the same IEEE operations in the same order.
+            assert_eq!((t[i], m[i], v[i]), (ti, mi, vi), "element {i}");
+        }
+    }
+
+    #[test]
+    fn sum_of_squares_in_f64() {
+        let v: Vec<f32> = (0..37).map(|i| i as f32 - 10.0).collect();
+        let want: f64 = v.iter().map(|&x| (x as f64).powi(2)).sum();
+        assert_eq!(sum_squares(&v), want);
+        assert_eq!(sum_squares(&[]), 0.0);
     }
 }

@@ -4,13 +4,17 @@
 //! `m = b1 m + (1 - b1) g`, `v = b2 v + (1 - b2) g^2`,
 //! `theta -= lr * (m / (1 - b1^t)) / (sqrt(v / (1 - b2^t)) + eps)`, with `g` the data gradient plus
 //! `l2 * theta` (the gradient of `l2/2 * ||theta||^2`). candle's version runs about a dozen
-//! tensor operations per parameter, each allocating a full-size tensor; this one reads the
-//! parameter and its gradient in place, keeps the moments in plain vectors and writes the
-//! parameter once.
+//! tensor operations per parameter, each allocating a full-size tensor; this one is one
+//! vectorised pass (`fil_kernels::simd::adam_update`) over the parameter in its variable's
+//! storage, with the moments in plain vectors, split over the threads for large parameters.
 
 use std::collections::BTreeMap;
 
-use candle_core::{Tensor, Var};
+use std::cell::RefCell;
+
+use candle_core::{CpuStorage, InplaceOp1, Layout, Var};
+use fil_kernels::simd::{self, AdamStep};
+use rayon::prelude::*;
 
 use crate::error::TrainError;
 use crate::view::TensorData;
@@ -60,11 +64,7 @@ pub fn sum_of_squares(vars: &[Var]) -> Result<f64, TrainError> {
     let mut total = 0.0;
     for v in vars {
         let d = TensorData::of(v.as_tensor())?;
-        total += d
-            .as_slice()
-            .iter()
-            .map(|&x| (x as f64) * (x as f64))
-            .sum::<f64>();
+        total += simd::sum_squares(d.as_slice());
     }
     Ok(total)
 }
@@ -93,14 +93,21 @@ impl Adam {
 
     /// One update from `grads` (by parameter name), each gradient plus `l2 * theta`. Parameters
     /// without a gradient in `grads` are left as they are (their moments too).
+    ///
+    /// Each parameter is updated in place in its variable's storage, large ones split over the
+    /// rayon threads (element-wise, so the result does not depend on the split).
     pub fn step(&mut self, grads: &BTreeMap<String, Vec<f32>>, l2: f64) -> Result<(), TrainError> {
         self.steps += 1;
         let c = self.cfg;
-        let lr = c.lr as f32;
-        let (b1, b2, eps) = (c.beta1 as f32, c.beta2 as f32, c.eps as f32);
-        let scale_m = (1.0 / (1.0 - c.beta1.powi(self.steps))) as f32;
-        let scale_v = (1.0 / (1.0 - c.beta2.powi(self.steps))) as f32;
-        let l2 = l2 as f32;
+        let consts = AdamStep {
+            lr: c.lr as f32,
+            beta1: c.beta1 as f32,
+            beta2: c.beta2 as f32,
+            eps: c.eps as f32,
+            scale_m: (1.0 / (1.0 - c.beta1.powi(self.steps))) as f32,
+            scale_v: (1.0 / (1.0 - c.beta2.powi(self.steps))) as f32,
+            l2: l2 as f32,
+        };
         for slot in &mut self.slots {
             let Some(g) = grads.get(&slot.name) else {
                 continue;
@@ -113,28 +120,52 @@ impl Adam {
                     slot.m.len()
                 )));
             }
-            // The read view ends with this block, before `set` takes the write lock.
-            let next = {
-                let theta = TensorData::of(slot.var.as_tensor())?;
-                let mut next = Vec::with_capacity(g.len());
-                for (((&t, &g), m), v) in theta
-                    .as_slice()
-                    .iter()
-                    .zip(g)
-                    .zip(&mut slot.m)
-                    .zip(&mut slot.v)
-                {
-                    let g = if l2 != 0.0 { g + l2 * t } else { g };
-                    *m = *m * b1 + g * (1.0 - b1);
-                    *v = *v * b2 + g * g * (1.0 - b2);
-                    let step = (*m * scale_m) / ((*v * scale_v).sqrt() + eps);
-                    next.push(t - step * lr);
-                }
-                next
+            let op = Update {
+                g,
+                moments: RefCell::new((&mut slot.m, &mut slot.v)),
+                consts,
             };
-            let shape = slot.var.shape().clone();
-            slot.var
-                .set(&Tensor::from_vec(next, shape, slot.var.device())?)?;
+            slot.var.as_tensor().inplace_op1(&op)?;
+        }
+        Ok(())
+    }
+}
+
+/// Elements per parallel chunk of an update (large enough that splitting pays).
+const CHUNK: usize = 16 * 1024;
+
+/// One parameter's Adam update, run by candle on the variable's own storage.
+struct Update<'a> {
+    g: &'a [f32],
+    moments: RefCell<(&'a mut Vec<f32>, &'a mut Vec<f32>)>,
+    consts: AdamStep,
+}
+
+impl InplaceOp1 for Update<'_> {
+    fn name(&self) -> &'static str {
+        "fil-adam"
+    }
+
+    fn cpu_fwd(&self, storage: &mut CpuStorage, layout: &Layout) -> candle_core::Result<()> {
+        let (CpuStorage::F32(data), Some((a, b))) = (storage, layout.contiguous_offsets()) else {
+            candle_core::bail!("fil-adam: expected a contiguous f32 parameter")
+        };
+        let theta = &mut data[a..b];
+        let mut moments = self.moments.borrow_mut();
+        let (m, v) = &mut *moments;
+        if theta.len() != self.g.len() || m.len() != theta.len() || v.len() != theta.len() {
+            candle_core::bail!("fil-adam: parameter, gradient and moments differ in size")
+        }
+        let c = self.consts;
+        if theta.len() < 2 * CHUNK {
+            simd::adam_update(theta, self.g, m, v, c);
+        } else {
+            theta
+                .par_chunks_mut(CHUNK)
+                .zip(self.g.par_chunks(CHUNK))
+                .zip(m.par_chunks_mut(CHUNK))
+                .zip(v.par_chunks_mut(CHUNK))
+                .for_each(|(((t, g), m), v)| simd::adam_update(t, g, m, v, c));
         }
         Ok(())
     }
@@ -143,7 +174,7 @@ impl Adam {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use candle_core::Device;
+    use candle_core::{Device, Tensor};
     use candle_nn::{AdamW, Optimizer, ParamsAdamW};
 
     #[test]
