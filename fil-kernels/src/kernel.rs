@@ -114,7 +114,7 @@ pub fn conv2d_forward_with(
     assert!(b.is_none_or(|b| b.len() >= g.o));
     let l = Lowering::new(g);
     let mut out = vec![0.0f32; g.n * g.o * ohw];
-    let threads = rayon::current_num_threads().max(1);
+    let threads = threads();
     // Either several whole images per task, or (fewer images than threads) parts of one image.
     let (per_task, parts) = if g.n >= threads {
         (images_per_task(&l, threads), 1)
@@ -231,6 +231,35 @@ pub fn conv2d_forward_with(
     };
     run_tasks(tasks, threads, task);
     out
+}
+
+thread_local! {
+    /// Set inside [`serially`]: this thread's kernel calls split no work.
+    static SERIAL: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// Runs `f` with every kernel call it makes on this thread single-threaded, for callers that
+/// parallelise themselves (e.g. one shard of a batch per thread through a whole network, which
+/// keeps each layer's output in the cache of the core that made it and skips the per-layer
+/// hand-overs). Results are the same as with one rayon thread.
+pub fn serially<R>(f: impl FnOnce() -> R) -> R {
+    struct Restore(bool);
+    impl Drop for Restore {
+        fn drop(&mut self) {
+            SERIAL.with(|s| s.set(self.0));
+        }
+    }
+    let _restore = Restore(SERIAL.with(|s| s.replace(true)));
+    f()
+}
+
+/// Threads a kernel call may split its work over: rayon's pool, or 1 inside [`serially`].
+fn threads() -> usize {
+    if SERIAL.with(|s| s.get()) {
+        1
+    } else {
+        rayon::current_num_threads().max(1)
+    }
 }
 
 /// `f(0), .., f(tasks - 1)` in order of the results, on rayon's pool unless there is one task or
@@ -392,7 +421,7 @@ pub fn conv2d_backward_with(
         return Grads::default();
     }
     let l = Lowering::new(g);
-    let threads = rayon::current_num_threads().max(1);
+    let threads = threads();
     let per_chunk = images_per_task(&l, threads);
     let chunks = g.n.div_ceil(per_chunk);
     // A few more groups than threads lets rayon balance when the machine is busy; each group owns

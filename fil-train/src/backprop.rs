@@ -13,8 +13,9 @@ use std::collections::{BTreeMap, BTreeSet};
 
 use candle_core::Var;
 use fil_kernels::dense::{linear_backward, linear_forward};
-use fil_kernels::kernel::{conv2d_backward, conv2d_forward, Activation, Needs};
+use fil_kernels::kernel::{conv2d_backward, conv2d_forward, serially, Activation, Needs};
 use fil_kernels::{simd, ConvGeometry};
+use rayon::prelude::*;
 
 use crate::error::TrainError;
 use crate::spec::PolicySpec;
@@ -35,8 +36,16 @@ pub(crate) struct Net<'a> {
     fcs: Vec<Layer<'a>>,
 }
 
-/// Every layer's output from [`Net::forward`] (`fc.last()` is the steering).
+/// Every layer's output from [`Net::forward`], per shard of the batch.
 pub(crate) struct Activations {
+    /// `(first image, the shard's activations)`, in batch order.
+    shards: Vec<(usize, ShardActs)>,
+    /// The network's output for the whole batch.
+    out: Vec<f32>,
+}
+
+/// Every layer's output for one shard of the batch (`fc.last()` is the steering).
+struct ShardActs {
     n: usize,
     geoms: Vec<ConvGeometry>,
     conv: Vec<Vec<f32>>,
@@ -46,8 +55,36 @@ pub(crate) struct Activations {
 impl Activations {
     /// The network's output, one steering value per input.
     pub fn output(&self) -> &[f32] {
-        self.fc.last().map_or(&[], |v| v.as_slice())
+        &self.out
     }
+}
+
+/// Fewest images per shard: below this a batch runs as one shard, each layer split over the
+/// threads instead.
+const MIN_SHARD_IMAGES: usize = 4;
+
+/// How many shards a batch of `n` runs as: one per rayon thread where each gets
+/// [`MIN_SHARD_IMAGES`], else one. Shards run the whole network on their images in one thread,
+/// so each layer's output stays in the cache of the core that made it and the threads meet
+/// only once per pass, not once per layer.
+fn shard_count(n: usize) -> usize {
+    let threads = rayon::current_num_threads().max(1);
+    if let Some(v) = std::env::var("FIL_SHARDS")
+        .ok()
+        .and_then(|v| v.parse::<usize>().ok())
+    {
+        return v.clamp(1, n.max(1));
+    }
+    if n >= MIN_SHARD_IMAGES * threads {
+        threads
+    } else {
+        1
+    }
+}
+
+/// Image range of shard `i` of `shards` in a batch of `n`.
+fn shard_range(n: usize, shards: usize, i: usize) -> std::ops::Range<usize> {
+    n * i / shards..n * (i + 1) / shards
 }
 
 impl<'a> Net<'a> {
@@ -89,8 +126,45 @@ impl<'a> Net<'a> {
         })
     }
 
-    /// Forward pass on `n` encoded, cropped inputs (`x` is `[n, C, h, w]`).
+    /// Floats of one encoded, cropped input.
+    fn input_len(&self) -> usize {
+        let s = &self.spec;
+        s.in_channels as usize * s.crop.height as usize * s.crop.width as usize
+    }
+
+    /// Forward pass on `n` encoded, cropped inputs (`x` is `[n, C, h, w]`), in
+    /// [`shard_count`] shards.
     pub fn forward(&self, x: &[f32], n: usize) -> Result<Activations, TrainError> {
+        let per = self.input_len();
+        if x.len() != n * per {
+            return Err(TrainError::Spec(format!(
+                "input of {} floats for {n} images of {per} floats",
+                x.len()
+            )));
+        }
+        let shards = shard_count(n);
+        let acts: Vec<(usize, ShardActs)> = if shards == 1 {
+            vec![(0, self.forward_shard(x, n)?)]
+        } else {
+            (0..shards)
+                .into_par_iter()
+                .map(|i| {
+                    let r = shard_range(n, shards, i);
+                    let xs = &x[r.start * per..r.end * per];
+                    serially(|| self.forward_shard(xs, r.len())).map(|a| (r.start, a))
+                })
+                .collect::<Result<_, _>>()?
+        };
+        let out = acts
+            .iter()
+            .flat_map(|(_, a)| a.fc.last().map_or(&[][..], |v| v.as_slice()))
+            .copied()
+            .collect();
+        Ok(Activations { shards: acts, out })
+    }
+
+    /// [`Net::forward`] on one shard, with the kernels' own threading.
+    fn forward_shard(&self, x: &[f32], n: usize) -> Result<ShardActs, TrainError> {
         let s = &self.spec;
         let mut shape = [
             n,
@@ -98,12 +172,6 @@ impl<'a> Net<'a> {
             s.crop.height as usize,
             s.crop.width as usize,
         ];
-        if x.len() != shape.iter().product::<usize>() {
-            return Err(TrainError::Spec(format!(
-                "input of {} floats for {n} images of {shape:?}",
-                x.len()
-            )));
-        }
         let (mut geoms, mut conv) = (Vec::new(), Vec::<Vec<f32>>::new());
         for (l, p) in s.conv.iter().zip(&self.convs) {
             let wshape = [l.out_channels, shape[1], l.kernel, l.kernel];
@@ -133,7 +201,7 @@ impl<'a> Net<'a> {
             fc.push(y);
             width = out;
         }
-        Ok(Activations { n, geoms, conv, fc })
+        Ok(ShardActs { n, geoms, conv, fc })
     }
 
     /// Gradients of the parameters named in `trainable`, from the forward pass `a` on input `x`
@@ -141,6 +209,40 @@ impl<'a> Net<'a> {
     pub fn backward(
         &self,
         a: &Activations,
+        x: &[f32],
+        dout: &[f32],
+        trainable: &BTreeSet<String>,
+    ) -> BTreeMap<String, Vec<f32>> {
+        let per = self.input_len();
+        let shard = |&(i0, ref s): &(usize, ShardActs)| {
+            let (xs, ds) = (&x[i0 * per..(i0 + s.n) * per], &dout[i0..i0 + s.n]);
+            self.backward_shard(s, xs, ds, trainable)
+        };
+        if a.shards.len() == 1 {
+            return shard(&a.shards[0]);
+        }
+        let parts: Vec<BTreeMap<String, Vec<f32>>> = a
+            .shards
+            .par_iter()
+            .map(|sh| serially(|| shard(sh)))
+            .collect();
+        // Summed in shard order, so the result does not depend on scheduling.
+        let mut parts = parts.into_iter();
+        let mut grads = parts.next().unwrap_or_default();
+        for part in parts {
+            for (name, g) in part {
+                if let Some(sum) = grads.get_mut(&name) {
+                    simd::add_assign(sum, &g);
+                }
+            }
+        }
+        grads
+    }
+
+    /// [`Net::backward`] on one shard.
+    fn backward_shard(
+        &self,
+        a: &ShardActs,
         x: &[f32],
         dout: &[f32],
         trainable: &BTreeSet<String>,
@@ -314,6 +416,22 @@ mod tests {
             all,
         );
         compare(PolicySpec::vgg(Sensor::Semantic, 24, 40).unwrap(), 3, all);
+    }
+
+    #[test]
+    fn sharded_batches_match_candle_autograd() {
+        // Three threads and 13 images: three shards of 4, 4 and 5 images, run on the pool.
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(3)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            assert_eq!(shard_count(13), 3);
+            assert_eq!(shard_count(11), 1);
+            let spec = PolicySpec::pilotnet(Sensor::Rgb, 32, 64).unwrap();
+            compare(spec.clone(), 13, |_| true);
+            compare(spec, 13, |k| k.starts_with("fc") || k == "conv4.bias");
+        });
     }
 
     #[test]

@@ -10,7 +10,7 @@ use crate::error::TrainError;
 /// view lives, so nothing may write the tensor meanwhile, `Var::set` included).
 pub(crate) struct TensorData<'a> {
     // candle's read guard (its lock type is candle's choice, hence the box).
-    guard: Box<dyn Deref<Target = Storage> + 'a>,
+    guard: Box<dyn Deref<Target = Storage> + Sync + 'a>,
     range: Range<usize>,
 }
 
