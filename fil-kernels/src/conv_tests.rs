@@ -231,7 +231,7 @@ fn slice_rel_err(a: &[f32], b: &[f32]) -> f32 {
 
 #[test]
 fn direct_and_gemm_paths_agree() {
-    use crate::kernel::{conv2d_backward_with, conv2d_forward_with, Needs, Path};
+    use crate::kernel::{conv2d_backward_with, conv2d_forward_with, ConvWeights, Needs, Path};
     use crate::ConvGeometry;
     if Path::best() != Path::Direct {
         eprintln!("no AVX-512 on this CPU: only the gemm path runs here");
@@ -267,6 +267,7 @@ fn direct_and_gemm_paths_agree() {
         let w: Vec<f32> = noise(o * g.ckk(), 4).iter().map(|v| v * 0.3).collect();
         let b = noise(o, 5);
         for act in [Activation::Elu, Activation::Identity] {
+            let w = ConvWeights::new(&w, g.o, g.ckk());
             let yd = conv2d_forward_with(&g, &x, &w, Some(&b), act, Path::Direct);
             let yg = conv2d_forward_with(&g, &x, &w, Some(&b), act, Path::Gemm);
             assert!(slice_rel_err(&yd, &yg) <= 1e-5, "forward {case:?}");

@@ -41,25 +41,25 @@ pub(crate) fn available() -> bool {
 pub(crate) enum Weights<'a> {
     /// `[o, ckk]`, row-major.
     Rows(&'a [f32]),
-    /// [`Weights::pack`]'s layout.
-    Packed(Vec<f32>),
+    /// [`pack_blocks`]'s layout.
+    Packed(&'a [f32]),
 }
 
-impl<'a> Weights<'a> {
-    /// Packs `w` (`[o, ckk]`) into blocks of [`NR`] channels.
-    pub fn pack(w: &[f32], o: usize, ckk: usize) -> Self {
-        let mut p = vec![0.0; o.div_ceil(NR) * ckk * NR];
-        for (block, dst) in p.chunks_exact_mut(ckk * NR).enumerate() {
-            let rows = &w[block * NR * ckk..o.min((block + 1) * NR) * ckk];
-            for (r, d) in dst.chunks_exact_mut(NR).enumerate() {
-                for (j, v) in d.iter_mut().zip(rows.chunks_exact(ckk)) {
-                    *j = v[r];
-                }
+/// `w` (`[o, ckk]`) packed into blocks of [`NR`] channels, for [`Weights::Packed`].
+pub(crate) fn pack_blocks(w: &[f32], o: usize, ckk: usize) -> Vec<f32> {
+    let mut p = vec![0.0; o.div_ceil(NR) * ckk * NR];
+    for (block, dst) in p.chunks_exact_mut(ckk * NR).enumerate() {
+        let rows = &w[block * NR * ckk..o.min((block + 1) * NR) * ckk];
+        for (r, d) in dst.chunks_exact_mut(NR).enumerate() {
+            for (j, v) in d.iter_mut().zip(rows.chunks_exact(ckk)) {
+                *j = v[r];
             }
         }
-        Weights::Packed(p)
     }
+    p
+}
 
+impl Weights<'_> {
     /// Whether the data holds what `o` channels of `ckk` weights need.
     fn fits(&self, o: usize, ckk: usize) -> bool {
         match self {
@@ -205,9 +205,9 @@ pub(crate) fn lanes_pay(l: &Lowering) -> bool {
 pub(crate) fn pack_lanes(w: &[f32], o: usize, ckk: usize) -> Vec<f32> {
     let lanes = wgrad_lanes(o);
     let mut p = vec![0.0; ckk * lanes];
-    for (oc, row) in w.chunks_exact(ckk).take(o).enumerate() {
-        for (r, &v) in row.iter().enumerate() {
-            p[r * lanes + oc] = v;
+    for (r, dst) in p.chunks_exact_mut(lanes).enumerate() {
+        for (oc, d) in dst[..o].iter_mut().enumerate() {
+            *d = w[oc * ckk + r];
         }
     }
     p

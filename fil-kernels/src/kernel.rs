@@ -15,6 +15,7 @@ use crate::lowering::Lowering;
 use crate::matmul::{gemm_into, with_scratch, SendPtr, View};
 use crate::simd;
 use rayon::prelude::*;
+use std::sync::OnceLock;
 
 /// The activation fused after the bias.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -86,6 +87,68 @@ impl Path {
     }
 }
 
+/// A convolution's weights `[o, c, k, k]` (`[o, ckk]`) together with the repacked layouts the
+/// kernels read, each made on first use and then shared by every call and thread that uses
+/// these weights (e.g. all shards of a batch, forward and backward).
+pub struct ConvWeights<'a> {
+    w: &'a [f32],
+    o: usize,
+    ckk: usize,
+    blocks: OnceLock<Vec<f32>>,
+    lanes: OnceLock<Vec<f32>>,
+    igrad: OnceLock<Vec<f32>>,
+}
+
+impl<'a> ConvWeights<'a> {
+    /// The weights of `o` output channels, `ckk` values each (at least `o * ckk` floats).
+    pub fn new(w: &'a [f32], o: usize, ckk: usize) -> Self {
+        assert!(w.len() >= o * ckk, "{} weights for {o} x {ckk}", w.len());
+        Self {
+            w,
+            o,
+            ckk,
+            blocks: OnceLock::new(),
+            lanes: OnceLock::new(),
+            igrad: OnceLock::new(),
+        }
+    }
+
+    /// The weights as given.
+    fn rows(&self) -> &'a [f32] {
+        self.w
+    }
+
+    /// Blocks of channels for the forward tiles.
+    fn blocks(&self) -> &[f32] {
+        self.blocks
+            .get_or_init(|| direct::pack_blocks(self.w, self.o, self.ckk))
+    }
+
+    /// Channels on the vector lanes, for the channel-lane forward.
+    fn lanes(&self) -> &[f32] {
+        self.lanes
+            .get_or_init(|| direct::pack_lanes(self.w, self.o, self.ckk))
+    }
+
+    /// Rows padded for the input-gradient tiles.
+    fn igrad(&self) -> &[f32] {
+        self.igrad
+            .get_or_init(|| direct::pack_igrad(self.w, self.o, self.ckk))
+    }
+
+    /// Panics unless these are the weights of `g`.
+    fn check(&self, g: &ConvGeometry) {
+        assert!(
+            self.o == g.o && self.ckk == g.ckk(),
+            "weights of {} x {} for a convolution of {} x {}",
+            self.o,
+            self.ckk,
+            g.o,
+            g.ckk()
+        );
+    }
+}
+
 /// Forward pass: returns `act(conv(x, w) + b)` as `[n, o, oh, ow]`.
 ///
 /// `x` is `[n, c, h, w]`, `w` is `[o, c, k, k]`, `b` is `[o]`; all contiguous.
@@ -96,21 +159,25 @@ pub fn conv2d_forward(
     b: Option<&[f32]>,
     act: Activation,
 ) -> Vec<f32> {
-    conv2d_forward_with(g, x, w, b, act, Path::best())
+    let w = ConvWeights::new(w, g.o, g.ckk());
+    conv2d_forward_with(g, x, &w, b, act, Path::best())
 }
 
-/// [`conv2d_forward`] on the chosen [`Path`] (the `gemm` one where the CPU lacks AVX-512).
+/// [`conv2d_forward`] with the weights (and their packings) in a [`ConvWeights`], on the chosen
+/// [`Path`] (the `gemm` one where the CPU lacks AVX-512).
 pub fn conv2d_forward_with(
     g: &ConvGeometry,
     x: &[f32],
-    w: &[f32],
+    cw: &ConvWeights<'_>,
     b: Option<&[f32]>,
     act: Activation,
     path: Path,
 ) -> Vec<f32> {
     let path = path.usable();
+    cw.check(g);
+    let w = cw.rows();
     let (ckk, ohw, chw) = (g.ckk(), g.ohw(), g.c * g.hw());
-    assert!(x.len() >= g.n * chw && w.len() >= g.o * ckk);
+    assert!(x.len() >= g.n * chw);
     assert!(b.is_none_or(|b| b.len() >= g.o));
     let l = Lowering::new(g);
     let mut out = vec![0.0f32; g.n * g.o * ohw];
@@ -151,9 +218,9 @@ pub fn conv2d_forward_with(
     // Repacked once for a batch; as they are for one image, where packing would cost more.
     // Small outputs of whole images put the channels on the vector lanes instead.
     let lanes = (path == Path::Direct && g.n > 1 && parts == 1 && direct::lanes_pay(&l))
-        .then(|| direct::pack_lanes(w, g.o, ckk));
+        .then(|| cw.lanes());
     let weights = match path {
-        Path::Direct if g.n > 1 && lanes.is_none() => direct::Weights::pack(w, g.o, ckk),
+        Path::Direct if g.n > 1 && lanes.is_none() => direct::Weights::Packed(cw.blocks()),
         _ => direct::Weights::Rows(w),
     };
     let task = |t: usize| {
@@ -398,15 +465,17 @@ pub fn conv2d_backward(
     act: Activation,
     needs: Needs,
 ) -> Grads {
-    conv2d_backward_with(g, x, w, y, gy, act, needs, Path::best())
+    let w = ConvWeights::new(w, g.o, g.ckk());
+    conv2d_backward_with(g, x, &w, y, gy, act, needs, Path::best())
 }
 
-/// [`conv2d_backward`] on the chosen [`Path`] (the `gemm` one where the CPU lacks AVX-512).
+/// [`conv2d_backward`] with the weights (and their packings) in a [`ConvWeights`], on the chosen
+/// [`Path`] (the `gemm` one where the CPU lacks AVX-512).
 #[allow(clippy::too_many_arguments)]
 pub fn conv2d_backward_with(
     g: &ConvGeometry,
     x: &[f32],
-    w: &[f32],
+    cw: &ConvWeights<'_>,
     y: &[f32],
     gy: &[f32],
     act: Activation,
@@ -414,8 +483,10 @@ pub fn conv2d_backward_with(
     path: Path,
 ) -> Grads {
     let path = path.usable();
+    cw.check(g);
+    let w = cw.rows();
     let (ckk, ohw, chw, oohw) = (g.ckk(), g.ohw(), g.c * g.hw(), g.o * g.ohw());
-    assert!(x.len() >= g.n * chw && w.len() >= g.o * ckk);
+    assert!(x.len() >= g.n * chw);
     assert!(gy.len() >= g.n * oohw && (act == Activation::Identity || y.len() >= g.n * oohw));
     if !(needs.input || needs.weight || needs.bias) {
         return Grads::default();
@@ -508,7 +579,7 @@ pub fn conv2d_backward_with(
         });
         (dw, db)
     };
-    let wi = (path == Path::Direct && needs.input).then(|| direct::pack_igrad(w, g.o, ckk));
+    let wi = (path == Path::Direct && needs.input).then(|| cw.igrad());
     let groups_direct = g.n.min(2 * threads).max(1);
     // The direct path: one image at a time, straight from (and onto) the planes.
     let group_direct = |gi: usize| -> (Vec<f32>, Vec<f32>) {
@@ -546,7 +617,7 @@ pub fn conv2d_backward_with(
                     l.fill_planes(&x[img * chw..(img + 1) * chw], planes);
                     direct::wgrad(&l, planes, gzt, &mut dwt);
                 }
-                if let Some(wi) = &wi {
+                if let Some(wi) = wi {
                     planes.fill(0.0);
                     direct::igrad(&l, gz, ldq, wi, planes);
                     // SAFETY: this group alone owns image `img` of dx.

@@ -12,6 +12,8 @@
 //!
 //! [`dense`] holds the fully connected layers' forward and backward passes.
 //!
+//! [`team`] runs short, frequent parallel regions on threads that spin between them.
+//!
 //! [`bench`] holds a PilotNet-shaped training and inference benchmark.
 
 pub mod bench;
@@ -24,6 +26,7 @@ pub mod kernel;
 mod lowering;
 mod matmul;
 pub mod simd;
+pub mod team;
 
 pub use conv::{conv2d, conv2d_act, conv2d_elu};
 pub use error::KernelError;

@@ -13,9 +13,10 @@ use std::collections::{BTreeMap, BTreeSet};
 
 use candle_core::Var;
 use fil_kernels::dense::{linear_backward, linear_forward};
-use fil_kernels::kernel::{conv2d_backward, conv2d_forward, serially, Activation, Needs};
-use fil_kernels::{simd, ConvGeometry};
-use rayon::prelude::*;
+use fil_kernels::kernel::{
+    conv2d_backward_with, conv2d_forward_with, serially, Activation, ConvWeights, Needs, Path,
+};
+use fil_kernels::{simd, team, ConvGeometry};
 
 use crate::error::TrainError;
 use crate::spec::PolicySpec;
@@ -143,17 +144,17 @@ impl<'a> Net<'a> {
             )));
         }
         let shards = shard_count(n);
+        let weights = self.conv_weights();
         let acts: Vec<(usize, ShardActs)> = if shards == 1 {
-            vec![(0, self.forward_shard(x, n)?)]
+            vec![(0, self.forward_shard(x, n, &weights)?)]
         } else {
-            (0..shards)
-                .into_par_iter()
-                .map(|i| {
-                    let r = shard_range(n, shards, i);
-                    let xs = &x[r.start * per..r.end * per];
-                    serially(|| self.forward_shard(xs, r.len())).map(|a| (r.start, a))
-                })
-                .collect::<Result<_, _>>()?
+            team::map(shards, |i| {
+                let r = shard_range(n, shards, i);
+                let xs = &x[r.start * per..r.end * per];
+                serially(|| self.forward_shard(xs, r.len(), &weights)).map(|a| (r.start, a))
+            })
+            .into_iter()
+            .collect::<Result<_, _>>()?
         };
         let out = acts
             .iter()
@@ -163,8 +164,26 @@ impl<'a> Net<'a> {
         Ok(Activations { shards: acts, out })
     }
 
+    /// The conv layers' weights, for packing once per pass and sharing between the shards
+    /// (their sizes were checked against the spec by [`Net::load`]).
+    fn conv_weights(&self) -> Vec<ConvWeights<'_>> {
+        let mut c = self.spec.in_channels as usize;
+        let mut out = Vec::new();
+        for (l, p) in self.spec.conv.iter().zip(&self.convs) {
+            let ckk = c * l.kernel * l.kernel;
+            out.push(ConvWeights::new(p.w.as_slice(), l.out_channels, ckk));
+            c = l.out_channels;
+        }
+        out
+    }
+
     /// [`Net::forward`] on one shard, with the kernels' own threading.
-    fn forward_shard(&self, x: &[f32], n: usize) -> Result<ShardActs, TrainError> {
+    fn forward_shard(
+        &self,
+        x: &[f32],
+        n: usize,
+        weights: &[ConvWeights<'_>],
+    ) -> Result<ShardActs, TrainError> {
         let s = &self.spec;
         let mut shape = [
             n,
@@ -173,17 +192,18 @@ impl<'a> Net<'a> {
             s.crop.width as usize,
         ];
         let (mut geoms, mut conv) = (Vec::new(), Vec::<Vec<f32>>::new());
-        for (l, p) in s.conv.iter().zip(&self.convs) {
+        for ((l, p), w) in s.conv.iter().zip(&self.convs).zip(weights) {
             let wshape = [l.out_channels, shape[1], l.kernel, l.kernel];
             let g = ConvGeometry::new(&shape, &wshape, l.stride, l.padding)
                 .map_err(|e| TrainError::Spec(e.to_string()))?;
             let input = conv.last().map_or(x, |v| v.as_slice());
-            conv.push(conv2d_forward(
+            conv.push(conv2d_forward_with(
                 &g,
                 input,
-                p.w.as_slice(),
+                w,
                 Some(p.b.as_slice()),
                 Activation::Elu,
+                Path::best(),
             ));
             shape = [n, g.o, g.oh, g.ow];
             geoms.push(g);
@@ -214,18 +234,15 @@ impl<'a> Net<'a> {
         trainable: &BTreeSet<String>,
     ) -> BTreeMap<String, Vec<f32>> {
         let per = self.input_len();
+        let weights = self.conv_weights();
         let shard = |&(i0, ref s): &(usize, ShardActs)| {
             let (xs, ds) = (&x[i0 * per..(i0 + s.n) * per], &dout[i0..i0 + s.n]);
-            self.backward_shard(s, xs, ds, trainable)
+            self.backward_shard(s, xs, ds, trainable, &weights)
         };
         if a.shards.len() == 1 {
             return shard(&a.shards[0]);
         }
-        let parts: Vec<BTreeMap<String, Vec<f32>>> = a
-            .shards
-            .par_iter()
-            .map(|sh| serially(|| shard(sh)))
-            .collect();
+        let parts = team::map(a.shards.len(), |i| serially(|| shard(&a.shards[i])));
         // Summed in shard order, so the result does not depend on scheduling.
         let mut parts = parts.into_iter();
         let mut grads = parts.next().unwrap_or_default();
@@ -246,6 +263,7 @@ impl<'a> Net<'a> {
         x: &[f32],
         dout: &[f32],
         trainable: &BTreeSet<String>,
+        weights: &[ConvWeights<'_>],
     ) -> BTreeMap<String, Vec<f32>> {
         let n = a.n;
         let mut grads = BTreeMap::new();
@@ -312,14 +330,15 @@ impl<'a> Net<'a> {
                 weight: w,
                 bias: b,
             };
-            let gr = conv2d_backward(
+            let gr = conv2d_backward_with(
                 &a.geoms[i],
                 input,
-                p.w.as_slice(),
+                &weights[i],
                 &a.conv[i],
                 &g,
                 Activation::Elu,
                 needs,
+                Path::best(),
             );
             if let Some(dw) = gr.weight {
                 grads.insert(p.weight.clone(), dw);
