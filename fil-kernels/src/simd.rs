@@ -147,6 +147,9 @@ fn sum_squares_generic(v: &[f32]) -> f64 {
     acc.iter().sum::<f64>() + rest.iter().map(|&x| (x as f64) * (x as f64)).sum::<f64>()
 }
 
+/// Defines `fn name(args)` that runs the `#[inline(always)]` function `generic` compiled for the
+/// best [`Level`] of this CPU. The same source in each, so every level gives the same results
+/// (Rust does not contract `a * b + c` into an FMA).
 macro_rules! dispatch {
     ($(#[$m:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),*) $(-> $ret:ty)? => $generic:ident) => {
         $(#[$m])*
@@ -157,17 +160,19 @@ macro_rules! dispatch {
                 unsafe fn v4($($arg: $ty),*) $(-> $ret)? { $generic($($arg),*) }
                 #[target_feature(enable = "avx2,fma")]
                 unsafe fn v3($($arg: $ty),*) $(-> $ret)? { $generic($($arg),*) }
-                match level() {
+                match $crate::simd::level() {
                     // SAFETY: the features were detected on this CPU.
-                    Level::V4 => return unsafe { v4($($arg),*) },
-                    Level::V3 => return unsafe { v3($($arg),*) },
-                    Level::Base => {}
+                    $crate::simd::Level::V4 => return unsafe { v4($($arg),*) },
+                    $crate::simd::Level::V3 => return unsafe { v3($($arg),*) },
+                    $crate::simd::Level::Base => {}
                 }
             }
             $generic($($arg),*)
         }
     };
 }
+/// The same loop compiled for each [`Level`], picked at run time (for other modules' loops).
+pub(crate) use dispatch;
 
 /// The vector instruction level the kernels use on this CPU.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
