@@ -68,7 +68,7 @@ const MIN_SHARD_IMAGES: usize = 4;
 /// [`MIN_SHARD_IMAGES`], else one. Shards run the whole network on their images in one thread,
 /// so each layer's output stays in the cache of the core that made it and the threads meet
 /// only once per pass, not once per layer.
-fn shard_count(n: usize) -> usize {
+pub(crate) fn shard_count(n: usize) -> usize {
     let threads = rayon::current_num_threads().max(1);
     if let Some(v) = std::env::var("FIL_SHARDS")
         .ok()
@@ -84,7 +84,7 @@ fn shard_count(n: usize) -> usize {
 }
 
 /// Image range of shard `i` of `shards` in a batch of `n`.
-fn shard_range(n: usize, shards: usize, i: usize) -> std::ops::Range<usize> {
+pub(crate) fn shard_range(n: usize, shards: usize, i: usize) -> std::ops::Range<usize> {
     n * i / shards..n * (i + 1) / shards
 }
 

@@ -4,13 +4,15 @@ use std::collections::BTreeMap;
 #[cfg(test)]
 use std::collections::BTreeSet;
 use std::path::Path;
+use std::sync::Mutex;
 
 use candle_core::{DType, Device, Tensor, Var};
 use fil_formats::{FrameReader, ImageSpec, ModelMeta, NamedTensor, Role, Sensor, StoreDtype};
+use fil_kernels::team;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::backprop::Net;
+use crate::backprop::{shard_count, shard_range, Net};
 use crate::error::TrainError;
 #[cfg(test)]
 use crate::layers;
@@ -303,12 +305,29 @@ impl Policy {
         if raw_images.is_empty() {
             return Ok(Vec::new());
         }
-        let n = self.encoded_len();
-        let mut buf = vec![0f32; n * raw_images.len()];
-        for (raw, out) in raw_images.iter().zip(buf.chunks_exact_mut(n)) {
-            self.encode_into(raw, out)?;
+        let (n, count) = (self.encoded_len(), raw_images.len());
+        let mut buf = vec![0f32; n * count];
+        // Encoded in the same shards (and threads) the forward pass then runs.
+        let shards = shard_count(count);
+        let mut parts = Vec::with_capacity(shards);
+        let mut rest = buf.as_mut_slice();
+        for i in 0..shards {
+            let r = shard_range(count, shards, i);
+            let (part, tail) = std::mem::take(&mut rest).split_at_mut(r.len() * n);
+            parts.push(Mutex::new((&raw_images[r], part)));
+            rest = tail;
         }
-        self.predict_encoded(buf, raw_images.len())
+        team::map(shards, |i| {
+            let mut part = parts[i].lock().unwrap_or_else(|e| e.into_inner());
+            let (raws, out) = &mut *part;
+            raws.iter()
+                .zip(out.chunks_exact_mut(n))
+                .try_for_each(|(raw, out)| self.encode_into(raw, out))
+        })
+        .into_iter()
+        .collect::<Result<(), TrainError>>()?;
+        drop(parts);
+        self.predict_encoded(buf, count)
     }
 
     /// Inference on already encoded inputs (`count * encoded_len()` floats).
