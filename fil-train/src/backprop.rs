@@ -8,6 +8,11 @@
 //! element-wise operation), which cost about as much as the convolutions' own backward pass.
 //! Gradients are computed only for trainable parameters, and none below the lowest trainable
 //! layer. `Policy::forward` (candle autograd) is the reference the tests compare with.
+//!
+//! A batch with at least [`MIN_SHARD_IMAGES`] images per thread runs as one shard of images per
+//! thread, each through the whole network on one thread (`fil_kernels::team`, the kernels
+//! serial inside), and the shards' gradients are summed in shard order; smaller batches run as
+//! one shard with each layer split over the threads.
 
 use std::collections::{BTreeMap, BTreeSet};
 
