@@ -75,12 +75,6 @@ const MIN_SHARD_IMAGES: usize = 4;
 /// only once per pass, not once per layer.
 pub(crate) fn shard_count(n: usize) -> usize {
     let threads = rayon::current_num_threads().max(1);
-    if let Some(v) = std::env::var("FIL_SHARDS")
-        .ok()
-        .and_then(|v| v.parse::<usize>().ok())
-    {
-        return v.clamp(1, n.max(1));
-    }
     if n >= MIN_SHARD_IMAGES * threads {
         threads
     } else {
