@@ -7,6 +7,7 @@
 //! combinations. Each loop is compiled per vector level (`simd::dispatch`) from one source, and
 //! every sum runs in a fixed order, so results do not depend on the CPU's level.
 
+use crate::kernel::Grads;
 use crate::simd::dispatch;
 
 /// Lanes of the forward's partial sums.
@@ -287,19 +288,9 @@ pub fn linear_forward(
     y
 }
 
-/// Gradients returned by [`linear_backward`]; `None` where not asked for.
-#[derive(Debug, Clone, Default)]
-pub struct LinearGrads {
-    /// `[n, in]`.
-    pub input: Option<Vec<f32>>,
-    /// `[out, in]`.
-    pub weight: Option<Vec<f32>>,
-    /// `[out]`.
-    pub bias: Option<Vec<f32>>,
-}
-
 /// Gradients of [`linear_forward`] (sizes `(n, in, out)`) from `dy [n, out]`: the input
-/// gradient when `need_input`, the weight and bias gradients when `need_params`.
+/// gradient (`[n, in]`) when `need_input`, the weight (`[out, in]`) and bias (`[out]`) gradients
+/// when `need_params`.
 pub fn linear_backward(
     x: &[f32],
     w: &[f32],
@@ -307,7 +298,7 @@ pub fn linear_backward(
     (n, inp, out): (usize, usize, usize),
     need_input: bool,
     need_params: bool,
-) -> LinearGrads {
+) -> Grads {
     assert!(x.len() >= n * inp && w.len() >= out * inp && dy.len() >= n * out);
     // dx[i, :] = sum_j dy[i, j] w[j, :]
     let dx = need_input.then(|| {
@@ -329,7 +320,7 @@ pub fn linear_backward(
     } else {
         (None, None)
     };
-    LinearGrads {
+    Grads {
         input: dx,
         weight: dw,
         bias: db,

@@ -443,14 +443,15 @@ pub struct Needs {
     pub bias: bool,
 }
 
-/// Gradients returned by [`conv2d_backward`]; `None` where not asked for.
+/// A layer's gradients, returned by [`conv2d_backward`] and
+/// [`crate::dense::linear_backward`]; `None` where not asked for.
 #[derive(Debug, Clone, Default)]
 pub struct Grads {
-    /// `[n, c, h, w]`.
+    /// The input's (`[n, c, h, w]` for a convolution).
     pub input: Option<Vec<f32>>,
-    /// `[o, c, k, k]`.
+    /// The weights' (`[o, c, k, k]` for a convolution).
     pub weight: Option<Vec<f32>>,
-    /// `[o]`.
+    /// The bias's (`[o]`).
     pub bias: Option<Vec<f32>>,
 }
 
