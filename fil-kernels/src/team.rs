@@ -230,6 +230,20 @@ pub fn map<T: Send>(tasks: usize, f: impl Fn(usize) -> T + Sync) -> Vec<T> {
         .collect()
 }
 
+/// [`map`] over owned parts (e.g. disjoint `&mut` slices of one buffer): task `i` gets
+/// `parts[i]`.
+pub fn map_parts<P: Send, T: Send>(parts: Vec<P>, f: impl Fn(P) -> T + Sync) -> Vec<T> {
+    let slots: Vec<Mutex<Option<P>>> = parts.into_iter().map(|p| Mutex::new(Some(p))).collect();
+    map(slots.len(), |i| {
+        let part = slots[i]
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .take()
+            .expect("each part is taken by its own task");
+        f(part)
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -248,6 +262,18 @@ mod tests {
             });
             assert_eq!(sums[0] + sums[1], 499_500 + 2 * round);
         }
+    }
+
+    #[test]
+    fn parts_are_handed_to_their_tasks() {
+        let mut buf = vec![0u32; 10];
+        let (a, b) = buf.split_at_mut(4);
+        let lens = map_parts(vec![a, b], |part| {
+            part.iter_mut().for_each(|v| *v += 1);
+            part.len()
+        });
+        assert_eq!(lens, vec![4, 6]);
+        assert_eq!(buf, vec![1; 10]);
     }
 
     #[test]

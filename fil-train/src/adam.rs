@@ -14,7 +14,7 @@ use std::cell::RefCell;
 
 use candle_core::{CpuStorage, InplaceOp1, Layout, Var};
 use fil_kernels::simd::{self, AdamStep};
-use rayon::prelude::*;
+use fil_kernels::team;
 
 use crate::error::TrainError;
 use crate::view::TensorData;
@@ -95,7 +95,7 @@ impl Adam {
     /// without a gradient in `grads` are left as they are (their moments too).
     ///
     /// Each parameter is updated in place in its variable's storage, large ones split over the
-    /// rayon threads (element-wise, so the result does not depend on the split).
+    /// threads (element-wise, so the result does not depend on the split).
     pub fn step(&mut self, grads: &BTreeMap<String, Vec<f32>>, l2: f64) -> Result<(), TrainError> {
         self.steps += 1;
         let c = self.cfg;
@@ -131,8 +131,8 @@ impl Adam {
     }
 }
 
-/// Elements per parallel chunk of an update (large enough that splitting pays).
-const CHUNK: usize = 16 * 1024;
+/// Fewest elements of a parameter whose update is split over the threads.
+const MIN_PARALLEL: usize = 32 * 1024;
 
 /// One parameter's Adam update, run by candle on the variable's own storage.
 struct Update<'a> {
@@ -157,15 +157,19 @@ impl InplaceOp1 for Update<'_> {
             candle_core::bail!("fil-adam: parameter, gradient and moments differ in size")
         }
         let c = self.consts;
-        if theta.len() < 2 * CHUNK {
+        let threads = rayon::current_num_threads().max(1);
+        if theta.len() < MIN_PARALLEL || threads == 1 {
             simd::adam_update(theta, self.g, m, v, c);
         } else {
-            theta
-                .par_chunks_mut(CHUNK)
-                .zip(self.g.par_chunks(CHUNK))
-                .zip(m.par_chunks_mut(CHUNK))
-                .zip(v.par_chunks_mut(CHUNK))
-                .for_each(|(((t, g), m), v)| simd::adam_update(t, g, m, v, c));
+            // One contiguous part per thread, on the team (as the network's shards).
+            let len = theta.len().div_ceil(threads);
+            let parts: Vec<_> = theta
+                .chunks_mut(len)
+                .zip(self.g.chunks(len))
+                .zip(m.chunks_mut(len))
+                .zip(v.chunks_mut(len))
+                .collect();
+            team::map_parts(parts, |(((t, g), m), v)| simd::adam_update(t, g, m, v, c));
         }
         Ok(())
     }

@@ -4,7 +4,6 @@ use std::collections::BTreeMap;
 #[cfg(test)]
 use std::collections::BTreeSet;
 use std::path::Path;
-use std::sync::Mutex;
 
 use candle_core::{DType, Device, Tensor, Var};
 use fil_formats::{FrameReader, ImageSpec, ModelMeta, NamedTensor, Role, Sensor, StoreDtype};
@@ -314,19 +313,16 @@ impl Policy {
         for i in 0..shards {
             let r = shard_range(count, shards, i);
             let (part, tail) = std::mem::take(&mut rest).split_at_mut(r.len() * n);
-            parts.push(Mutex::new((&raw_images[r], part)));
+            parts.push((&raw_images[r], part));
             rest = tail;
         }
-        team::map(shards, |i| {
-            let mut part = parts[i].lock().unwrap_or_else(|e| e.into_inner());
-            let (raws, out) = &mut *part;
+        team::map_parts(parts, |(raws, out)| {
             raws.iter()
                 .zip(out.chunks_exact_mut(n))
                 .try_for_each(|(raw, out)| self.encode_into(raw, out))
         })
         .into_iter()
         .collect::<Result<(), TrainError>>()?;
-        drop(parts);
         self.predict_encoded(buf, count)
     }
 
