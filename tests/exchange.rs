@@ -303,6 +303,47 @@ fn one_online_round_with_bad_uploads_on_file() {
     let g2 = &generations(&ex, "depth")[1];
     assert_eq!(g2.uploads.len(), 3);
 
+    // `fil transfer` takes a generation by reference: named (`/1`) or the latest (no `/N`).
+    let mut xfer = vec![
+        "transfer",
+        "--guide",
+        "exchange+ex#rgb/1",
+        "--data",
+        "rgb.parquet",
+    ];
+    xfer.extend_from_slice(&TRAIN);
+    let mut named = xfer.clone();
+    named.extend(["-o", "byref/t1.safetensors"]);
+    std::fs::create_dir_all(d.join("byref")).unwrap();
+    ok(&d, &named);
+    assert_eq!(
+        read(&d.join("byref/guide_rgb_g1.safetensors")),
+        read(&d.join("c/guide_rgb_g1.safetensors"))
+    );
+    let (meta, _) = fil_formats::read_model(&d.join("byref/t1.safetensors")).unwrap();
+    assert_eq!(meta.role.to_string(), "transferred");
+    let mut latest = xfer.clone();
+    latest[2] = "exchange+ex#rgb";
+    latest.extend(["-o", "byref/t2.safetensors"]);
+    ok(&d, &latest);
+    assert!(d.join("byref/guide_rgb_g2.safetensors").exists());
+    // A generation that does not exist, or a malformed reference: an error naming it, no model.
+    for (guide, word) in [
+        ("exchange+ex#rgb/9", "rgb/9"),
+        ("exchange+ex#rgb/x", "generation number"),
+    ] {
+        let mut bad = xfer.clone();
+        bad[2] = guide;
+        bad.extend(["-o", "byref/bad.safetensors"]);
+        let out = fil(&d, &bad);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !out.status.success() && err.contains(word),
+            "{guide}: {err}"
+        );
+        assert!(!d.join("byref/bad.safetensors").exists());
+    }
+
     // An upload that steers far from the other robots: refused with --outlier-mae, while a
     // robot trained like the others passes the same check. The outlier is a's model with the
     // last layer's bias pushed up (output tanh: it steers hard right everywhere).

@@ -47,6 +47,7 @@ fn row(
         failure_reason: failed.then(|| reason.to_string()),
         distance_m: 12.0,
         training_world: false,
+        obstacle_kind: None,
     }
 }
 

@@ -528,6 +528,7 @@ mod tests {
             failure_reason: (!passed).then(|| "collision".to_string()),
             distance_m: 0.0,
             training_world: false,
+            obstacle_kind: None,
         }
     }
 

@@ -194,6 +194,7 @@ fn write_all(dir: &Path) -> fil_formats::Result<()> {
             failure_reason: None,
             distance_m: 31.5,
             training_world: false,
+            obstacle_kind: None,
         }],
         json!(null),
     )?;

@@ -14,7 +14,9 @@
 //! `weather` Utf8, `lap` UInt32, `challenge_kind` Utf8, `challenge_id` UInt32, `passed` Boolean,
 //! `failure_reason` Utf8 nullable, `distance_m` Float64, `training_world` Boolean (the drive's style
 //! and world seed are among the worlds the model was trained on; tables written before this column
-//! existed read as `false`). One row per (model, world, weather, lap, challenge).
+//! existed read as `false`), `obstacle_kind` Utf8 nullable (`car`, `pedestrian`, `cones` or
+//! `barrier` for obstacle challenges, null otherwise and in tables that predate the column). One row
+//! per (model, world, weather, lap, challenge).
 //!
 //! **Training log** (`kind = "train-log"`): `epoch` UInt32, `step` UInt64, `samples_seen` UInt64,
 //! `train_loss`, `val_loss`, `val_mae`, `val_mae_obstacle`, `val_mae_turn`, `val_mae_straight`,
@@ -109,6 +111,9 @@ pub struct EvalRow {
     /// Whether the drive's (style, world seed) is one of the worlds the model's training data came
     /// from (read as `false` from tables that predate the column).
     pub training_world: bool,
+    /// For obstacle challenges, what stood in the lane (`car`, `pedestrian`, `cones`, `barrier`;
+    /// `None` for other challenges and in tables that predate the column).
+    pub obstacle_kind: Option<String>,
 }
 
 /// One logged training step/epoch.
@@ -425,6 +430,8 @@ const EVAL_COLUMNS: [(&str, DataType, bool); 12] = [
 /// The evaluation column added after the first layout: written always, optional on read (older
 /// tables lack it, and their rows read as `false`).
 const EVAL_TRAINING_WORLD: (&str, DataType, bool) = ("training_world", DataType::Boolean, false);
+/// The second added column: what stood in the lane of an obstacle challenge (optional on read).
+const EVAL_OBSTACLE_KIND: (&str, DataType, bool) = ("obstacle_kind", DataType::Utf8, true);
 
 fn owned(cols: &[(&str, DataType, bool)]) -> Vec<(String, DataType, bool)> {
     cols.iter()
@@ -462,11 +469,12 @@ pub fn write_eval(path: &Path, rows: &[EvalRow], extra: Value) -> Result<()> {
     }
     let json = table_json(path, EVAL_KIND, vec![], &extra)?;
     let mut columns = owned(&EVAL_COLUMNS);
-    columns.extend(owned(std::slice::from_ref(&EVAL_TRAINING_WORLD)));
+    columns.extend(owned(&[EVAL_TRAINING_WORLD, EVAL_OBSTACLE_KIND]));
     write_table(path, pq::schema(columns), eval_arrays(rows), json)
 }
 
-/// The arrays of an evaluation table, in column order ([`EVAL_COLUMNS`], then `training_world`).
+/// The arrays of an evaluation table, in column order ([`EVAL_COLUMNS`], then `training_world`
+/// and `obstacle_kind`).
 fn eval_arrays(rows: &[EvalRow]) -> Vec<ArrayRef> {
     let s = |f: fn(&EvalRow) -> &str| -> ArrayRef {
         Arc::new(StringArray::from_iter_values(rows.iter().map(f)))
@@ -497,6 +505,11 @@ fn eval_arrays(rows: &[EvalRow]) -> Vec<ArrayRef> {
         Arc::new(BooleanArray::from(
             rows.iter().map(|r| r.training_world).collect::<Vec<_>>(),
         )),
+        Arc::new(StringArray::from(
+            rows.iter()
+                .map(|r| r.obstacle_kind.as_deref())
+                .collect::<Vec<_>>(),
+        )),
     ]
 }
 
@@ -513,6 +526,14 @@ pub fn read_eval(path: &Path) -> Result<(Vec<EvalRow>, Value)> {
                 pq::require_column(path, &batch.schema(), tw_name, tw_type)?;
                 c.no_nulls(tw_name)?;
                 Some(c.get::<BooleanArray>(tw_name, "Boolean")?)
+            }
+            None => None,
+        };
+        let (ok_name, ok_type, _) = &EVAL_OBSTACLE_KIND;
+        let obstacle_kind = match batch.schema().column_with_name(ok_name) {
+            Some(_) => {
+                pq::require_column(path, &batch.schema(), ok_name, ok_type)?;
+                Some(c.get::<StringArray>(ok_name, "Utf8")?)
             }
             None => None,
         };
@@ -554,6 +575,9 @@ pub fn read_eval(path: &Path) -> Result<(Vec<EvalRow>, Value)> {
                     .then(|| reason.value(r).to_string()),
                 distance_m: dist.value(r),
                 training_world: training_world.is_some_and(|a| a.value(r)),
+                obstacle_kind: obstacle_kind
+                    .filter(|a| !arrow_array::Array::is_null(*a, r))
+                    .map(|a| a.value(r).to_string()),
             });
         }
     }
@@ -675,6 +699,7 @@ mod tests {
                 failure_reason: (i % 2 == 1).then(|| "off_road".into()),
                 distance_m: 12.5 * f64::from(i),
                 training_world: i == 1,
+                obstacle_kind: (i == 3).then(|| "pedestrian".into()),
             })
             .collect()
     }
@@ -725,7 +750,7 @@ mod tests {
         let p = dir.path().join("old.parquet");
         // The layout before `training_world`: the first twelve columns only.
         let mut cols = eval_arrays(&evals());
-        cols.pop();
+        cols.truncate(EVAL_COLUMNS.len());
         let json = table_json(&p, EVAL_KIND, vec![], &Value::Null).unwrap();
         write_table(&p, pq::schema(owned(&EVAL_COLUMNS)), cols, json).unwrap();
         let (rows, _) = read_eval(&p).unwrap();
@@ -733,12 +758,26 @@ mod tests {
         assert!(want.iter().any(|r| r.training_world));
         for r in &mut want {
             r.training_world = false;
+            r.obstacle_kind = None;
         }
         assert_eq!(rows, want);
+        // The layout before `obstacle_kind`: kinds read as none, training worlds as written.
+        let o = dir.path().join("older.parquet");
+        let mut cols = eval_arrays(&evals());
+        cols.pop();
+        let mut columns = owned(&EVAL_COLUMNS);
+        columns.extend(owned(&[EVAL_TRAINING_WORLD]));
+        let json = table_json(&o, EVAL_KIND, vec![], &Value::Null).unwrap();
+        write_table(&o, pq::schema(columns), cols, json).unwrap();
+        let mut want = evals();
+        for r in &mut want {
+            r.obstacle_kind = None;
+        }
+        assert_eq!(read_eval(&o).unwrap().0, want);
         // A training_world column of another type is an error naming the file and column.
         let q = dir.path().join("bad.parquet");
         let mut cols = eval_arrays(&evals());
-        cols.pop();
+        cols.truncate(EVAL_COLUMNS.len());
         cols.push(Arc::new(UInt32Array::from_iter_values(0..4)));
         let mut columns = owned(&EVAL_COLUMNS);
         columns.push(("training_world".into(), DataType::UInt32, false));

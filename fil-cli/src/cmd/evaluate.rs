@@ -149,7 +149,14 @@ pub fn run(a: &EvaluateArgs) -> Result<()> {
         t.distance_m += report.distance_m;
         t.sim_time_s += report.sim_time_s;
         let per = report.distance_m / report.outcomes.len().max(1) as f64;
+        let challenges = worlds[s].challenges();
         for o in &report.outcomes {
+            let obstacle_kind = challenges
+                .iter()
+                .find(|c| c.id == o.challenge_id)
+                .and_then(|c| c.obstacle_kind)
+                .map(|k| serde_json::to_value(k).map(|v| v.as_str().unwrap_or("").to_string()))
+                .transpose()?;
             rows.push(EvalRow {
                 model_id: meta.model_id.clone(),
                 sensor: meta.sensor.name().to_string(),
@@ -167,6 +174,7 @@ pub fn run(a: &EvaluateArgs) -> Result<()> {
                 failure_reason: o.reason.clone(),
                 distance_m: per,
                 training_world,
+                obstacle_kind,
             });
         }
         // The first world's trace stands for each model x weather.

@@ -34,6 +34,11 @@ pub struct RenderArgs {
     /// Keep every N-th recorded frame.
     #[arg(long, default_value_t = 1)]
     pub every: u32,
+    /// Keep every N-th frame of these challenge kinds instead, `KIND=N[,KIND=N...]` (kinds:
+    /// obstacle, turn, straight, none), e.g. `straight=4,turn=4` to thin the common frames of
+    /// long drives and keep every frame of the rare obstacle windows.
+    #[arg(long, value_parser = parse_every_kind, default_value = "")]
+    pub every_kind: EveryKind,
     /// Leave the labels out (the cloud's data); see --truth-out to keep them apart.
     #[arg(long)]
     pub unlabeled: bool,
@@ -65,7 +70,7 @@ pub fn run(a: &RenderArgs) -> Result<()> {
     let camera = CameraConfig::new(h, w).context("camera size")?;
     let specs: Vec<ImageSpec> = sensors.iter().map(|s| ImageSpec::new(*s, h, w)).collect();
     let modalities: Vec<_> = sensors.iter().map(|s| modality(*s)).collect();
-    let provenance = serde_json::json!({
+    let mut provenance = serde_json::json!({
         "tool": concat!("fil ", env!("CARGO_PKG_VERSION")),
         "logs": a.logs.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
         "weather": weathers.iter().map(|w| w.to_string()).collect::<Vec<_>>().join(","),
@@ -74,6 +79,9 @@ pub fn run(a: &RenderArgs) -> Result<()> {
         "every": a.every,
         "seed": a.seed,
     });
+    if a.every_kind != EveryKind::default() {
+        provenance["every_kind"] = a.every_kind.to_string().into();
+    }
     // The extra outputs are checked before any rendering, so a bad path costs nothing and leaves
     // no dataset behind.
     for (flag, path) in [("--truth-out", &a.truth_out), ("--preview", &a.preview)] {
@@ -106,7 +114,7 @@ pub fn run(a: &RenderArgs) -> Result<()> {
         let states: Vec<&VehicleState> = episode
             .states
             .iter()
-            .filter(|s| s.frame_index % a.every == 0)
+            .filter(|s| s.frame_index % a.every_kind.every(s.challenge.as_deref(), a.every) == 0)
             .collect();
         let pb = progress::bar(states.len() as u64, "render");
         let rec_seed = episode.header.recording["config"]["seed"]
@@ -206,6 +214,53 @@ pub fn run(a: &RenderArgs) -> Result<()> {
     Ok(())
 }
 
+/// Challenge kinds `--every-kind` can thin (`none`: frames outside every challenge).
+const FRAME_KINDS: [&str; 4] = ["obstacle", "turn", "straight", "none"];
+
+/// `--every-kind`: a keep stride per challenge kind, overriding `--every` for those kinds.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct EveryKind(BTreeMap<&'static str, u32>);
+
+impl EveryKind {
+    /// The stride of a frame whose challenge label is `challenge` (`kind:id`, or none).
+    fn every(&self, challenge: Option<&str>, default: u32) -> u32 {
+        let kind = challenge.map_or("none", |c| c.split(':').next().unwrap_or(c));
+        self.0.get(kind).copied().unwrap_or(default)
+    }
+}
+
+impl std::fmt::Display for EveryKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let parts: Vec<String> = self.0.iter().map(|(k, n)| format!("{k}={n}")).collect();
+        f.write_str(&parts.join(","))
+    }
+}
+
+/// Parses `--every-kind` (`KIND=N,...`; empty: none).
+fn parse_every_kind(s: &str) -> std::result::Result<EveryKind, String> {
+    let mut out = BTreeMap::new();
+    for part in s.split(',').map(str::trim).filter(|p| !p.is_empty()) {
+        let (k, n) = part
+            .split_once('=')
+            .ok_or_else(|| format!("`{part}` is not KIND=N"))?;
+        let kind = FRAME_KINDS
+            .iter()
+            .find(|f| **f == k.trim())
+            .ok_or_else(|| format!("`{k}` is not a challenge kind ({})", FRAME_KINDS.join(", ")))?;
+        let n: u32 = n
+            .trim()
+            .parse()
+            .map_err(|_| format!("`{n}` in `{part}` is not a whole number"))?;
+        if n == 0 {
+            return Err(format!("`{part}`: the stride must be at least 1"));
+        }
+        if out.insert(*kind, n).is_some() {
+            return Err(format!("`{kind}` is named twice"));
+        }
+    }
+    Ok(EveryKind(out))
+}
+
 /// Parses `--weather`: one weather or a comma-separated mix (duplicates allowed: they weigh).
 pub(crate) fn parse_weather_mix(s: &str) -> Result<Vec<Weather>> {
     let mut out = Vec::new();
@@ -254,5 +309,19 @@ mod tests {
         assert_eq!(pick_weather(&mix, 7, 1, 3), pick_weather(&mix, 7, 1, 3));
         assert!(parse_weather_mix("clear,hail").is_err());
         assert!(parse_weather_mix("fog:0.7").is_ok());
+    }
+
+    #[test]
+    fn every_kind_thins_only_the_kinds_it_names() {
+        let e = parse_every_kind("straight=4, turn=2").unwrap();
+        assert_eq!(e.every(Some("straight:3"), 1), 4);
+        assert_eq!(e.every(Some("turn:8"), 1), 2);
+        assert_eq!(e.every(Some("obstacle:5"), 1), 1);
+        assert_eq!(e.every(None, 3), 3);
+        assert_eq!(e.to_string(), "straight=4,turn=2");
+        assert_eq!(parse_every_kind("").unwrap(), EveryKind::default());
+        for bad in ["straight", "bend=2", "turn=0", "turn=x", "turn=2,turn=3"] {
+            assert!(parse_every_kind(bad).is_err(), "{bad}");
+        }
     }
 }

@@ -490,6 +490,47 @@ fn style_table(rows: &[EvalRow]) -> Option<String> {
     Some(s)
 }
 
+/// Obstacle kinds, in the order of the obstacle table.
+const OBSTACLE_KINDS: [&str; 4] = ["car", "pedestrian", "cones", "barrier"];
+
+/// Every model's obstacle challenges failed per kind of obstacle (rows that name one).
+fn obstacle_table(rows: &[EvalRow]) -> Option<String> {
+    let named: Vec<EvalRow> = rows
+        .iter()
+        .filter(|r| r.challenge_kind == "obstacle" && r.obstacle_kind.is_some())
+        .cloned()
+        .collect();
+    if named.is_empty() {
+        return None;
+    }
+    let mut kinds: Vec<&str> = OBSTACLE_KINDS.to_vec();
+    let extra: std::collections::BTreeSet<&str> = named
+        .iter()
+        .filter_map(|r| r.obstacle_kind.as_deref())
+        .filter(|k| !OBSTACLE_KINDS.contains(k))
+        .collect();
+    kinds.extend(extra);
+    kinds.retain(|k| named.iter().any(|r| r.obstacle_kind.as_deref() == Some(*k)));
+    let mut s = String::from("| Model | Role | Sensor |");
+    for k in &kinds {
+        s.push_str(&format!(" {k} |"));
+    }
+    s.push_str(&format!("\n|---|---|---|{}\n", "---|".repeat(kinds.len())));
+    for (model, rs) in by_model(&named) {
+        s.push_str(&format!("| {model} | {} | {} |", rs[0].role, rs[0].sensor));
+        for k in &kinds {
+            let sel: Vec<&EvalRow> = rs
+                .iter()
+                .copied()
+                .filter(|r| r.obstacle_kind.as_deref() == Some(*k))
+                .collect();
+            s.push_str(&format!(" {} |", rate(&sel, None).cell()));
+        }
+        s.push('\n');
+    }
+    Some(s)
+}
+
 /// The judge's failure reasons, in the order of the reasons table.
 const REASONS: [&str; 4] = ["collision", "off-road", "lane-departure", "timeout"];
 
@@ -600,6 +641,12 @@ challenges in each world style (all weathers), with 95% Wilson intervals.\n\n{t}
         md.push_str(&format!(
             "## Diagnostics: failures by reason\n\nShare of every model's challenges failed for each reason \
 the judge gives (the count in brackets); the reasons of a row add up to its failed share.\n\n{t}\n"
+        ));
+    }
+    if let Some(t) = obstacle_table(rows) {
+        md.push_str(&format!(
+            "## Diagnostics: obstacles hit by kind\n\nEvery model's obstacle challenges failed for each kind of \
+obstacle in the lane (all styles and weathers), with 95% Wilson intervals.\n\n{t}\n"
         ));
     }
     if let Some(t) = memorisation_table(rows, is_training) {
@@ -826,6 +873,7 @@ mod tests {
             failure_reason: None,
             distance_m: 10.0,
             training_world: false,
+            obstacle_kind: (kind == "obstacle").then(|| "cones".into()),
         }
     }
 
@@ -963,5 +1011,31 @@ mod tests {
             st.contains("| private_rgb | private | rgb | 75.0% ["),
             "{st}"
         );
+    }
+
+    #[test]
+    fn obstacle_table_splits_obstacles_by_kind() {
+        let mut rows = vec![
+            row("private", "rgb", "clear", "obstacle", false),
+            row("private", "rgb", "clear", "obstacle", true),
+            row("private", "rgb", "clear", "obstacle", true),
+            row("private", "rgb", "clear", "turn", false),
+        ];
+        rows[2].obstacle_kind = Some("car".into());
+        let t = obstacle_table(&rows).unwrap();
+        // Only the kinds that occur, in the fixed order; turns stay out.
+        assert!(
+            t.starts_with("| Model | Role | Sensor | car | cones |"),
+            "{t}"
+        );
+        assert!(
+            t.contains("| private_rgb | private | rgb | 0.0% [0.0, 79.3] (0/1) | 50.0% ["),
+            "{t}"
+        );
+        // Tables from before the column name no kind: no table.
+        for r in &mut rows {
+            r.obstacle_kind = None;
+        }
+        assert!(obstacle_table(&rows).is_none());
     }
 }

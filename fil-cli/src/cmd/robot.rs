@@ -27,6 +27,31 @@ use crate::progress;
 /// Largest guide a robot downloads, in bytes.
 const MAX_GUIDE_BYTES: u64 = 256 << 20;
 
+/// Saves a generation's guide as `dir/guide_<sensor>_g<N>.safetensors` (downloaded, sha256
+/// checked, written atomically; a file already there with the right sha256 is kept) and logs it.
+pub(crate) fn save_guide(ex: &Exchange, g: &GenerationManifest, dir: &Path) -> Result<PathBuf> {
+    let sensor = &g.sensor;
+    let path = dir.join(format!("guide_{sensor}_g{}.safetensors", g.generation));
+    if fil_formats::file_sha256(&path).ok().as_deref() != Some(g.guide.sha256.as_str()) {
+        let bytes = ex.guide(g, MAX_GUIDE_BYTES).with_context(|| {
+            format!(
+                "downloading generation {} of the {sensor} guide",
+                g.generation
+            )
+        })?;
+        fil_formats::write_bytes_atomic(&path, &bytes)
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    progress::log(format!(
+        "guide {sensor}/{} (sha256 {}, {} uploads fused) -> {}",
+        g.generation,
+        &g.guide.sha256[..16],
+        g.uploads.len(),
+        path.display()
+    ));
+    Ok(path)
+}
+
 /// Arguments of `fil robot`.
 #[derive(Args, Debug)]
 pub struct RobotArgs {
@@ -314,25 +339,6 @@ fn ask_for_guide(
     let Some(g) = latest else {
         return Ok(None);
     };
-    let path = a
-        .out
-        .join(format!("guide_{sensor}_g{}.safetensors", g.generation));
-    if fil_formats::file_sha256(&path).ok().as_deref() != Some(g.guide.sha256.as_str()) {
-        let bytes = ex.guide(&g, MAX_GUIDE_BYTES).with_context(|| {
-            format!(
-                "downloading generation {} of the {sensor} guide",
-                g.generation
-            )
-        })?;
-        fil_formats::write_bytes_atomic(&path, &bytes)
-            .with_context(|| format!("writing {}", path.display()))?;
-    }
-    progress::log(format!(
-        "guide {sensor}/{} (sha256 {}, {} uploads fused) -> {}",
-        g.generation,
-        &g.guide.sha256[..16],
-        g.uploads.len(),
-        path.display()
-    ));
+    let path = save_guide(&ex, &g, &a.out)?;
     Ok(Some((g, path)))
 }

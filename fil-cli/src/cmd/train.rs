@@ -134,7 +134,9 @@ pub struct TrainGuideArgs {
 /// Arguments of `fil transfer`.
 #[derive(Args, Debug)]
 pub struct TransferArgs {
-    /// Guide policy received from the cloud.
+    /// Guide policy received from the cloud: a model file, or a generation on an exchange,
+    /// `exchange+<URL>#<sensor>[/<N>]` (the latest without `/N`; downloaded and sha256-checked
+    /// next to `--output` as `guide_<sensor>_g<N>.safetensors`).
     #[arg(long)]
     pub guide: PathBuf,
     /// The robot's local, labelled frame dataset.
@@ -406,11 +408,30 @@ pub fn train_guide(a: &TrainGuideArgs) -> Result<()> {
     )
 }
 
+/// The guide file `--guide` names: the path itself, or for an exchange reference the generation's
+/// guide, downloaded into the folder of `output`.
+fn resolve_guide(guide: &Path, output: &Path) -> Result<PathBuf> {
+    let text = guide.to_string_lossy();
+    let Some(r) = fil_exchange::GuideRef::parse(&text) else {
+        return Ok(guide.to_path_buf());
+    };
+    let r = r.with_context(|| format!("--guide {text}"))?;
+    let (ex, g) = r
+        .manifest()
+        .with_context(|| format!("--guide {text}: reading the generation"))?;
+    let dir = match output.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    crate::cmd::robot::save_guide(&ex, &g, &dir).with_context(|| format!("--guide {text}"))
+}
+
 /// Runs `fil transfer` (and its `--from-scratch` baseline).
 pub fn transfer(a: &TransferArgs) -> Result<()> {
     check_outputs(&a.output, &a.opts)?;
-    let (guide, guide_meta) =
-        Policy::load(&a.guide).with_context(|| format!("loading guide {}", a.guide.display()))?;
+    let guide_path = resolve_guide(&a.guide, &a.output)?;
+    let (guide, guide_meta) = Policy::load(&guide_path)
+        .with_context(|| format!("loading guide {}", guide_path.display()))?;
     let sensor = guide.sensor();
     let (reader, h, w) = open_for(&a.data, sensor)?;
     if !reader.info().labelled {
