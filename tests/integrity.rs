@@ -456,6 +456,31 @@ fn nan_and_out_of_range_labels_are_refused_naming_file_and_row() {
 }
 
 #[test]
+fn diverging_training_stops_and_writes_no_model() {
+    let d = scratch("integrity-diverge");
+    let frames = abs("frames.parquet");
+    let guide = abs("model.safetensors");
+    let mut local = vec![
+        "train-local",
+        "--data",
+        &frames,
+        "--sensor",
+        "rgb",
+        "--lr",
+        "1e9",
+    ];
+    local.extend_from_slice(&TRAIN);
+    local.extend(["-o", "m.safetensors"]);
+    refuses(&d, &local, &["diverged", "no model was written"]);
+    let mut transfer = vec![
+        "transfer", "--guide", &guide, "--data", &frames, "--lr", "1e9",
+    ];
+    transfer.extend_from_slice(&TRAIN);
+    transfer.extend(["-o", "t.safetensors"]);
+    refuses(&d, &transfer, &["diverged"]);
+}
+
+#[test]
 fn non_finite_and_flipped_models_are_refused_everywhere() {
     let b = base();
     let d = scratch("integrity-models");

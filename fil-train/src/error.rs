@@ -68,6 +68,14 @@ pub enum TrainError {
     /// Fusion was given inputs it cannot combine (empty, NaN, wrong weight count).
     #[error("cannot fuse predictions: {0}")]
     Fusion(String),
+    /// Training produced a non-finite loss or parameter (a learning rate far too high, say):
+    /// it stops, and no model is written.
+    #[error("training diverged at epoch {epoch}, step {step}: {detail}; no model was written (lower --lr?)")]
+    Diverged {
+        epoch: u32,
+        step: u64,
+        detail: String,
+    },
     /// A worker thread or thread pool failed.
     #[error("worker thread failed: {0}")]
     Thread(String),

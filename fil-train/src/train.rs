@@ -430,6 +430,13 @@ pub(crate) fn train_with(
                 })?;
                 batch.clear();
                 steps += 1;
+                if !loss.is_finite() {
+                    return Err(TrainError::Diverged {
+                        epoch,
+                        step: steps,
+                        detail: format!("the batch loss is {loss}"),
+                    });
+                }
                 seen += n;
                 loss_sum += loss * n as f64;
                 loss_n += n;
@@ -471,6 +478,17 @@ pub(crate) fn train_with(
         }
         if !batch.is_empty() {
             run_step(&mut batch, &mut rng)?;
+        }
+        if let Some(t) = policy
+            .tensors()?
+            .iter()
+            .find(|t| t.data.iter().any(|v| !v.is_finite()))
+        {
+            return Err(TrainError::Diverged {
+                epoch,
+                step: steps,
+                detail: format!("parameter `{}` holds a non-finite value", t.name),
+            });
         }
         let vg = val_groups
             .get_or_insert_with(|| seen_val_groups.into_iter().collect())

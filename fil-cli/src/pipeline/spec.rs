@@ -169,6 +169,12 @@ pub fn parse(
         check_name(base, "stage").with_context(ctx)?;
         let expanded = expand_stage(base, raw_stage, &params, &fil).with_context(ctx)?;
         stages.extend(expanded);
+        if stages.len() > MAX_STAGES {
+            bail!(
+                "{}: the pipeline expands to more than {MAX_STAGES} stages (at stage `{base}`)",
+                path.display()
+            );
+        }
     }
     stages.sort_by(|a, b| a.name.cmp(&b.name));
     for pair in stages.windows(2) {
@@ -276,6 +282,11 @@ fn array_items(name: &str, value: &toml::Value) -> Result<Option<Vec<String>>> {
         .map(Some)
 }
 
+/// Most combinations one stage's matrix may expand to.
+pub const MAX_MATRIX: usize = 10_000;
+/// Most stages a pipeline may expand to, matrices included.
+pub const MAX_STAGES: usize = 50_000;
+
 /// One matrix combination: variable name -> value.
 type Combo = BTreeMap<String, String>;
 
@@ -337,6 +348,19 @@ fn expand_stage(base: &str, raw: &RawStage, params: &Params, fil: &str) -> Resul
         vars.push((var.clone(), list));
     }
 
+    let size = vars
+        .iter()
+        .try_fold(1usize, |n, (_, v)| n.checked_mul(v.len()))
+        .filter(|n| *n <= MAX_MATRIX);
+    if size.is_none() {
+        bail!(
+            "its matrix has more than {MAX_MATRIX} combinations ({}): split the stage",
+            vars.iter()
+                .map(|(k, v)| format!("{k}: {}", v.len()))
+                .collect::<Vec<_>>()
+                .join(" x ")
+        );
+    }
     let mut combos: Vec<Combo> = vec![Combo::new()];
     for (var, values) in &vars {
         combos = combos
@@ -674,6 +698,32 @@ mod tests {
         assert_eq!(s.outs, ["models/rgb.st"]);
         let read: Vec<&str> = s.params.keys().map(String::as_str).collect();
         assert_eq!(read, ["data.size", "epochs", "lr"]);
+    }
+
+    #[test]
+    fn huge_matrices_and_pipelines_are_refused_before_expanding() {
+        // 200^3 = 8 million combinations: refused from the sizes alone, naming them.
+        let values: Vec<String> = (0..200).map(|i| format!("\"{i}\"")).collect();
+        let list = values.join(", ");
+        let text = format!(
+            "[stages.big]\ncmd = [\"echo\"]\nmatrix = {{ a = [{list}], b = [{list}], c = [{list}] }}\n"
+        );
+        let e = format!("{:#}", parse_str(&text).unwrap_err());
+        assert!(
+            e.contains("more than 10000 combinations") && e.contains("a: 200 x b: 200 x c: 200"),
+            "{e}"
+        );
+        // Many stages that are each small still add up: 6 x 10,000 > the pipeline limit.
+        let big: Vec<String> = (0..100).map(|i| format!("\"{i}\"")).collect();
+        let big = big.join(", ");
+        let mut text = String::new();
+        for s in 0..6 {
+            text.push_str(&format!(
+                "[stages.s{s}]\ncmd = [\"echo\"]\nmatrix = {{ a = [{big}], b = [{big}] }}\n"
+            ));
+        }
+        let e = format!("{:#}", parse_str(&text).unwrap_err());
+        assert!(e.contains("more than 50000 stages"), "{e}");
     }
 
     #[test]
