@@ -91,6 +91,11 @@ impl Adam {
         }
     }
 
+    /// Changes the learning rate of the next steps (a schedule); the moments are kept.
+    pub fn set_lr(&mut self, lr: f64) {
+        self.cfg.lr = lr;
+    }
+
     /// One update from `grads` (by parameter name), each gradient plus `l2 * theta`. Parameters
     /// without a gradient in `grads` are left as they are (their moments too).
     ///

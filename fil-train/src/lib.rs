@@ -34,4 +34,6 @@ pub use fusion::{fuse, spread, FusionRule};
 pub use policy::{check_dataset, output_json, predict_dataset, Policy};
 pub use preprocess::{DepthOptics, Normaliser, SEMANTIC_CLASSES};
 pub use spec::{ConvLayer, Crop, PolicySpec};
-pub use train::{train, Freeze, Labels, NoProgress, Progress, TrainConfig, TrainOutcome};
+pub use train::{
+    train, Freeze, Labels, LrSchedule, NoProgress, Progress, TrainConfig, TrainOutcome,
+};

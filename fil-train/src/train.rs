@@ -74,6 +74,56 @@ pub struct TrainConfig {
     /// Per-sample loss weights by challenge kind and steering band ([`crate::balance`]).
     #[serde(default)]
     pub balance: Balance,
+    /// How the learning rates change over the epochs (left out of the stored config when
+    /// constant, so models trained before the option existed keep their bytes).
+    #[serde(default, skip_serializing_if = "LrSchedule::is_constant")]
+    pub lr_schedule: LrSchedule,
+}
+
+/// How the learning rates change from epoch to epoch.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum LrSchedule {
+    /// The same rate every epoch.
+    #[default]
+    Constant,
+    /// Cosine annealing per epoch: epoch `e` of `E` (from 0) trains at
+    /// `lr * (1 + cos(pi * e / E)) / 2`, from the full rate down to a few percent of it in the
+    /// last epoch, so the final epochs settle instead of jumping between minima.
+    Cosine,
+}
+
+impl LrSchedule {
+    /// Whether this is [`LrSchedule::Constant`].
+    pub fn is_constant(&self) -> bool {
+        *self == LrSchedule::Constant
+    }
+
+    /// The factor on the base rates for epoch `epoch` (1-based) of `epochs`.
+    pub fn factor(&self, epoch: u32, epochs: u32) -> f64 {
+        match self {
+            LrSchedule::Constant => 1.0,
+            LrSchedule::Cosine => {
+                let x = f64::from(epoch.saturating_sub(1)) / f64::from(epochs.max(1));
+                (1.0 + (std::f64::consts::PI * x).cos()) / 2.0
+            }
+        }
+    }
+}
+
+impl std::str::FromStr for LrSchedule {
+    type Err = TrainError;
+
+    /// `constant` or `cosine`.
+    fn from_str(s: &str) -> Result<Self, TrainError> {
+        match s.trim() {
+            "constant" => Ok(Self::Constant),
+            "cosine" => Ok(Self::Cosine),
+            _ => Err(TrainError::Config(format!(
+                "learning-rate schedule `{s}`: expected constant | cosine"
+            ))),
+        }
+    }
 }
 
 impl Default for TrainConfig {
@@ -91,6 +141,7 @@ impl Default for TrainConfig {
             lr_decision: None,
             shuffle_buffer: 2048,
             balance: Balance::None,
+            lr_schedule: LrSchedule::Constant,
         }
     }
 }
@@ -353,10 +404,12 @@ pub(crate) fn train_with(
             .collect()
     };
     let mut optimizers = Vec::new();
+    let mut base_lrs = Vec::new();
     for (feature, lr) in [(true, cfg.lr), (false, cfg.lr_decision.unwrap_or(cfg.lr))] {
         let vs = pick(feature);
         if !vs.is_empty() {
             optimizers.push(Adam::new(vs, AdamConfig::with_lr(lr)));
+            base_lrs.push(lr);
         }
     }
     let l2_vars: Vec<Var> = vars
@@ -389,6 +442,12 @@ pub(crate) fn train_with(
     let mut log = Vec::new();
     let mut best: Option<(f64, u32, f64, Vec<fil_formats::NamedTensor>)> = None;
     for epoch in 1..=cfg.epochs {
+        if !cfg.lr_schedule.is_constant() {
+            let f = cfg.lr_schedule.factor(epoch, cfg.epochs);
+            for (opt, lr) in optimizers.iter_mut().zip(&base_lrs) {
+                opt.set_lr(lr * f);
+            }
+        }
         progress.epoch(epoch, cfg.epochs);
         let mut order: Vec<usize> = (0..groups).collect();
         order.shuffle(&mut rng);
@@ -747,6 +806,45 @@ mod tests {
             shuffle_buffer: 64,
             ..TrainConfig::default()
         }
+    }
+
+    #[test]
+    fn cosine_schedule_anneals_and_is_left_out_of_constant_configs() {
+        let c = LrSchedule::Cosine;
+        assert_eq!(c.factor(1, 4), 1.0);
+        assert!((c.factor(3, 4) - 0.5).abs() < 1e-12);
+        assert!(c.factor(4, 4) > 0.1 && c.factor(4, 4) < 0.2);
+        assert_eq!(LrSchedule::Constant.factor(4, 4), 1.0);
+        assert_eq!("cosine".parse::<LrSchedule>().unwrap(), c);
+        assert!("linear".parse::<LrSchedule>().is_err());
+        let plain = serde_json::to_value(TrainConfig::default()).unwrap();
+        assert!(plain.get("lr_schedule").is_none(), "{plain}");
+        let cos = TrainConfig {
+            lr_schedule: c,
+            ..TrainConfig::default()
+        };
+        let v = serde_json::to_value(cos).unwrap();
+        assert_eq!(v["lr_schedule"], "cosine");
+        let back: TrainConfig = serde_json::from_value(plain).unwrap();
+        assert_eq!(back.lr_schedule, LrSchedule::Constant);
+
+        // Training with it: deterministic, and not the constant-rate model.
+        let dir = tempfile::tempdir().unwrap();
+        let (path, _) = write(dir.path(), "d.parquet", &Synth::default());
+        let reader = FrameReader::open(&path).unwrap();
+        let run = |schedule| {
+            let cfg = TrainConfig {
+                epochs: 3,
+                lr_schedule: schedule,
+                ..quick()
+            };
+            let mut p = fresh(&reader, Sensor::Rgb, 1);
+            train(&mut p, &reader, Labels::Dataset, &cfg, &mut NoProgress).unwrap();
+            p.tensors().unwrap()
+        };
+        let a = run(LrSchedule::Cosine);
+        assert_eq!(a, run(LrSchedule::Cosine));
+        assert_ne!(a, run(LrSchedule::Constant));
     }
 
     #[test]

@@ -5,7 +5,7 @@ use anyhow::{bail, Context, Result};
 use clap::Args;
 use fil_formats::{read_fusion, write_train_log, FrameReader, Role, Sensor};
 use fil_train::{
-    Balance, Freeze, Labels, Normaliser, Policy, PolicySpec, TrainConfig, TrainOutcome,
+    Balance, Freeze, Labels, LrSchedule, Normaliser, Policy, PolicySpec, TrainConfig, TrainOutcome,
 };
 use indicatif::ProgressBar;
 use std::path::{Path, PathBuf};
@@ -34,7 +34,7 @@ pub struct TrainOpts {
     /// Share of episodes held out for validation.
     #[arg(long, default_value_t = 0.2)]
     pub val_fraction: f64,
-    /// Random image augmentation (brightness, shift).
+    /// Random horizontal mirroring of the training images (steering negated), half the samples.
     #[arg(long)]
     pub augment: bool,
     /// Shuffle-buffer size in frames (bounds memory on large datasets).
@@ -44,6 +44,10 @@ pub struct TrainOpts {
     /// (rare bins weigh more; see fil_train::balance).
     #[arg(long, default_value = "none")]
     pub balance: Balance,
+    /// Learning-rate schedule over the epochs: constant, or cosine (annealed from --lr down to a
+    /// few percent of it in the last epoch).
+    #[arg(long, default_value = "constant")]
+    pub lr_schedule: LrSchedule,
     /// Training log (Parquet); default: beside the model, `<model>.log.parquet`.
     #[arg(long)]
     pub log: Option<PathBuf>,
@@ -67,6 +71,7 @@ impl TrainOpts {
             lr_decision,
             shuffle_buffer: self.shuffle_buffer,
             balance: self.balance,
+            lr_schedule: self.lr_schedule,
         }
     }
 
