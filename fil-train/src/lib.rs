@@ -35,5 +35,5 @@ pub use policy::{check_dataset, output_json, predict_dataset, Policy};
 pub use preprocess::{DepthOptics, Normaliser, SEMANTIC_CLASSES};
 pub use spec::{ConvLayer, Crop, PolicySpec};
 pub use train::{
-    train, Freeze, Labels, LrSchedule, NoProgress, Progress, TrainConfig, TrainOutcome,
+    train, Freeze, Labels, LrSchedule, NoProgress, Progress, Select, TrainConfig, TrainOutcome,
 };

@@ -78,6 +78,44 @@ pub struct TrainConfig {
     /// constant, so models trained before the option existed keep their bytes).
     #[serde(default, skip_serializing_if = "LrSchedule::is_constant")]
     pub lr_schedule: LrSchedule,
+    /// Which epoch's weights the model keeps (left out of the stored config when it is the
+    /// default, the best validation loss).
+    #[serde(default, skip_serializing_if = "Select::is_best_val")]
+    pub select: Select,
+}
+
+/// Which epoch's weights training keeps.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Select {
+    /// The epoch with the lowest validation loss (the last epoch when nothing is held out).
+    #[default]
+    BestVal,
+    /// The last epoch: for a schedule that anneals the rate, or when the validation worlds say
+    /// little about driving (their loss can rise while closed-loop driving improves).
+    Last,
+}
+
+impl Select {
+    /// Whether this is [`Select::BestVal`].
+    pub fn is_best_val(&self) -> bool {
+        *self == Select::BestVal
+    }
+}
+
+impl std::str::FromStr for Select {
+    type Err = TrainError;
+
+    /// `best-val` or `last`.
+    fn from_str(s: &str) -> Result<Self, TrainError> {
+        match s.trim() {
+            "best-val" => Ok(Self::BestVal),
+            "last" => Ok(Self::Last),
+            _ => Err(TrainError::Config(format!(
+                "epoch selection `{s}`: expected best-val | last"
+            ))),
+        }
+    }
 }
 
 /// How the learning rates change from epoch to epoch.
@@ -142,6 +180,7 @@ impl Default for TrainConfig {
             shuffle_buffer: 2048,
             balance: Balance::None,
             lr_schedule: LrSchedule::Constant,
+            select: Select::BestVal,
         }
     }
 }
@@ -576,7 +615,7 @@ pub(crate) fn train_with(
         });
         let better = match &best {
             None => true,
-            Some((b, ..)) => val_rows == 0 || val_loss < *b,
+            Some((b, ..)) => val_rows == 0 || cfg.select == Select::Last || val_loss < *b,
         };
         if better {
             best = Some((val_loss, epoch, val_mae, policy.tensors()?));
@@ -845,6 +884,28 @@ mod tests {
         let a = run(LrSchedule::Cosine);
         assert_eq!(a, run(LrSchedule::Cosine));
         assert_ne!(a, run(LrSchedule::Constant));
+    }
+
+    #[test]
+    fn select_last_keeps_the_final_epoch() {
+        assert_eq!("last".parse::<Select>().unwrap(), Select::Last);
+        assert!("first".parse::<Select>().is_err());
+        assert!(serde_json::to_value(TrainConfig::default())
+            .unwrap()
+            .get("select")
+            .is_none());
+        let dir = tempfile::tempdir().unwrap();
+        let (path, _) = write(dir.path(), "d.parquet", &Synth::default());
+        let reader = FrameReader::open(&path).unwrap();
+        let cfg = TrainConfig {
+            epochs: 3,
+            select: Select::Last,
+            ..quick()
+        };
+        let mut p = fresh(&reader, Sensor::Rgb, 1);
+        let out = train(&mut p, &reader, Labels::Dataset, &cfg, &mut NoProgress).unwrap();
+        assert_eq!(out.best_epoch, 3);
+        assert_eq!(out.best_val_mae, out.log[2].val_mae);
     }
 
     #[test]

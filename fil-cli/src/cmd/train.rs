@@ -5,7 +5,8 @@ use anyhow::{bail, Context, Result};
 use clap::Args;
 use fil_formats::{read_fusion, write_train_log, FrameReader, Role, Sensor};
 use fil_train::{
-    Balance, Freeze, Labels, LrSchedule, Normaliser, Policy, PolicySpec, TrainConfig, TrainOutcome,
+    Balance, Freeze, Labels, LrSchedule, Normaliser, Policy, PolicySpec, Select, TrainConfig,
+    TrainOutcome,
 };
 use indicatif::ProgressBar;
 use std::path::{Path, PathBuf};
@@ -48,6 +49,9 @@ pub struct TrainOpts {
     /// few percent of it in the last epoch).
     #[arg(long, default_value = "constant")]
     pub lr_schedule: LrSchedule,
+    /// Which epoch the model keeps: best-val (the lowest validation loss) or last.
+    #[arg(long, default_value = "best-val")]
+    pub select: Select,
     /// Training log (Parquet); default: beside the model, `<model>.log.parquet`.
     #[arg(long)]
     pub log: Option<PathBuf>,
@@ -72,6 +76,7 @@ impl TrainOpts {
             shuffle_buffer: self.shuffle_buffer,
             balance: self.balance,
             lr_schedule: self.lr_schedule,
+            select: self.select,
         }
     }
 
@@ -343,7 +348,7 @@ fn save(
         })
         .unwrap_or_default();
     progress::log(format!(
-        "{role} {} model: best epoch {} val MAE {:.4}{kinds} after {} samples -> {} (log {})",
+        "{role} {} model: kept epoch {} (val MAE {:.4}{kinds}) after {} samples -> {} (log {})",
         policy.sensor(),
         outcome.best_epoch,
         outcome.best_val_mae,
