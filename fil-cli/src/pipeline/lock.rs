@@ -8,15 +8,14 @@
 //! or the new version, never a torn one.
 
 use std::collections::BTreeMap;
-use std::fs::File;
-use std::io::{self, Read};
+use std::io;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 use std::time::UNIX_EPOCH;
 
 use anyhow::{bail, Context, Result};
+use fil_formats::{file_sha256, sha256_hex, FormatError};
 use serde::{Deserialize, Serialize};
-use sha2::{Digest, Sha256};
 
 /// The lock format version this runner reads and writes.
 pub const LOCK_VERSION: u32 = 1;
@@ -175,12 +174,11 @@ impl Hasher {
     fn hash_dir(&self, rel: &str, full: &Path) -> Result<String> {
         let mut listing = Vec::new();
         self.list_dir(rel, full, "", &mut listing)?;
-        let mut h = Sha256::new();
-        h.update(b"fil-dir-v1\n");
+        let mut text = String::from("fil-dir-v1\n");
         for line in listing {
-            h.update(line.as_bytes());
+            text.push_str(&line);
         }
-        Ok(hex(&h.finalize()))
+        Ok(sha256_hex(text.as_bytes()))
     }
 
     fn list_dir(&self, rel: &str, full: &Path, prefix: &str, out: &mut Vec<String>) -> Result<()> {
@@ -219,8 +217,9 @@ impl Hasher {
                 }
             }
         }
-        let sha256 =
-            hash_contents(full).with_context(|| format!("cannot read {}", full.display()))?;
+        let sha256 = file_sha256(full)
+            .map_err(bare_io)
+            .with_context(|| format!("cannot read {}", full.display()))?;
         let entry = CacheEntry {
             size,
             mtime_s,
@@ -253,22 +252,13 @@ impl Hasher {
     }
 }
 
-fn hash_contents(path: &Path) -> io::Result<String> {
-    let mut f = File::open(path)?;
-    let mut h = Sha256::new();
-    let mut buf = vec![0u8; 1 << 20];
-    loop {
-        let n = f.read(&mut buf)?;
-        if n == 0 {
-            break;
-        }
-        h.update(&buf[..n]);
+/// The operating system's error under a fil-formats I/O error: the caller names the file itself,
+/// so the message reads `cannot read PATH: REASON` without the path twice.
+fn bare_io(e: FormatError) -> anyhow::Error {
+    match e {
+        FormatError::Io { source, .. } => source.into(),
+        other => other.into(),
     }
-    Ok(hex(&h.finalize()))
-}
-
-fn hex(bytes: &[u8]) -> String {
-    bytes.iter().map(|b| format!("{b:02x}")).collect()
 }
 
 #[cfg(test)]
