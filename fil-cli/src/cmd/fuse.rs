@@ -4,7 +4,7 @@ use crate::progress;
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use fil_formats::{FrameReader, FusionRow, FusionTable};
-use fil_train::{fuse, FusionRule, Policy};
+use fil_train::{fuse, spread, FusionRule, Policy};
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::PathBuf;
 
@@ -107,9 +107,8 @@ pub fn fuse_rows(
             (None, None)
         } else {
             let f = fuse(&present, rule).with_context(|| format!("fusing scene {scene}"))?;
-            let lo = present.iter().copied().fold(f32::INFINITY, f32::min);
-            let hi = present.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-            (Some(f), Some(hi - lo))
+            let s = spread(&present).with_context(|| format!("fusing scene {scene}"))?;
+            (Some(f), Some(s))
         };
         rows.push(FusionRow {
             scene_id: scene.clone(),
