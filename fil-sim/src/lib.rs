@@ -42,7 +42,7 @@ pub use modality::Modality;
 pub use palette::{depth_colour, semantic_palette, tags, CARLA_TAGS};
 pub use physics::{CarState, CONTROL_DT, MAX_STEER_RAD, TARGET_SPEED};
 pub use record::{record, Learner, NoiseShape, RecordConfig, RecordSummary, RecordedStep};
-pub use render::Renderer;
+pub use render::{noise_key, Renderer};
 pub use sheet::contact_sheet;
 pub use style::Style;
 pub use weather::{Degradation, Weather, WeatherKind};

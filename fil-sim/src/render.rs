@@ -24,6 +24,17 @@ const NEAR: f32 = 0.05;
 /// Height of the kerb: sidewalks, verges and terrain sit this far above the carriageway (m).
 pub(crate) const KERB_H: f32 = 0.15;
 
+/// The `noise_key` of [`Renderer::render`] for frame `frame` of episode `episode` rendered with
+/// `seed`: `seed ^ episode * 0xD1B5_4A32_D192_ED03 ^ frame * 0x9E37_79B9_7F4A_7C15` (wrapping
+/// multiplications). `fil render` passes each log's index among its inputs; `fil record` writes one
+/// episode and passes 0, for which the key reduces to `seed ^ frame * 0x9E37_79B9_7F4A_7C15`, the
+/// formula `record` has always used, so both commands keep their bytes. With the same seed,
+/// rendering a log as the first input gives the same sensor noise as the frames `record` embedded.
+pub fn noise_key(seed: u64, episode: u64, frame: u32) -> u64 {
+    seed ^ episode.wrapping_mul(0xD1B5_4A32_D192_ED03)
+        ^ u64::from(frame).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+}
+
 /// Renders sensor frames of one world.
 pub struct Renderer<'w> {
     world: &'w World,
@@ -1222,6 +1233,19 @@ mod tests {
 
     fn mean(rgb: &[u8], ch: usize) -> f64 {
         rgb.chunks(3).map(|c| c[ch] as f64).sum::<f64>() / (rgb.len() / 3) as f64
+    }
+
+    #[test]
+    fn noise_key_of_episode_0_is_records_formula() {
+        for (seed, frame) in [(0u64, 0u32), (7, 1), (u64::MAX, 12_345)] {
+            assert_eq!(
+                noise_key(seed, 0, frame),
+                seed ^ u64::from(frame).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+            );
+        }
+        // Pinned: a change here changes every rendered dataset and recorded camera frame.
+        assert_eq!(noise_key(7, 2, 3), 0x79cc_f949_defa_ae3e);
+        assert_ne!(noise_key(7, 1, 3), noise_key(7, 2, 3));
     }
 
     #[test]

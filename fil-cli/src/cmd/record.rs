@@ -198,8 +198,8 @@ pub fn run(a: &RecordArgs) -> Result<()> {
             writer.write_state(&state)?;
             writer.write_control(&control)?;
             if !modalities.is_empty() {
-                let noise_key =
-                    a.seed ^ u64::from(step.frame_index).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+                // One episode: episode 0 of `fil_sim::noise_key`.
+                let noise_key = fil_sim::noise_key(a.seed, 0, step.frame_index);
                 let frame =
                     renderer.render(&st.pose, &modalities, &a.weather, a.degradation, noise_key);
                 for s in &cameras {

@@ -127,9 +127,7 @@ pub fn run(a: &RenderArgs) -> Result<()> {
                 z: s.z,
                 yaw: s.yaw,
             };
-            let noise_key = a.seed
-                ^ (episode_index as u64).wrapping_mul(0xD1B5_4A32_D192_ED03)
-                ^ u64::from(s.frame_index).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+            let noise_key = fil_sim::noise_key(a.seed, episode_index as u64, s.frame_index);
             let weather = pick_weather(&weathers, a.seed, episode_index, s.frame_index);
             let rendered = renderer.render(&pose, &modalities, weather, a.degradation, noise_key);
             let mut images = BTreeMap::new();
