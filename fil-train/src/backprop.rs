@@ -126,16 +126,10 @@ impl<'a> Net<'a> {
         })
     }
 
-    /// Floats of one encoded, cropped input.
-    fn input_len(&self) -> usize {
-        let s = &self.spec;
-        s.in_channels as usize * s.crop.height as usize * s.crop.width as usize
-    }
-
     /// Forward pass on `n` encoded, cropped inputs (`x` is `[n, C, h, w]`), in
     /// [`shard_count`] shards.
     pub fn forward(&self, x: &[f32], n: usize) -> Result<Activations, TrainError> {
-        let per = self.input_len();
+        let per = self.spec.input_len();
         if x.len() != n * per {
             return Err(TrainError::Spec(format!(
                 "input of {} floats for {n} images of {per} floats",
@@ -184,12 +178,8 @@ impl<'a> Net<'a> {
         weights: &[ConvWeights<'_>],
     ) -> Result<ShardActs, TrainError> {
         let s = &self.spec;
-        let mut shape = [
-            n,
-            s.in_channels as usize,
-            s.crop.height as usize,
-            s.crop.width as usize,
-        ];
+        let [c0, h0, w0] = s.input_shape();
+        let mut shape = [n, c0, h0, w0];
         let (mut geoms, mut conv) = (Vec::new(), Vec::<Vec<f32>>::new());
         for ((l, p), w) in s.conv.iter().zip(&self.convs).zip(weights) {
             let wshape = [l.out_channels, shape[1], l.kernel, l.kernel];
@@ -232,7 +222,7 @@ impl<'a> Net<'a> {
         dout: &[f32],
         trainable: &BTreeSet<String>,
     ) -> BTreeMap<String, Vec<f32>> {
-        let per = self.input_len();
+        let per = self.spec.input_len();
         let weights = self.conv_weights();
         let shard = |&(i0, ref s): &(usize, ShardActs)| {
             let (xs, ds) = (&x[i0 * per..(i0 + s.n) * per], &dout[i0..i0 + s.n]);
@@ -382,12 +372,8 @@ mod tests {
             .filter(|k| trainable(k))
             .cloned()
             .collect();
-        let dims = [
-            n,
-            spec.in_channels as usize,
-            spec.crop.height as usize,
-            spec.crop.width as usize,
-        ];
+        let [c, h, w] = spec.input_shape();
+        let dims = [n, c, h, w];
         let x = noise(dims.iter().product(), 5);
         let y = noise(n, 6);
         let xt = Tensor::from_vec(x.clone(), &dims, &Device::Cpu).unwrap();

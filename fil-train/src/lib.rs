@@ -9,7 +9,9 @@
 //! - [`adam`]: the optimizer (Adam with the L2 term folded in, one pass per tensor).
 //! - [`fusion`]: the cloud's pseudo-label rules (median, mean, trimmed mean, weighted).
 //! - [`bench`]: throughput measurements for `fil bench train`.
-//! - [`layers`]: the primitive layers; all convolutions go through [`layers::conv2d`].
+//! - [`layers`]: the layers on candle tensors (fil-kernels convolutions under candle autograd); they
+//!   build `Policy::forward`, the test reference the `backprop` passes are checked against. Training
+//!   and inference run `backprop`, which calls fil-kernels' slice kernels directly.
 
 pub mod adam;
 mod backprop;
@@ -32,6 +34,6 @@ pub use bench::{bench, Measure, TrainBench};
 pub use error::TrainError;
 pub use fusion::{fuse, spread, FusionRule};
 pub use policy::{check_dataset, output_json, predict_dataset, Policy};
-pub use preprocess::{DepthOptics, Normaliser, SEMANTIC_CLASSES};
-pub use spec::{ConvLayer, Crop, PolicySpec};
+pub use preprocess::{Crop, DepthOptics, Normaliser, SEMANTIC_CLASSES};
+pub use spec::{ConvLayer, PolicySpec};
 pub use train::{train, Freeze, Labels, NoProgress, Progress, TrainConfig, TrainOutcome};

@@ -235,11 +235,9 @@ impl Policy {
         &self.vars
     }
 
-    /// Floats per encoded, cropped input (`C * crop.height * crop.width`).
+    /// Floats per encoded, cropped input ([`PolicySpec::input_len`]).
     pub fn encoded_len(&self) -> usize {
-        self.spec.in_channels as usize
-            * self.spec.crop.height as usize
-            * self.spec.crop.width as usize
+        self.spec.input_len()
     }
 
     /// Bytes per raw input image.
@@ -424,9 +422,7 @@ pub(crate) struct Encoder {
 
 impl Encoder {
     pub fn encoded_len(&self) -> usize {
-        self.spec.in_channels as usize
-            * self.spec.crop.height as usize
-            * self.spec.crop.width as usize
+        self.spec.input_len()
     }
 
     pub fn encode_into(&self, raw: &[u8], out: &mut [f32]) -> Result<(), TrainError> {

@@ -17,7 +17,6 @@ use fil_formats::{DatasetInfo, Sensor};
 use serde::{Deserialize, Serialize};
 
 use crate::error::TrainError;
-use crate::spec::Crop;
 
 /// Number of one-hot channels for semantic images (CARLA tags 0..=28, as in fil-sim's palette).
 pub const SEMANTIC_CLASSES: usize = 29;
@@ -79,6 +78,20 @@ impl DepthOptics {
         };
         o.valid().then_some(o)
     }
+}
+
+/// The window of the raw image that the network sees, applied by [`Normaliser::encode_window`];
+/// every [`crate::PolicySpec`] names its own (centred, see [`crate::spec`]).
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Crop {
+    /// First row kept.
+    pub top: u32,
+    /// First column kept.
+    pub left: u32,
+    /// Rows kept.
+    pub height: u32,
+    /// Columns kept.
+    pub width: u32,
 }
 
 /// Per-sensor normalisation parameters, stored in a model's `normalisation` metadata.

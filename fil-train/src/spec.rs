@@ -11,9 +11,15 @@
 //!   --> steering in [-1, 1]
 //! ```
 //!
-//! The crop exists because candle 0.11's `conv2d` backward fails when `(in + 2*pad - k) % stride != 0`;
-//! the spec builders pick the largest centred crop for which every layer divides exactly, so no pixel of
-//! the cropped input is dropped by any stride.
+//! The spec builders pick the largest centred crop for which every layer divides exactly
+//! (`(in + 2*pad - k) % stride == 0`), and [`PolicySpec::validate`] rejects layers that do not. The
+//! convolutions themselves no longer need it: the crop was introduced for candle 0.11's `conv2d`
+//! backward, which fails on such shapes, but training and inference run fil-kernels' passes, which
+//! handle every size. What the crop still gives: no pixel of it is dropped by a stride (a stride that
+//! does not divide skips the last rows and columns, on the bottom and right only), so every layer's
+//! sampling grid is mirror-symmetric and a horizontally flipped input (the training flips) reaches
+//! the output through exactly the mirrored pixels. And every model file stores its crop and the
+//! shapes that follow from it, so the builders keep choosing it: models stay the same bytes.
 
 use std::collections::BTreeMap;
 
@@ -21,6 +27,9 @@ use fil_formats::Sensor;
 use serde::{Deserialize, Serialize};
 
 use crate::error::TrainError;
+/// The crop type lives with the encoder that applies it ([`crate::preprocess`]); re-exported here,
+/// where [`PolicySpec::crop`] names it.
+pub use crate::preprocess::Crop;
 use crate::preprocess::Normaliser;
 
 /// Hidden-layer activation used by every built-in family.
@@ -60,19 +69,6 @@ impl ConvLayer {
         }
         Some(((padded - self.kernel) / self.stride + 1) as u32)
     }
-}
-
-/// The centred window of the raw image that the network sees.
-#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
-pub struct Crop {
-    /// First row kept.
-    pub top: u32,
-    /// First column kept.
-    pub left: u32,
-    /// Rows kept.
-    pub height: u32,
-    /// Columns kept.
-    pub width: u32,
 }
 
 /// A complete description of a steering network, enough to rebuild it.
@@ -260,6 +256,20 @@ impl PolicySpec {
             ));
         }
         Ok(())
+    }
+
+    /// Shape `[C, h, w]` of one network input: the encoded channels over the crop.
+    pub fn input_shape(&self) -> [usize; 3] {
+        [
+            self.in_channels as usize,
+            self.crop.height as usize,
+            self.crop.width as usize,
+        ]
+    }
+
+    /// Floats of one encoded, cropped network input: `C * crop.height * crop.width`.
+    pub fn input_len(&self) -> usize {
+        self.input_shape().iter().product()
     }
 
     /// Spatial size (h, w) after each conv layer, or `None` if some layer does not fit exactly.
