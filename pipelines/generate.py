@@ -53,13 +53,13 @@ outs = ["${{out}}/robots/{sensor}-w${{w}}.mcap"]""")
             sfx = "" if final else f"_r{r}"
             o.append(f"""
 [stages.render_robot_{sensor}{sfx}]
-cmd = ["${{fil}}", "render", {", ".join(logs)}, "--sensors", "{sensor}", "--size", "${{size}}", "--weather", "${{weathers}}", "--seed", "${{seed}}", "-o", "{data}"]
+cmd = ["${{fil}}", "render", {", ".join(logs)}, "--sensors", "{sensor}", "--size", "${{size}}", "--weather", "${{weathers}}", "--every-kind", "${{robot_every_kind}}", "--seed", "${{seed}}", "-o", "{data}"]
 deps = [{", ".join(logs)}]
 outs = ["{data}"]
 
 [stages.train_local_{sensor}{sfx}]
 desc = "behavioural cloning on the robot's private data (formulas 1-2){'' if final else f', DAgger round {r}'}"
-cmd = ["${{fil}}", "train-local", "--data", "{data}", "--sensor", "{sensor}", {tr}, "--model-id", "local_{sensor}{sfx}", "-o", "{model}.safetensors"]
+cmd = ["${{fil}}", "train-local", "--data", "{data}", "--sensor", "{sensor}", {tr}, "--lr-schedule", "${{robot_lr_schedule}}", "--select", "${{robot_select}}", "--model-id", "local_{sensor}{sfx}", "-o", "{model}.safetensors"]
 deps = ["{data}"]
 outs = ["{model}.safetensors", "{model}.log.parquet"]""")
             if not final:
@@ -114,24 +114,21 @@ outs = ["${out}/results/table1-${style}.parquet"]
 
 [stages.eval_train_worlds_rgb]
 desc = "memorisation check: the private rgb controller on the worlds it was trained in"
-matrix = { w = "${rgb_worlds}" }
-cmd = ["${fil}", "evaluate", "--model", "${out}/models/private_rgb.safetensors", "--style", "town", "--seed", "${w}", "--laps", "${laps}", "--weather", "clear", "-o", "${out}/results/train-worlds-rgb-w${w}.parquet"]
+cmd = ["${fil}", "evaluate", "--model", "${out}/models/private_rgb.safetensors", "--style", "town", "--seed", "${rgb_worlds}", "--laps", "${laps}", "--weather", "clear", "-o", "${out}/results/train-worlds-rgb.parquet"]
 deps = ["${out}/models/private_rgb.safetensors"]
-outs = ["${out}/results/train-worlds-rgb-w${w}.parquet"]
+outs = ["${out}/results/train-worlds-rgb.parquet"]
 
 [stages.eval_train_worlds_semantic]
 desc = "memorisation check: the private semantic controller on the worlds it was trained in"
-matrix = { w = "${semantic_worlds}" }
-cmd = ["${fil}", "evaluate", "--model", "${out}/models/private_semantic.safetensors", "--style", "suburb", "--seed", "${w}", "--laps", "${laps}", "--weather", "clear", "-o", "${out}/results/train-worlds-semantic-w${w}.parquet"]
+cmd = ["${fil}", "evaluate", "--model", "${out}/models/private_semantic.safetensors", "--style", "suburb", "--seed", "${semantic_worlds}", "--laps", "${laps}", "--weather", "clear", "-o", "${out}/results/train-worlds-semantic.parquet"]
 deps = ["${out}/models/private_semantic.safetensors"]
-outs = ["${out}/results/train-worlds-semantic-w${w}.parquet"]
+outs = ["${out}/results/train-worlds-semantic.parquet"]
 
 [stages.eval_train_worlds_depth]
 desc = "memorisation check: the private depth controller on the worlds it was trained in"
-matrix = { w = "${depth_worlds}" }
-cmd = ["${fil}", "evaluate", "--model", "${out}/models/private_depth.safetensors", "--style", "industrial", "--seed", "${w}", "--laps", "${laps}", "--weather", "clear", "-o", "${out}/results/train-worlds-depth-w${w}.parquet"]
+cmd = ["${fil}", "evaluate", "--model", "${out}/models/private_depth.safetensors", "--style", "industrial", "--seed", "${depth_worlds}", "--laps", "${laps}", "--weather", "clear", "-o", "${out}/results/train-worlds-depth.parquet"]
 deps = ["${out}/models/private_depth.safetensors"]
-outs = ["${out}/results/train-worlds-depth-w${w}.parquet"]
+outs = ["${out}/results/train-worlds-depth.parquet"]
 """)
     if table2:
         o.append("""# ---- Table 2 / Fig. 11: new robots in the held-out neighborhood style, small local data, clear weather ----
@@ -169,7 +166,7 @@ outs = ["${out}/results/table2.parquet"]
     deps = ['"${out}/cloud/fused.quality.json"']
     if table1:
         deps += [f'"${{out}}/results/table1-{s}.parquet"' for s in ["town", "suburb", "industrial", "countryside", "downtown"]]
-        deps += [f'"${{out}}/results/train-worlds-{s}-w${{{s}_worlds}}.parquet"' for s, _, _ in ROBOTS]
+        deps += [f'"${{out}}/results/train-worlds-{s}.parquet"' for s, _, _ in ROBOTS]
     if table2:
         deps += ['"${out}/results/table2.parquet"'] + [f'"${{out}}/models/{r}_{s}_s${{train_seeds}}.log.parquet"' for r in ["standard", "transferred"] for s in SENSORS]
     # Pipelines sharing an output folder and a lock each write their own report.
@@ -189,13 +186,16 @@ def worlds(first, n):
 def seeds(first, n):
     return ",".join(str(first + i) for i in range(n))
 
-def params(out, n_robot_worlds=3, n_cloud_worlds=2, n_new_worlds=2, dagger_rounds=0, n_train_seeds=3, **kw):
+def params(out, n_robot_worlds=3, n_cloud_worlds=2, n_new_worlds=2, dagger_rounds=0, n_train_seeds=3,
+           robot_first=(1, 21, 41), **kw):
     base = dict(seed=0, size="32x64", robot_s=60, cloud_s=30, new_s=20, noise=0.25, noise_duration="2.5,4",
                 noise_peak="0.3,0.5", weathers="clear,rain,snow,fog,dust", balance="kind-steer", epochs=8,
                 guide_epochs=6, new_epochs=8, batch=32, lr=0.001, l2=0.0001, laps=1, table1_seeds="100",
-                table2_seeds="100", out=out)
-    # Robot worlds: rgb town 1.., semantic suburb 21.., depth industrial 41..; cloud 61..; new robots 81..
-    for (sensor, _, _), first in zip(ROBOTS, [1, 21, 41]):
+                table2_seeds="100", robot_every_kind="", robot_lr_schedule="constant", robot_select="best-val",
+                out=out)
+    # Robot worlds: rgb town 1.., semantic suburb 21.., depth industrial 41.. (paper: 1001.., 2001.., 3001..);
+    # cloud 61..; new robots 81..; evaluation 100..
+    for (sensor, _, _), first in zip(ROBOTS, robot_first):
         base[f"{sensor}_worlds"] = worlds(first, n_robot_worlds)
     base["cloud_worlds"] = worlds(61, n_cloud_worlds)
     base["new_worlds"] = worlds(81, n_new_worlds)
@@ -209,15 +209,21 @@ def params(out, n_robot_worlds=3, n_cloud_worlds=2, n_new_worlds=2, dagger_round
     base.update(kw)
     return base
 
-# Paper scale: 66x200 (PilotNet's input), evaluation on ten held-out seeds of every style.
-PAPER_ROBOT_WORLDS = 6
+# Paper scale: 66x200 (PilotNet's input).
+# Robots: 36 worlds of their style each, one minute per world (about one lap: some 80 distinct obstacles per robot,
+# where six long drives showed each of a dozen obstacles again and again, and the controllers learnt those), the
+# common straight and turn frames thinned by two (`robot_every_kind`), every obstacle frame kept; a cosine learning
+# rate, the last epoch kept (the loss on held-out worlds rises while closed-loop driving still improves).
+PAPER_ROBOT_WORLDS = 36
 PAPER_CLOUD_WORLDS = 3
 PAPER_DAGGER_ROUNDS = 1
-# Evaluation: twelve held-out seeds of every style for Table 1 (about 330 turns, 330 straights and 130 obstacles
+# Evaluation: eighteen held-out seeds of every style for Table 1 (about 220 obstacles, 480 turns and 480 straights
 # per controller), six of the held-out style in five weathers for Table 2 (with the three training seeds pooled,
 # about 230 challenges per weather cell and controller).
-PAPER = dict(size="66x200", robot_s=120, cloud_s=50, new_s=40, epochs=10, guide_epochs=8, new_epochs=10,
-             dagger_s=60, table1_seeds=seeds(100, 12), table2_seeds=seeds(100, 6))
+PAPER = dict(size="66x200", robot_s=60, cloud_s=50, new_s=40, epochs=10, guide_epochs=8, new_epochs=10,
+             dagger_s=30, table1_seeds=seeds(100, 18), table2_seeds=seeds(100, 6),
+             robot_every_kind="straight=2,turn=2,none=2", robot_lr_schedule="cosine", robot_select="last",
+             robot_first=(1001, 2001, 3001))
 
 FILES = {
     "smoke": ("Smoke pipeline (CI): the whole FIL flow at the smallest size that still exercises every stage.",

@@ -3,37 +3,12 @@
 //! Every command runs `CARGO_BIN_EXE_fil` in a scratch folder with relative paths; sizes are the
 //! smallest that exercise the code (32x64 images, a 30 s recording, one epoch).
 
+mod common;
+
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+
+use common::{ok, read, scratch};
 use std::sync::OnceLock;
-
-/// Runs `fil ARGS` in `dir` and fails the test (showing stderr) unless it exits 0.
-fn ok(dir: &Path, args: &[&str]) -> Output {
-    let out = Command::new(env!("CARGO_BIN_EXE_fil"))
-        .args(args)
-        .current_dir(dir)
-        .output()
-        .unwrap_or_else(|e| panic!("cannot spawn fil: {e}"));
-    assert!(
-        out.status.success(),
-        "`fil {}` failed ({}):\nstdout:\n{}\nstderr:\n{}",
-        args.join(" "),
-        out.status,
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    out
-}
-
-/// A fresh scratch folder under cargo's per-target temporary directory.
-fn scratch(name: &str) -> PathBuf {
-    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(name);
-    if dir.exists() {
-        std::fs::remove_dir_all(&dir).unwrap_or_else(|e| panic!("clearing {}: {e}", dir.display()));
-    }
-    std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("mkdir {}: {e}", dir.display()));
-    dir
-}
 
 /// A folder with `town.parquet` (30 s of town seed 1, RGB and semantic 32x64, labelled),
 /// `rgb.safetensors` and `semantic.safetensors` (one epoch of train-local on it each), built once
@@ -141,6 +116,23 @@ fn training_world_marks_the_drives_on_the_models_training_worlds() {
     for r in &rows {
         assert_eq!(r.training_world, r.seed == 1, "{r:?}");
     }
+    // Seeds one after another (as a pipeline splices an array param) are the same drives.
+    ok(
+        d,
+        &[
+            "evaluate",
+            "--model",
+            "rgb.safetensors",
+            "--style",
+            "town",
+            "--seed",
+            "1",
+            "2",
+            "-o",
+            "tw2.parquet",
+        ],
+    );
+    assert_eq!(read(&d.join("tw2.parquet")), read(&d.join("tw.parquet")));
     // Another style with the same seed is not a training world.
     ok(
         d,

@@ -25,9 +25,10 @@ pub struct EvaluateArgs {
     /// World style to drive in.
     #[arg(long, default_value = "neighborhood")]
     pub style: Style,
-    /// World seed (several: comma-separated, e.g. 100,101,102 — one drive each).
-    #[arg(long, default_value = "100")]
-    pub seed: String,
+    /// World seed (several: comma-separated or one after another, e.g. 100,101,102 or
+    /// 100 101 102 — one drive each).
+    #[arg(long, default_value = "100", num_args = 1.., value_delimiter = ',')]
+    pub seed: Vec<String>,
     /// Weathers, comma-separated (clear, rain, snow, fog, dust; optionally `:severity`).
     #[arg(long, default_value = "clear")]
     pub weather: String,
@@ -67,7 +68,7 @@ type Step = (f64, f32, f32);
 
 /// Runs `fil evaluate`.
 pub fn run(a: &EvaluateArgs) -> Result<()> {
-    let seeds: Vec<u64> = parse_list(&a.seed, "seed", |s| {
+    let seeds: Vec<u64> = parse_list(&a.seed.join(","), "seed", |s| {
         s.parse::<u64>()
             .with_context(|| format!("seed `{s}` is not a number"))
     })?;
