@@ -215,7 +215,9 @@ def params(out, n_robot_worlds=3, n_cloud_worlds=2, n_new_worlds=2, dagger_round
 # common straight and turn frames thinned by two (`robot_every_kind`), every obstacle frame kept; a cosine learning
 # rate, the last epoch kept (the loss on held-out worlds rises while closed-loop driving still improves).
 PAPER_ROBOT_WORLDS = 36
-PAPER_CLOUD_WORLDS = 3
+# Cloud: nine worlds of each training style, 50 s each (about 110 distinct obstacles in 22,500 scenes; with three
+# worlds a style, some 35, the guides learnt to steer but not to avoid).
+PAPER_CLOUD_WORLDS = 9
 PAPER_DAGGER_ROUNDS = 1
 # Evaluation: eighteen held-out seeds of every style for Table 1 (about 220 obstacles, 480 turns and 480 straights
 # per controller), six of the held-out style in five weathers for Table 2 (with the three training seeds pooled,
