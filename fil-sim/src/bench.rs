@@ -3,7 +3,7 @@
 use crate::camera::CameraConfig;
 use crate::drive::Sim;
 use crate::error::SimError;
-use crate::expert::expert_steer;
+use crate::expert::{expert_steer, measure_expert_times};
 use crate::modality::Modality;
 use crate::physics::CONTROL_DT;
 use crate::render::Renderer;
@@ -36,12 +36,13 @@ pub fn bench(seconds: f64) -> Result<SimBench, SimError> {
     let world = World::generate(&WorldSpec::new(Style::Town, 1))?;
     let half = seconds / 2.0;
     // Physics + expert.
-    let mut sim = Sim::new(&world, 50, CONTROL_DT);
+    let expert = measure_expert_times(&world);
+    let mut sim = Sim::new(&world, &expert, 50, CONTROL_DT);
     let start = Instant::now();
     let mut steps = 0u64;
     while start.elapsed().as_secs_f64() < half {
         if sim.done() {
-            sim = Sim::new(&world, 50, CONTROL_DT);
+            sim = Sim::new(&world, &expert, 50, CONTROL_DT);
         }
         for _ in 0..256 {
             let s = expert_steer(&world, &sim.car, true);

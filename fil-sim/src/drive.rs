@@ -4,12 +4,12 @@ use crate::camera::{CameraConfig, SensorFrame};
 use crate::error::SimError;
 use crate::expert::expert_steer;
 use crate::hash;
-use crate::judge::Judge;
+use crate::judge::{ChallengeOutcome, ExpertTimes, Judge, START_S};
 use crate::modality::Modality;
 use crate::physics::{Car, CarState, Physics, CONTROL_DT, MAX_STEER_RAD, TARGET_SPEED};
 use crate::render::Renderer;
 use crate::weather::{Degradation, Weather};
-use crate::world::{ChallengeKind, World};
+use crate::world::World;
 use serde::{Deserialize, Serialize};
 
 /// Something that steers the car from what the camera sees.
@@ -64,21 +64,6 @@ pub struct DriveConfig {
     pub control_hz: f64,
 }
 
-/// The judge's verdict on one challenge in one lap.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct ChallengeOutcome {
-    /// Challenge id.
-    pub challenge_id: u32,
-    /// Its kind.
-    pub kind: ChallengeKind,
-    /// Lap (0-based).
-    pub lap: u32,
-    /// Whether it was passed.
-    pub passed: bool,
-    /// Why not: "collision", "off-road", "lane-departure" or "timeout".
-    pub reason: Option<String>,
-}
-
 /// Result of a closed-loop drive.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct DriveReport {
@@ -94,9 +79,6 @@ pub struct DriveReport {
     pub trace: Vec<(f64, f32, f32)>,
 }
 
-/// Arc length (m) where every drive starts, on the ego lane.
-pub(crate) const START_S: f64 = 0.5;
-
 /// The stepping core shared by `drive` and `record`.
 pub(crate) struct Sim<'w> {
     pub world: &'w World,
@@ -111,14 +93,15 @@ pub(crate) struct Sim<'w> {
 }
 
 impl<'w> Sim<'w> {
-    pub fn new(world: &'w World, laps: u32, dt: f64) -> Sim<'w> {
+    /// The car at the start of `laps` laps of `world`, judged against the expert's times there.
+    pub fn new(world: &'w World, expert: &'w ExpertTimes, laps: u32, dt: f64) -> Sim<'w> {
         let s0 = START_S;
         let pose = world.pose_at(s0, world.ego_lane_offset());
         Sim {
             world,
             car: Car::at(&pose, TARGET_SPEED),
             phys: Physics::new(world, &pose, TARGET_SPEED),
-            judge: Judge::new(world, laps, s0),
+            judge: Judge::new(world, expert, laps, s0),
             t: 0.0,
             dt,
             distance: 0.0,
@@ -137,7 +120,7 @@ impl<'w> Sim<'w> {
             steer: self.car.steer_cmd() as f32,
             throttle: self.car.throttle as f32,
             brake: self.car.brake as f32,
-            route_s: self.judge.s_total.rem_euclid(l),
+            route_s: self.judge.s_total().rem_euclid(l),
             lap: self.judge.lap(),
             lateral_offset: (self.lat - self.world.ego_lane_offset()) as f32,
             collision: self.collision,
@@ -145,7 +128,7 @@ impl<'w> Sim<'w> {
     }
 
     pub fn done(&self) -> bool {
-        self.judge.s_total >= self.judge.goal
+        self.judge.s_total() >= self.judge.goal
     }
 
     /// One physics step with steering `steer`; resets the car after a failure.
@@ -196,8 +179,14 @@ pub struct DriveState<'w> {
 }
 
 impl<'w> DriveState<'w> {
-    /// A drive of `cfg.laps` laps of `world`, the car at the start, before its first tick.
-    pub fn new(world: &'w World, cfg: &DriveConfig) -> Result<Self, SimError> {
+    /// A drive of `cfg.laps` laps of `world`, the car at the start, before its first tick; `expert`
+    /// holds the expert's times through `world`'s challenges ([`crate::measure_expert_times`]),
+    /// which the judge's turn time-outs are measured against.
+    pub fn new(
+        world: &'w World,
+        expert: &'w ExpertTimes,
+        cfg: &DriveConfig,
+    ) -> Result<Self, SimError> {
         if cfg.laps == 0 {
             return Err(SimError::Config("laps must be at least 1".into()));
         }
@@ -209,10 +198,17 @@ impl<'w> DriveState<'w> {
             )));
         }
         CameraConfig::new(cfg.camera.height, cfg.camera.width)?;
+        if expert.len() != world.challenges().len() {
+            return Err(SimError::Config(format!(
+                "expert times for {} challenges, the world has {}",
+                expert.len(),
+                world.challenges().len()
+            )));
+        }
         Ok(DriveState {
             world,
             cfg: cfg.clone(),
-            sim: Sim::new(world, cfg.laps, CONTROL_DT),
+            sim: Sim::new(world, expert, cfg.laps, CONTROL_DT),
             renderer: Renderer::new(world, cfg.camera),
             every: ((1.0 / (cfg.control_hz * CONTROL_DT)).round() as u64).max(1),
             cap: cfg.laps as f64 * world.route_length() / TARGET_SPEED * 4.0 + 60.0,
@@ -299,13 +295,15 @@ impl<'w> DriveState<'w> {
 }
 
 /// Drives `cfg.laps` laps of `world` with `driver`, rendering `cfg.modality` at every control step,
-/// and returns the judge's report. (One car; [`DriveState`] steps many.)
+/// and returns the judge's report; `expert` as for [`DriveState::new`]. (One car; [`DriveState`]
+/// steps many.)
 pub fn drive(
     world: &World,
+    expert: &ExpertTimes,
     driver: &mut dyn Driver,
     cfg: &DriveConfig,
 ) -> Result<DriveReport, SimError> {
-    let mut car = DriveState::new(world, cfg)?;
+    let mut car = DriveState::new(world, expert, cfg)?;
     while let Some((frame, state)) = car.observe() {
         let s = driver.steer(&frame, &state)?;
         car.act(s);
@@ -316,9 +314,10 @@ pub fn drive(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::expert::measure_expert_times;
     use crate::style::Style;
     use crate::weather::WeatherKind;
-    use crate::world::WorldSpec;
+    use crate::world::{ChallengeKind, WorldSpec};
 
     fn cfg(weather: Weather, laps: u32) -> DriveConfig {
         DriveConfig {
@@ -336,9 +335,10 @@ mod tests {
     fn expert_passes_every_challenge_in_every_style_and_weather() {
         for style in Style::ALL {
             let world = World::generate(&WorldSpec::new(style, 11)).unwrap();
+            let times = measure_expert_times(&world);
             for kind in WeatherKind::ALL {
                 let mut d = ExpertDriver::new(&world);
-                let r = drive(&world, &mut d, &cfg(Weather::new(kind), 1)).unwrap();
+                let r = drive(&world, &times, &mut d, &cfg(Weather::new(kind), 1)).unwrap();
                 let failed: Vec<_> = r.outcomes.iter().filter(|o| !o.passed).collect();
                 assert!(failed.is_empty(), "{style} {kind}: {failed:?}");
                 assert_eq!(r.outcomes.len(), world.challenges().len());
@@ -357,7 +357,8 @@ mod tests {
     #[test]
     fn judge_flags_a_constant_steering_driver() {
         let world = World::generate(&WorldSpec::new(Style::Town, 3)).unwrap();
-        let r = drive(&world, &mut Constant(0.35), &cfg(Weather::CLEAR, 1)).unwrap();
+        let times = measure_expert_times(&world);
+        let r = drive(&world, &times, &mut Constant(0.35), &cfg(Weather::CLEAR, 1)).unwrap();
         assert!(r.interventions > 3, "{}", r.interventions);
         let straights_failed = r
             .outcomes
@@ -376,9 +377,10 @@ mod tests {
     fn judge_flags_an_obstacle_ignoring_driver_on_the_obstacles() {
         for style in [Style::Town, Style::Industrial, Style::Countryside] {
             let world = World::generate(&WorldSpec::new(style, 4)).unwrap();
+            let times = measure_expert_times(&world);
             let mut d = ExpertDriver::new(&world);
             d.avoid_obstacles = false;
-            let r = drive(&world, &mut d, &cfg(Weather::CLEAR, 1)).unwrap();
+            let r = drive(&world, &times, &mut d, &cfg(Weather::CLEAR, 1)).unwrap();
             for o in &r.outcomes {
                 if o.kind == ChallengeKind::Obstacle {
                     assert!(!o.passed, "{style}: {o:?}");
@@ -414,11 +416,12 @@ mod tests {
                 Some((w, c))
             })
             .unwrap();
+        let times = measure_expert_times(&world);
         let mut d = TurnsOff {
             expert: ExpertDriver::new(&world),
             s_turn: c.s - c.half_width,
         };
-        let r = drive(&world, &mut d, &cfg(Weather::CLEAR, 1)).unwrap();
+        let r = drive(&world, &times, &mut d, &cfg(Weather::CLEAR, 1)).unwrap();
         let failed: Vec<_> = r.outcomes.iter().filter(|o| !o.passed).collect();
         assert_eq!(failed.len(), 1, "{failed:?}");
         let ch = &world.challenges()[failed[0].challenge_id as usize];
@@ -459,6 +462,7 @@ mod tests {
     #[test]
     fn lockstep_drives_report_what_one_car_at_a_time_does() {
         let world = World::generate(&WorldSpec::new(Style::Town, 6)).unwrap();
+        let times = measure_expert_times(&world);
         let mut cfgs = Vec::new();
         for (i, (kind, modality)) in [
             (WeatherKind::Clear, Modality::Rgb),
@@ -478,12 +482,12 @@ mod tests {
         }
         let one: Vec<DriveReport> = cfgs
             .iter()
-            .map(|c| drive(&world, &mut Looks(ExpertDriver::new(&world)), c).unwrap())
+            .map(|c| drive(&world, &times, &mut Looks(ExpertDriver::new(&world)), c).unwrap())
             .collect();
         let mut cars: Vec<DriveState> = cfgs
             .iter()
             .map(|c| {
-                let mut d = DriveState::new(&world, c).unwrap();
+                let mut d = DriveState::new(&world, &times, c).unwrap();
                 d.set_parallel_render(false);
                 d
             })
@@ -508,23 +512,29 @@ mod tests {
         assert_eq!(lockstep, one);
         assert!(one.iter().all(|r| !r.trace.is_empty()));
         // The frames mattered: the drives differ from the expert's.
-        let expert = drive(&world, &mut ExpertDriver::new(&world), &cfgs[0]).unwrap();
+        let expert = drive(&world, &times, &mut ExpertDriver::new(&world), &cfgs[0]).unwrap();
         assert_ne!(expert.trace, one[0].trace);
     }
 
     #[test]
     fn drive_state_rejects_bad_settings_and_stops_when_done() {
         let world = World::generate(&WorldSpec::new(Style::Town, 3)).unwrap();
+        let times = measure_expert_times(&world);
         let mut c = cfg(Weather::CLEAR, 0);
         assert!(matches!(
-            DriveState::new(&world, &c),
+            DriveState::new(&world, &times, &c),
             Err(SimError::Config(_))
         ));
         c.laps = 1;
         c.control_hz = 0.0;
-        assert!(DriveState::new(&world, &c).is_err());
+        assert!(DriveState::new(&world, &times, &c).is_err());
         c.control_hz = 10.0;
-        let mut car = DriveState::new(&world, &c).unwrap();
+        // The expert's times of some other world.
+        assert!(matches!(
+            DriveState::new(&world, &ExpertTimes::new(vec![1.0]), &c),
+            Err(SimError::Config(_))
+        ));
+        let mut car = DriveState::new(&world, &times, &c).unwrap();
         let mut n = 0;
         while let Some((_, state)) = car.observe() {
             let mut ex = ExpertDriver::new(&world);
@@ -543,9 +553,10 @@ mod tests {
     #[test]
     fn drive_is_deterministic() {
         let world = World::generate(&WorldSpec::new(Style::Suburb, 2)).unwrap();
+        let times = measure_expert_times(&world);
         let c = cfg(Weather::new(WeatherKind::Rain), 1);
-        let a = drive(&world, &mut Constant(0.1), &c).unwrap();
-        let b = drive(&world, &mut Constant(0.1), &c).unwrap();
+        let a = drive(&world, &times, &mut Constant(0.1), &c).unwrap();
+        let b = drive(&world, &times, &mut Constant(0.1), &c).unwrap();
         assert_eq!(a, b);
     }
 }

@@ -2,9 +2,11 @@
 //! into the free lane around obstacles (cosine ramps), with the speed held by the car's PI speed
 //! controller.
 
+use crate::judge::{ExpertTimes, Odometer, START_S};
 use crate::physics::{Car, Physics, CONTROL_DT, MAX_STEER_RAD, TARGET_SPEED};
 use crate::route::wrap_angle;
 use crate::world::World;
+use std::f64::consts::PI;
 
 /// Cross-track gain of the Stanley law (1/s).
 const K_CROSS: f64 = 2.2;
@@ -12,6 +14,52 @@ const K_CROSS: f64 = 2.2;
 const K_SOFT: f64 = 1.0;
 /// Yaw-rate damping (s).
 const K_DAMP: f64 = 0.08;
+/// Avoidance profile: lateral ramp length (m), hold before/after the obstacle centre (m).
+const RAMP: f64 = 12.0;
+const HOLD: f64 = 6.0;
+
+/// Avoidance weight in [0, 1] at `s` and its derivative d(weight)/ds: 1 = fully in the opposite
+/// lane to pass an obstacle (cosine ramps of [`RAMP`] m, held [`HOLD`] m either side of it).
+fn avoidance(world: &World, s: f64) -> (f64, f64) {
+    let l = world.route.length;
+    let mut w = 0.0;
+    let mut dw = 0.0;
+    for o in &world.obstacles {
+        let mut u = (s - o.s).rem_euclid(l);
+        if u > l / 2.0 {
+            u -= l;
+        }
+        let (a, da) = if !(-HOLD - RAMP..=HOLD + RAMP).contains(&u) {
+            (0.0, 0.0)
+        } else if u < -HOLD {
+            let x = (u + HOLD + RAMP) / RAMP;
+            (
+                (1.0 - (PI * x).cos()) / 2.0,
+                PI * (PI * x).sin() / (2.0 * RAMP),
+            )
+        } else if u <= HOLD {
+            (1.0, 0.0)
+        } else {
+            let x = (u - HOLD) / RAMP;
+            (
+                (1.0 + (PI * x).cos()) / 2.0,
+                -PI * (PI * x).sin() / (2.0 * RAMP),
+            )
+        };
+        w += a;
+        dw += da;
+    }
+    (w.min(1.0), dw)
+}
+
+/// The expert's target lateral offset at `s` and its derivative d(lat)/ds.
+fn target_lateral(world: &World, s: f64) -> (f64, f64) {
+    let (w, dw) = avoidance(world, s);
+    (
+        world.ego_lane_offset() + world.road_half * w,
+        world.road_half * dw,
+    )
+}
 
 /// The expert's steering command in [-1, 1] for the car's current state. With `avoid` false the
 /// expert ignores obstacles and keeps its lane (a deliberately bad driver for tests).
@@ -19,7 +67,7 @@ pub(crate) fn expert_steer(world: &World, car: &Car, avoid: bool) -> f64 {
     let (fx, fy) = car.front();
     let p = world.route.project(fx, fy);
     let (lt, dlt) = if avoid {
-        world.target_lateral(p.s)
+        target_lateral(world, p.s)
     } else {
         (world.ego_lane_offset(), 0.0)
     };
@@ -39,8 +87,8 @@ pub(crate) fn expert_steer(world: &World, car: &Car, avoid: bool) -> f64 {
 /// Drives the expert once around `world` (noise-free, from where every drive starts, one lap at
 /// [`CONTROL_DT`]) and returns, per challenge, the seconds from the body centre's entering the
 /// challenge's stretch to its leaving it. A challenge the drive never finished gets its length at
-/// the cruise speed.
-pub(crate) fn measure_expert_times(world: &World) -> Vec<f64> {
+/// the cruise speed. Same world, same times; measure once and share them among the world's drives.
+pub fn measure_expert_times(world: &World) -> ExpertTimes {
     let n = world.challenges().len();
     let mut entered = vec![f64::NAN; n];
     let mut times: Vec<f64> = world
@@ -50,12 +98,12 @@ pub(crate) fn measure_expert_times(world: &World) -> Vec<f64> {
         .collect();
     let mut done = vec![false; n];
     let l = world.route_length();
-    let s0 = crate::drive::START_S;
+    let s0 = START_S;
     let pose = world.pose_at(s0, world.ego_lane_offset());
     let mut car = Car::at(&pose, TARGET_SPEED);
     let mut phys = Physics::new(world, &pose, TARGET_SPEED);
     // The judge's lap-unwrapped arc length, without its scoring.
-    let mut track = crate::judge::Judge::new(world, 1, s0);
+    let mut track = Odometer::new(l, s0);
     let mut t = 0.0;
     let cap = 4.0 * l / TARGET_SPEED + 60.0;
     while track.s_total < l && t < cap {
@@ -79,21 +127,23 @@ pub(crate) fn measure_expert_times(world: &World) -> Vec<f64> {
             }
         }
     }
-    times
+    ExpertTimes::new(times)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::style::Style;
-    use crate::world::{ChallengeKind, WorldSpec};
+    use crate::world::{ChallengeKind, WorldSpec, OBSTACLE_WINDOW};
 
     #[test]
     fn expert_times_are_measured_per_challenge() {
         let world = World::generate(&WorldSpec::new(Style::Downtown, 6)).unwrap();
+        let times = measure_expert_times(&world);
+        assert_eq!(times.len(), world.challenges().len());
         let mut turns = 0;
         for (i, c) in world.challenges().iter().enumerate() {
-            let t = world.expert_time(i);
+            let t = times.get(i);
             // The expert holds about the cruise speed through every stretch.
             let nominal = c.length() / TARGET_SPEED;
             assert!(
@@ -104,7 +154,18 @@ mod tests {
             turns += usize::from(c.kind == ChallengeKind::Turn);
         }
         assert!(turns > 0);
-        // Measured once: the same values on the second call.
-        assert_eq!(world.expert_time(0), world.expert_time(0));
+        assert!(times.get(times.len()).is_nan());
+        // Same world, same times.
+        assert_eq!(measure_expert_times(&world), times);
+    }
+
+    #[test]
+    fn avoidance_profile_covers_the_obstacle() {
+        let w = World::generate(&WorldSpec::new(Style::Town, 1)).unwrap();
+        for o in w.obstacles() {
+            assert_eq!(avoidance(&w, o.s).0, 1.0);
+            assert_eq!(avoidance(&w, o.s - OBSTACLE_WINDOW).0, 0.0);
+            assert_eq!(avoidance(&w, o.s + OBSTACLE_WINDOW).0, 0.0);
+        }
     }
 }

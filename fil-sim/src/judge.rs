@@ -5,7 +5,7 @@
 //! - **Turn**: failed when off the drivable road ("off-road": kerb contact or the body centre past
 //!   the road edge), on any collision ("collision"), or when not through the turn within twice the
 //!   expert's time ("timeout"; the expert's time through each stretch is measured by driving it
-//!   once on the same world, [`World::expert_time`]).
+//!   once on the same world, [`ExpertTimes`], and handed to the judge).
 //! - **Straight**: failed on a lane departure ("lane-departure": |lateral offset from the ego-lane
 //!   centre| beyond lane/2 - car/2 for more than 0.5 s, not counted inside obstacle windows, where
 //!   the avoidance manoeuvre uses the other lane), off-road, or a collision with anything but an
@@ -16,12 +16,101 @@
 //! boundary that is not inside an obstacle window) and the drive goes on; each such reset is an
 //! intervention. A car making no progress for 10 s fails its active challenges with "timeout".
 
-use crate::drive::ChallengeOutcome;
 use crate::physics::{HALF_LENGTH, HALF_WIDTH};
 use crate::world::{ChallengeKind, ColliderKind, World};
+use serde::{Deserialize, Serialize};
 
 const LANE_DEPARTURE_S: f64 = 0.5;
 const STUCK_S: f64 = 10.0;
+
+/// Arc length (m) where every drive starts, on the ego lane.
+pub(crate) const START_S: f64 = 0.5;
+
+/// The judge's verdict on one challenge in one lap.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ChallengeOutcome {
+    /// Challenge id.
+    pub challenge_id: u32,
+    /// Its kind.
+    pub kind: ChallengeKind,
+    /// Lap (0-based).
+    pub lap: u32,
+    /// Whether it was passed.
+    pub passed: bool,
+    /// Why not: "collision", "off-road", "lane-departure" or "timeout".
+    pub reason: Option<String>,
+}
+
+/// Seconds the expert takes through each challenge of one world (in the order of
+/// [`World::challenges`]): what the judge's turn time-out is measured against (twice the expert's
+/// time). Measured once per world by [`crate::measure_expert_times`] and shared by every drive
+/// of that world.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ExpertTimes {
+    secs: Vec<f64>,
+}
+
+impl ExpertTimes {
+    /// Times in seconds, one per challenge.
+    pub(crate) fn new(secs: Vec<f64>) -> Self {
+        ExpertTimes { secs }
+    }
+
+    /// Seconds through challenge `ch` (an index into [`World::challenges`]); NaN past the end.
+    pub fn get(&self, ch: usize) -> f64 {
+        self.secs.get(ch).copied().unwrap_or(f64::NAN)
+    }
+
+    /// Number of challenges timed.
+    pub fn len(&self) -> usize {
+        self.secs.len()
+    }
+
+    /// Whether no challenge was timed.
+    pub fn is_empty(&self) -> bool {
+        self.secs.is_empty()
+    }
+}
+
+/// The car's arc length along the route, unwrapped over laps (it keeps growing past the lap
+/// length), from the car's projected position on the lap at every step.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Odometer {
+    lap_length: f64,
+    /// Total arc length driven from the route's origin (m).
+    pub s_total: f64,
+    s_lap: f64,
+}
+
+impl Odometer {
+    /// At `s0` (within the first lap) on a route of `lap_length`.
+    pub fn new(lap_length: f64, s0: f64) -> Self {
+        Odometer {
+            lap_length,
+            s_total: s0,
+            s_lap: s0,
+        }
+    }
+
+    /// Moves on to the car's projected lap position `s_lap`.
+    pub fn track(&mut self, s_lap: f64) {
+        let l = self.lap_length;
+        let mut d = s_lap - self.s_lap;
+        if d > l / 2.0 {
+            d -= l;
+        } else if d < -l / 2.0 {
+            d += l;
+        }
+        self.s_total += d;
+        self.s_lap = s_lap;
+    }
+
+    /// Puts the car at total arc length `s_total` (after a reset).
+    pub fn place(&mut self, s_total: f64) {
+        self.s_total = s_total;
+        self.s_lap = s_total.rem_euclid(self.lap_length);
+    }
+}
 
 struct Inst {
     ch: usize,
@@ -36,12 +125,12 @@ struct Inst {
 
 pub(crate) struct Judge<'w> {
     world: &'w World,
+    expert: &'w ExpertTimes,
     insts: Vec<Inst>,
     /// Every instance before this index is finished (sorted by start).
     lo: usize,
     boundaries: Vec<f64>,
-    pub s_total: f64,
-    s_lap: f64,
+    odometer: Odometer,
     lane_timer: f64,
     best_s: f64,
     best_t: f64,
@@ -51,8 +140,9 @@ pub(crate) struct Judge<'w> {
 }
 
 impl<'w> Judge<'w> {
-    /// A judge for `laps` laps starting at `s0` (within the first lap).
-    pub fn new(world: &'w World, laps: u32, s0: f64) -> Judge<'w> {
+    /// A judge for `laps` laps starting at `s0` (within the first lap), with the expert's times
+    /// through `world`'s challenges.
+    pub fn new(world: &'w World, expert: &'w ExpertTimes, laps: u32, s0: f64) -> Judge<'w> {
         let l = world.route_length();
         let mut insts = Vec::new();
         for lap in 0..laps {
@@ -83,11 +173,11 @@ impl<'w> Judge<'w> {
         boundaries.dedup();
         Judge {
             world,
+            expert,
             insts,
             lo: 0,
             boundaries,
-            s_total: s0,
-            s_lap: s0,
+            odometer: Odometer::new(l, s0),
             lane_timer: 0.0,
             best_s: s0,
             best_t: 0.0,
@@ -106,16 +196,24 @@ impl<'w> Judge<'w> {
         self.lo..hi
     }
 
+    /// Total arc length driven, unwrapped over laps (m).
+    pub fn s_total(&self) -> f64 {
+        self.odometer.s_total
+    }
+
     /// Lap the car is on.
     pub fn lap(&self) -> u32 {
-        (self.s_total / self.world.route_length()).floor().max(0.0) as u32
+        (self.s_total() / self.world.route_length())
+            .floor()
+            .max(0.0) as u32
     }
 
     /// Label of the most specific challenge the car is in (obstacle before turn/straight).
     pub fn current_label(&self) -> Option<String> {
+        let s = self.s_total();
         let mut best: Option<&Inst> = None;
-        for i in &self.insts[self.open(self.s_total)] {
-            if i.start <= self.s_total && self.s_total < i.end {
+        for i in &self.insts[self.open(s)] {
+            if i.start <= s && s < i.end {
                 let k = self.world.challenges()[i.ch].kind;
                 if best.is_none() || k == ChallengeKind::Obstacle {
                     best = Some(i);
@@ -127,30 +225,22 @@ impl<'w> Judge<'w> {
 
     /// True inside any obstacle window.
     pub fn in_obstacle_window(&self) -> bool {
-        self.insts[self.open(self.s_total)].iter().any(|i| {
+        let s = self.s_total();
+        self.insts[self.open(s)].iter().any(|i| {
             self.world.challenges()[i.ch].kind == ChallengeKind::Obstacle
-                && i.start <= self.s_total
-                && self.s_total < i.end
+                && i.start <= s
+                && s < i.end
         })
     }
 
     /// Updates the arc-length tracking from the car's projected lap position.
     pub fn track(&mut self, s_lap: f64) {
-        let l = self.world.route_length();
-        let mut d = s_lap - self.s_lap;
-        if d > l / 2.0 {
-            d -= l;
-        } else if d < -l / 2.0 {
-            d += l;
-        }
-        self.s_total += d;
-        self.s_lap = s_lap;
+        self.odometer.track(s_lap);
     }
 
     /// Sets the tracked position after a reset.
     pub fn place(&mut self, s_total: f64, t: f64) {
-        self.s_total = s_total;
-        self.s_lap = s_total.rem_euclid(self.world.route_length());
+        self.odometer.place(s_total);
         self.lane_timer = 0.0;
         self.best_s = s_total;
         self.best_t = t;
@@ -160,7 +250,7 @@ impl<'w> Judge<'w> {
     /// checkpoint (total arc length) to reset the car to after a failure.
     pub fn update(&mut self, t: f64, dt: f64, lat: f64, started: &[ColliderKind]) -> Option<f64> {
         let world = self.world;
-        let s = self.s_total;
+        let s = self.s_total();
         let mut failed_any = false;
         let off_road = lat.abs() > world.road_half || started.contains(&ColliderKind::Kerb);
         let other_hit = started
@@ -210,7 +300,7 @@ impl<'w> Judge<'w> {
                     }
                 }
                 ChallengeKind::Turn => {
-                    let limit = 2.0 * world.expert_time(inst.ch);
+                    let limit = 2.0 * self.expert.get(inst.ch);
                     if off_road {
                         reason = Some("off-road");
                     } else if other_hit || !obstacle_hits.is_empty() {
@@ -293,7 +383,7 @@ impl<'w> Judge<'w> {
     /// Finishes the drive. With `strict`, challenges not completed fail with "timeout"; otherwise
     /// they are left out (a recording that stops mid-lap). Outcomes sorted by (lap, id).
     pub fn finish(mut self, strict: bool) -> (Vec<ChallengeOutcome>, u32) {
-        let s = self.s_total;
+        let s = self.s_total();
         self.complete(s);
         for inst in self.insts.iter_mut().filter(|i| strict && !i.reported) {
             let c = &self.world.challenges()[inst.ch];

@@ -34,10 +34,10 @@ mod world;
 
 pub use bench::{bench, SimBench};
 pub use camera::{CameraConfig, Pose, SensorFrame, DEPTH_FAR_M};
-pub use drive::{
-    drive, ChallengeOutcome, DriveConfig, DriveReport, DriveState, Driver, ExpertDriver,
-};
+pub use drive::{drive, DriveConfig, DriveReport, DriveState, Driver, ExpertDriver};
 pub use error::SimError;
+pub use expert::measure_expert_times;
+pub use judge::{ChallengeOutcome, ExpertTimes};
 pub use modality::Modality;
 pub use palette::{depth_colour, semantic_palette, tags, CARLA_TAGS};
 pub use physics::{CarState, CONTROL_DT, MAX_STEER_RAD, TARGET_SPEED};

@@ -14,10 +14,11 @@
 //! [`crate::drive`], so a bad learner still gives a full drive.
 
 use crate::camera::CameraConfig;
-use crate::drive::{ChallengeOutcome, Driver, Sim};
+use crate::drive::{Driver, Sim};
 use crate::error::SimError;
-use crate::expert::expert_steer;
+use crate::expert::{expert_steer, measure_expert_times};
 use crate::hash;
+use crate::judge::ChallengeOutcome;
 use crate::modality::Modality;
 use crate::physics::{CarState, TARGET_SPEED};
 use crate::render::Renderer;
@@ -305,7 +306,9 @@ pub fn record(
         (None, Some(d)) => (d * TARGET_SPEED * 1.1 / l).ceil() as u32 + 1,
         (None, None) => 1,
     };
-    let mut sim = Sim::new(world, judge_laps, cfg.dt);
+    // One recording per world: the expert's times for the judge are measured here.
+    let expert = measure_expert_times(world);
+    let mut sim = Sim::new(world, &expert, judge_laps, cfg.dt);
     let mut noise = NoiseSchedule::new(cfg.seed, cfg.noise as f64, cfg.noise_shape);
     let period = 1.0 / cfg.frame_hz;
     let mut next_frame = 0.0f64;

@@ -9,16 +9,13 @@ use crate::style::{Style, StyleParams};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use std::f64::consts::{PI, TAU};
+use std::f64::consts::TAU;
 
 /// Width of one lane (m). Roads have two lanes; traffic keeps right.
 pub const LANE_WIDTH: f64 = 3.5;
 
 /// Half-length of an obstacle challenge window around the obstacle (m).
 pub(crate) const OBSTACLE_WINDOW: f64 = 20.0;
-/// Avoidance profile: lateral ramp length (m), hold before/after the obstacle centre (m).
-const RAMP: f64 = 12.0;
-const HOLD: f64 = 6.0;
 
 /// Everything needed to regenerate a world exactly.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -237,8 +234,6 @@ pub struct World {
     pub(crate) texture_seed: u64,
     /// Extent of everything in the world (x0, y0, x1, y1), 2 m margin.
     pub(crate) bounds: [f64; 4],
-    /// Seconds the expert takes through each challenge, measured once on first use.
-    pub(crate) expert_times: std::sync::OnceLock<Vec<f64>>,
 }
 
 impl std::fmt::Debug for World {
@@ -572,7 +567,6 @@ impl World {
             shadow_grid,
             texture_seed,
             bounds,
-            expert_times: std::sync::OnceLock::new(),
         })
     }
 
@@ -595,16 +589,6 @@ impl World {
     /// straight challenges).
     pub fn crossings(&self) -> &[Crossing] {
         &self.crossings
-    }
-
-    /// Seconds the expert driver takes through challenge `ch` (index into [`World::challenges`]),
-    /// measured by driving it once, noise-free, for one lap on this world's physics (the first
-    /// call runs that drive). The judge's turn time-out is twice this.
-    pub fn expert_time(&self, ch: usize) -> f64 {
-        let times = self
-            .expert_times
-            .get_or_init(|| crate::expert::measure_expert_times(self));
-        times.get(ch).copied().unwrap_or(f64::NAN)
     }
 
     /// Length of one lap (m).
@@ -642,48 +626,6 @@ impl World {
     /// Number of render primitives (buildings, trees, props...).
     pub fn primitive_count(&self) -> usize {
         self.prims.len()
-    }
-
-    /// Avoidance weight in [0, 1] at `s`: 1 = fully in the opposite lane to pass an obstacle.
-    pub(crate) fn avoidance(&self, s: f64) -> (f64, f64) {
-        let l = self.route.length;
-        let mut w = 0.0;
-        let mut dw = 0.0;
-        for o in &self.obstacles {
-            let mut u = (s - o.s).rem_euclid(l);
-            if u > l / 2.0 {
-                u -= l;
-            }
-            let (a, da) = if !(-HOLD - RAMP..=HOLD + RAMP).contains(&u) {
-                (0.0, 0.0)
-            } else if u < -HOLD {
-                let x = (u + HOLD + RAMP) / RAMP;
-                (
-                    (1.0 - (PI * x).cos()) / 2.0,
-                    PI * (PI * x).sin() / (2.0 * RAMP),
-                )
-            } else if u <= HOLD {
-                (1.0, 0.0)
-            } else {
-                let x = (u - HOLD) / RAMP;
-                (
-                    (1.0 + (PI * x).cos()) / 2.0,
-                    -PI * (PI * x).sin() / (2.0 * RAMP),
-                )
-            };
-            w += a;
-            dw += da;
-        }
-        (w.min(1.0), dw)
-    }
-
-    /// The expert's target lateral offset at `s` and its derivative d(lat)/ds.
-    pub(crate) fn target_lateral(&self, s: f64) -> (f64, f64) {
-        let (w, dw) = self.avoidance(s);
-        (
-            self.ego_lane_offset() + self.road_half * w,
-            self.road_half * dw,
-        )
     }
 }
 
@@ -1547,15 +1489,5 @@ mod tests {
         let j = serde_json::to_string(&s).unwrap();
         assert_eq!(serde_json::from_str::<WorldSpec>(&j).unwrap(), s);
         assert!(j.contains("\"neighborhood\""));
-    }
-
-    #[test]
-    fn avoidance_profile_covers_the_obstacle() {
-        let w = World::generate(&WorldSpec::new(Style::Town, 1)).unwrap();
-        for o in w.obstacles() {
-            assert_eq!(w.avoidance(o.s).0, 1.0);
-            assert_eq!(w.avoidance(o.s - OBSTACLE_WINDOW).0, 0.0);
-            assert_eq!(w.avoidance(o.s + OBSTACLE_WINDOW).0, 0.0);
-        }
     }
 }

@@ -6,7 +6,9 @@ use crate::cmd::evaluate::{drive_all, Drive};
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
 use fil_formats::{Frame, FrameMeta, FrameReader, FrameWriter, ImageSpec, Sensor};
-use fil_sim::{CameraConfig, Degradation, DriveConfig, Style, Weather, World, WorldSpec};
+use fil_sim::{
+    CameraConfig, Degradation, DriveConfig, ExpertTimes, Style, Weather, World, WorldSpec,
+};
 use fil_train::{FusionRule, Measure, Normaliser, Policy, PolicySpec};
 use std::collections::BTreeMap;
 use std::time::Instant;
@@ -297,6 +299,8 @@ fn once(a: &BenchArgs) -> Result<BTreeMap<&'static str, f64>> {
             let worlds: Vec<World> = (0..*cars as u64)
                 .map(|i| World::generate(&WorldSpec::new(Style::Neighborhood, a.seed + i)))
                 .collect::<Result<_, _>>()?;
+            let experts: Vec<ExpertTimes> =
+                worlds.iter().map(fil_sim::measure_expert_times).collect();
             let cfg = |car: usize, sensor: Sensor| -> Result<DriveConfig> {
                 Ok(DriveConfig {
                     seed: a.seed + car as u64,
@@ -311,10 +315,11 @@ fn once(a: &BenchArgs) -> Result<BTreeMap<&'static str, f64>> {
             let drives = |models: &[usize]| -> Result<Vec<Drive>> {
                 let mut out = Vec::new();
                 for &m in models {
-                    for (car, world) in worlds.iter().enumerate() {
+                    for (car, (world, expert)) in worlds.iter().zip(&experts).enumerate() {
                         out.push(Drive {
                             policy: m,
                             world,
+                            expert,
                             cfg: cfg(car, policies[m].sensor())?,
                             what: format!("bench car {car} ({})", policies[m].sensor()),
                         });

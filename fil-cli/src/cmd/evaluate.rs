@@ -8,8 +8,8 @@ use anyhow::{Context, Result};
 use clap::Args;
 use fil_formats::{write_eval, EvalRow, FrameReader};
 use fil_sim::{
-    CameraConfig, Degradation, DriveConfig, DriveReport, DriveState, Style, Weather, World,
-    WorldSpec,
+    CameraConfig, Degradation, DriveConfig, DriveReport, DriveState, ExpertTimes, Style, Weather,
+    World, WorldSpec,
 };
 use fil_train::{FrameKind, Policy};
 use rayon::prelude::*;
@@ -97,6 +97,9 @@ pub fn run(a: &EvaluateArgs) -> Result<()> {
                 .with_context(|| format!("generating {} seed {s}", a.style))
         })
         .collect::<Result<_>>()?;
+    // The expert's times through each world's challenges (the judge's turn time-outs), measured
+    // once per world for all of its drives.
+    let experts: Vec<ExpertTimes> = worlds.iter().map(fil_sim::measure_expert_times).collect();
     // Every (model, weather, world) drive, in this fixed order: the results are gathered in it,
     // whatever the batching.
     let (nw, ns) = (weathers.len(), worlds.len());
@@ -111,6 +114,7 @@ pub fn run(a: &EvaluateArgs) -> Result<()> {
             Ok(Drive {
                 policy: m,
                 world: &worlds[s],
+                expert: &experts[s],
                 cfg: DriveConfig {
                     seed: seeds[s],
                     laps: a.laps,
@@ -326,6 +330,8 @@ pub(crate) struct Drive<'w> {
     pub policy: usize,
     /// The world driven.
     pub world: &'w World,
+    /// The expert's times through that world's challenges ([`fil_sim::measure_expert_times`]).
+    pub expert: &'w ExpertTimes,
     /// Seed, laps, weather, camera (the policy's input size) and modality (its sensor).
     pub cfg: DriveConfig,
     /// What the drive is, for error messages.
@@ -354,8 +360,8 @@ pub(crate) fn drive_all(
             .iter()
             .map(|d| {
                 let mut driver = PolicyDriver::new(policies[d.policy]);
-                let r =
-                    fil_sim::drive(d.world, &mut driver, &d.cfg).with_context(|| d.what.clone())?;
+                let r = fil_sim::drive(d.world, d.expert, &mut driver, &d.cfg)
+                    .with_context(|| d.what.clone())?;
                 done();
                 Ok(r)
             })
@@ -370,7 +376,7 @@ pub(crate) fn drive_all(
     loop {
         while active.len() < cars && next < drives.len() {
             let d = &drives[next];
-            let car = DriveState::new(d.world, &d.cfg).with_context(|| d.what.clone())?;
+            let car = DriveState::new(d.world, d.expert, &d.cfg).with_context(|| d.what.clone())?;
             active.push((next, car, None));
             next += 1;
         }
