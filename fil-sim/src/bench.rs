@@ -1,14 +1,14 @@
 //! Throughput benchmark for `fil bench sim`.
 
-use crate::camera::CameraConfig;
-use crate::drive::Sim;
+use crate::driving::drive::Sim;
+use crate::driving::expert::{expert_steer, measure_expert_times};
+use crate::driving::physics::CONTROL_DT;
 use crate::error::SimError;
-use crate::expert::{expert_steer, measure_expert_times};
-use crate::modality::Modality;
-use crate::physics::CONTROL_DT;
-use crate::render::Renderer;
-use crate::style::Style;
-use crate::weather::{Degradation, Weather};
+use crate::sensing::camera::CameraConfig;
+use crate::sensing::modality::Modality;
+use crate::sensing::render::Renderer;
+use crate::sensing::weather::{Degradation, Weather};
+use crate::world::style::Style;
 use crate::world::{World, WorldSpec};
 use serde::{Deserialize, Serialize};
 use std::time::Instant;

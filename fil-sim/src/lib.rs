@@ -12,38 +12,43 @@
 //!   semantic tags of the same moment, with five [`WeatherKind`]s and two [`Degradation`] modes.
 //! - The expert, [`record`], the closed-loop [`drive`] (one car; [`DriveState`] steps many in
 //!   lockstep) with its judge, [`bench`] and [`contact_sheet`].
+//!
+//! The code stands in three floors, each using only those below it (and the ground, `error` and
+//! `hash`): `world` (generation, types, queries; no sensing, no driving), `sensing` (camera,
+//! renderer, weather, palettes; reads the world) and `driving` (physics, judge, expert, drive,
+//! record; reads the world, renders through sensing). `bench` and `sheet` sit on top. The public
+//! names are re-exported here.
 
-mod bench;
-mod camera;
-mod drive;
+// The ground: what every floor uses.
 mod error;
-mod expert;
 mod hash;
-mod judge;
-mod modality;
-mod palette;
-mod physics;
-mod record;
-mod render;
-mod route;
-mod scene;
-mod sheet;
-mod style;
-mod weather;
+
+// Three floors, each using only those below it: the world, what a camera senses of it, and
+// driving in it.
 mod world;
 
+mod sensing;
+
+mod driving;
+
+// Tools over all three floors.
+mod bench;
+mod sheet;
+
 pub use bench::{bench, SimBench};
-pub use camera::{CameraConfig, Pose, SensorFrame, DEPTH_FAR_M};
-pub use drive::{drive, DriveConfig, DriveReport, DriveState, Driver, ExpertDriver};
+pub use driving::drive::{drive, DriveConfig, DriveReport, DriveState, Driver, ExpertDriver};
+pub use driving::expert::measure_expert_times;
+pub use driving::judge::{ChallengeOutcome, ExpertTimes};
+pub use driving::physics::{CarState, CONTROL_DT, MAX_STEER_RAD, TARGET_SPEED};
+pub use driving::record::{record, Learner, NoiseShape, RecordConfig, RecordSummary, RecordedStep};
 pub use error::SimError;
-pub use expert::measure_expert_times;
-pub use judge::{ChallengeOutcome, ExpertTimes};
-pub use modality::Modality;
-pub use palette::{depth_colour, semantic_palette, tags, CARLA_TAGS};
-pub use physics::{CarState, CONTROL_DT, MAX_STEER_RAD, TARGET_SPEED};
-pub use record::{record, Learner, NoiseShape, RecordConfig, RecordSummary, RecordedStep};
-pub use render::{noise_key, Renderer};
+pub use sensing::camera::{CameraConfig, SensorFrame, DEPTH_FAR_M};
+pub use sensing::modality::Modality;
+pub use sensing::palette::{depth_colour, semantic_palette, CARLA_TAGS};
+pub use sensing::render::{noise_key, Renderer};
+pub use sensing::weather::{Degradation, Weather, WeatherKind};
 pub use sheet::contact_sheet;
-pub use style::Style;
-pub use weather::{Degradation, Weather, WeatherKind};
-pub use world::{Challenge, ChallengeKind, Obstacle, ObstacleKind, World, WorldSpec, LANE_WIDTH};
+pub use world::style::Style;
+pub use world::{
+    tags, Challenge, ChallengeKind, Obstacle, ObstacleKind, Pose, World, WorldSpec, LANE_WIDTH,
+};

@@ -1,11 +1,11 @@
 //! Contact sheets: sample frames of several worlds and weathers in one RGB picture.
 
-use crate::camera::{CameraConfig, DEPTH_FAR_M};
 use crate::error::SimError;
-use crate::modality::Modality;
-use crate::palette::{depth_colour, semantic_palette};
-use crate::render::Renderer;
-use crate::weather::{Degradation, Weather};
+use crate::sensing::camera::{CameraConfig, DEPTH_FAR_M};
+use crate::sensing::modality::Modality;
+use crate::sensing::palette::{depth_colour, semantic_palette};
+use crate::sensing::render::Renderer;
+use crate::sensing::weather::{Degradation, Weather};
 use crate::world::{World, WorldSpec};
 
 const PAD: usize = 2;

@@ -1,14 +1,14 @@
 //! Closed-loop driving: a [`Driver`] steers from rendered frames, the judge scores every challenge.
 
-use crate::camera::{CameraConfig, SensorFrame};
+use super::expert::expert_steer;
+use super::judge::{ChallengeOutcome, ExpertTimes, Judge, START_S};
+use super::physics::{Car, CarState, Physics, CONTROL_DT, MAX_STEER_RAD, TARGET_SPEED};
 use crate::error::SimError;
-use crate::expert::expert_steer;
 use crate::hash;
-use crate::judge::{ChallengeOutcome, ExpertTimes, Judge, START_S};
-use crate::modality::Modality;
-use crate::physics::{Car, CarState, Physics, CONTROL_DT, MAX_STEER_RAD, TARGET_SPEED};
-use crate::render::Renderer;
-use crate::weather::{Degradation, Weather};
+use crate::sensing::camera::{CameraConfig, SensorFrame};
+use crate::sensing::modality::Modality;
+use crate::sensing::render::Renderer;
+use crate::sensing::weather::{Degradation, Weather};
 use crate::world::World;
 use serde::{Deserialize, Serialize};
 
@@ -180,7 +180,7 @@ pub struct DriveState<'w> {
 
 impl<'w> DriveState<'w> {
     /// A drive of `cfg.laps` laps of `world`, the car at the start, before its first tick; `expert`
-    /// holds the expert's times through `world`'s challenges ([`crate::measure_expert_times`]),
+    /// holds the expert's times through `world`'s challenges ([`super::expert::measure_expert_times`]),
     /// which the judge's turn time-outs are measured against.
     pub fn new(
         world: &'w World,
@@ -314,9 +314,9 @@ pub fn drive(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::expert::measure_expert_times;
-    use crate::style::Style;
-    use crate::weather::WeatherKind;
+    use crate::driving::expert::measure_expert_times;
+    use crate::sensing::weather::WeatherKind;
+    use crate::world::style::Style;
     use crate::world::{ChallengeKind, WorldSpec};
 
     fn cfg(weather: Weather, laps: u32) -> DriveConfig {

@@ -9,8 +9,7 @@
 //! roof) reports every collider it starts to touch, kerbs included, while the solid body under it
 //! gives the physical response.
 
-use crate::camera::Pose;
-use crate::world::{ColShape, ColliderKind, World};
+use crate::world::{ColShape, ColliderKind, Pose, World};
 use rapier3d::control::{DynamicRayCastVehicleController, WheelTuning};
 use rapier3d::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -450,7 +449,7 @@ impl Physics {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::style::Style;
+    use crate::world::style::Style;
     use crate::world::WorldSpec;
 
     fn origin() -> Pose {

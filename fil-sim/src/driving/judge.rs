@@ -16,7 +16,7 @@
 //! boundary that is not inside an obstacle window) and the drive goes on; each such reset is an
 //! intervention. A car making no progress for 10 s fails its active challenges with "timeout".
 
-use crate::physics::{HALF_LENGTH, HALF_WIDTH};
+use super::physics::{HALF_LENGTH, HALF_WIDTH};
 use crate::world::{ChallengeKind, ColliderKind, World};
 use serde::{Deserialize, Serialize};
 
@@ -43,7 +43,7 @@ pub struct ChallengeOutcome {
 
 /// Seconds the expert takes through each challenge of one world (in the order of
 /// [`World::challenges`]): what the judge's turn time-out is measured against (twice the expert's
-/// time). Measured once per world by [`crate::measure_expert_times`] and shared by every drive
+/// time). Measured once per world by [`super::expert::measure_expert_times`] and shared by every drive
 /// of that world.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ExpertTimes {

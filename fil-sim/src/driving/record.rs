@@ -13,16 +13,16 @@
 //! apply on expert-driven stretches only; the judge resets the car after a failure as in
 //! [`crate::drive`], so a bad learner still gives a full drive.
 
-use crate::camera::CameraConfig;
-use crate::drive::{Driver, Sim};
+use super::drive::{Driver, Sim};
+use super::expert::{expert_steer, measure_expert_times};
+use super::judge::ChallengeOutcome;
+use super::physics::{CarState, TARGET_SPEED};
 use crate::error::SimError;
-use crate::expert::{expert_steer, measure_expert_times};
 use crate::hash;
-use crate::judge::ChallengeOutcome;
-use crate::modality::Modality;
-use crate::physics::{CarState, TARGET_SPEED};
-use crate::render::Renderer;
-use crate::weather::{Degradation, Weather};
+use crate::sensing::camera::CameraConfig;
+use crate::sensing::modality::Modality;
+use crate::sensing::render::Renderer;
+use crate::sensing::weather::{Degradation, Weather};
 use crate::world::World;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -368,8 +368,8 @@ pub fn record(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::camera::SensorFrame;
-    use crate::style::Style;
+    use crate::sensing::camera::SensorFrame;
+    use crate::world::style::Style;
     use crate::world::WorldSpec;
 
     fn run(world: &World, cfg: &RecordConfig) -> (RecordSummary, Vec<RecordedStep>) {
@@ -592,7 +592,7 @@ mod tests {
         assert_eq!(s.frames, 400);
         assert_eq!(s.policy_frames, s.frames);
         assert_eq!(d.calls, s.frames);
-        let mut expert = crate::drive::ExpertDriver::new(&world);
+        let mut expert = crate::driving::drive::ExpertDriver::new(&world);
         let blank = SensorFrame::default();
         for st in &steps {
             assert!(st.policy_active && !st.noise_active, "{st:?}");

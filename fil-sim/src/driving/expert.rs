@@ -2,9 +2,9 @@
 //! into the free lane around obstacles (cosine ramps), with the speed held by the car's PI speed
 //! controller.
 
-use crate::judge::{ExpertTimes, Odometer, START_S};
-use crate::physics::{Car, Physics, CONTROL_DT, MAX_STEER_RAD, TARGET_SPEED};
-use crate::route::wrap_angle;
+use super::judge::{ExpertTimes, Odometer, START_S};
+use super::physics::{Car, Physics, CONTROL_DT, MAX_STEER_RAD, TARGET_SPEED};
+use crate::world::route::wrap_angle;
 use crate::world::World;
 use std::f64::consts::PI;
 
@@ -133,7 +133,7 @@ pub fn measure_expert_times(world: &World) -> ExpertTimes {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::style::Style;
+    use crate::world::style::Style;
     use crate::world::{ChallengeKind, WorldSpec, OBSTACLE_WINDOW};
 
     #[test]

@@ -10,14 +10,13 @@
 //! x86-64-v3 (picked at run time); both run the same IEEE operations in the same order (Rust never
 //! fuses a multiply and an add), so every path gives the same bytes.
 
-use crate::camera::{CameraConfig, Pose, SensorFrame};
+use super::camera::{CameraConfig, SensorFrame};
+use super::modality::Modality;
+use super::weather::{Degradation, Weather, WeatherKind};
 use crate::hash;
-use crate::modality::Modality;
-use crate::palette::tags;
-use crate::route::{SegKind, Segment};
-use crate::scene::{Finish, Shape};
-use crate::weather::{Degradation, Weather, WeatherKind};
-use crate::world::World;
+use crate::world::route::{SegKind, Segment};
+use crate::world::scene::{Finish, Shape};
+use crate::world::{tags, Pose, World};
 use rayon::prelude::*;
 
 const NEAR: f32 = 0.05;
@@ -1209,8 +1208,8 @@ fn degrade_semantic(img: &mut [u8], w: usize, h: usize, ctx: &Ctx) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::palette::CARLA_TAGS;
-    use crate::style::Style;
+    use crate::sensing::palette::CARLA_TAGS;
+    use crate::world::style::Style;
     use crate::world::WorldSpec;
 
     const ALL: [Modality; 3] = [Modality::Rgb, Modality::Depth, Modality::Semantic];
@@ -1424,7 +1423,7 @@ mod tests {
                 assert_eq!(d.len(), n);
                 assert!(d
                     .iter()
-                    .all(|v| *v > 0.0 && *v <= crate::camera::DEPTH_FAR_M));
+                    .all(|v| *v > 0.0 && *v <= crate::sensing::camera::DEPTH_FAR_M));
                 let s = f.semantic.as_ref().unwrap();
                 assert_eq!(s.len(), n);
                 assert!(s.iter().all(|t| (*t as usize) < CARLA_TAGS.len()));
@@ -1688,7 +1687,7 @@ mod tests {
         let mut r = Renderer::new(&w, CameraConfig::default());
         let far = |d: &[f32]| {
             d.iter()
-                .filter(|v| **v >= crate::camera::DEPTH_FAR_M)
+                .filter(|v| **v >= crate::sensing::camera::DEPTH_FAR_M)
                 .count()
         };
         let clear = r.render(&p, &ALL, &Weather::CLEAR, Degradation::SensorPlausible, 3);

@@ -1,6 +1,10 @@
 //! The route centreline: a closed chain of straight lines and circular arcs, parametrised by
-//! arc length `s`.
+//! arc length `s`; and its generation ([`gen_route`]).
 
+use super::style::StyleParams;
+use super::{range, OBSTACLE_WINDOW};
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
 use std::f64::consts::{PI, TAU};
 
 /// Wraps an angle into (-pi, pi].
@@ -230,6 +234,124 @@ impl Route {
             })
             .collect()
     }
+}
+
+/// Builds a closed route: a star-shaped polygon whose corners are rounded with fillets.
+pub(super) fn gen_route(
+    p: &StyleParams,
+    rng: &mut ChaCha8Rng,
+    clearance: f64,
+    long_straights: usize,
+) -> Option<Route> {
+    let n = rng.random_range(p.corners.0..=p.corners.1) as usize;
+    let r_mean = range(rng, p.loop_radius);
+    let mut verts = Vec::with_capacity(n);
+    for i in 0..n {
+        let a = TAU * i as f64 / n as f64 + rng.random_range(-0.22..0.22) * TAU / n as f64;
+        let r = r_mean * rng.random_range(0.72..1.22);
+        verts.push((r * a.cos(), r * a.sin()));
+    }
+    let dir = |i: usize, j: usize| -> (f64, f64, f64) {
+        let (ax, ay) = verts[i % n];
+        let (bx, by) = verts[j % n];
+        let (dx, dy) = (bx - ax, by - ay);
+        let l = (dx * dx + dy * dy).sqrt();
+        (dx / l, dy / l, l)
+    };
+    // Turn angle at every vertex.
+    let mut phi = vec![0.0; n];
+    for (i, ph) in phi.iter_mut().enumerate() {
+        let (ix, iy, _) = dir(i + n - 1, i);
+        let (ox, oy, _) = dir(i, i + 1);
+        *ph = wrap_angle(oy.atan2(ox) - iy.atan2(ix));
+        if ph.abs() < 0.2 {
+            return None;
+        }
+    }
+    let total: f64 = phi.iter().sum();
+    if (total - TAU).abs() > 1e-6 {
+        return None;
+    }
+    // Fillet radii, shrunk to fit the edges.
+    let mut rad: Vec<f64> = (0..n)
+        .map(|_| p.fillets[rng.random_range(0..p.fillets.len())])
+        .collect();
+    let min_r = p.fillets.iter().cloned().fold(f64::MAX, f64::min);
+    let tan_len = |r: f64, ph: f64| r * (ph.abs() / 2.0).tan();
+    for _ in 0..4 {
+        for i in 0..n {
+            let (_, _, l) = dir(i, i + 1);
+            let j = (i + 1) % n;
+            let need = tan_len(rad[i], phi[i]) + tan_len(rad[j], phi[j]) + 14.0;
+            if need > l {
+                rad[i] = (rad[i] * 0.8).max(min_r);
+                rad[j] = (rad[j] * 0.8).max(min_r);
+            }
+        }
+    }
+    let mut segs = Vec::new();
+    let mut s = 0.0;
+    for i in 0..n {
+        let j = (i + 1) % n;
+        let (ux, uy, l) = dir(i, i + 1);
+        let ti = tan_len(rad[i], phi[i]);
+        let tj = tan_len(rad[j], phi[j]);
+        let len = l - ti - tj;
+        if len < 12.0 {
+            return None;
+        }
+        let (vx, vy) = verts[i];
+        let h = uy.atan2(ux);
+        let line = Segment::new(s, len, vx + ti * ux, vy + ti * uy, h, SegKind::Line);
+        let (ex, ey, _) = line.point(len);
+        segs.push(line);
+        s += len;
+        let d = phi[j].signum();
+        let (sn, cs) = h.sin_cos();
+        let arc_len = rad[j] * phi[j].abs();
+        segs.push(Segment::new(
+            s,
+            arc_len,
+            ex,
+            ey,
+            h,
+            SegKind::Arc {
+                cx: ex - d * rad[j] * sn,
+                cy: ey + d * rad[j] * cs,
+                radius: rad[j],
+                dir: d,
+            },
+        ));
+        s += arc_len;
+    }
+    let route = Route { segs, length: s };
+    let long = route
+        .segs
+        .iter()
+        .filter(|g| g.kind == SegKind::Line && g.len >= 2.0 * (OBSTACLE_WINDOW + 4.0))
+        .count();
+    if long < long_straights || !(240.0..=560.0).contains(&route.length) {
+        return None;
+    }
+    // Closure.
+    let (x0, y0, _) = route.point(0.0);
+    let last = route.segs.last()?;
+    let (x1, y1, _) = last.point(last.len);
+    if (x1 - x0).hypot(y1 - y0) > 1e-6 {
+        return None;
+    }
+    // Distant parts of the route must stay apart.
+    let pts = route.samples(2.0);
+    for a in 0..pts.len() {
+        for b in a + 1..pts.len() {
+            let ds = (pts[b].0 - pts[a].0).abs();
+            let ds = ds.min(route.length - ds);
+            if ds > 50.0 && (pts[a].1 - pts[b].1).hypot(pts[a].2 - pts[b].2) < clearance {
+                return None;
+            }
+        }
+    }
+    Some(route)
 }
 
 #[cfg(test)]

@@ -1,4 +1,4 @@
-//! Camera configuration, poses and sensor frames.
+//! Camera configuration and sensor frames (the camera is placed at a [`crate::world::Pose`]).
 
 use crate::error::SimError;
 use serde::{Deserialize, Serialize};
@@ -69,20 +69,6 @@ impl Default for CameraConfig {
             far_m: DEPTH_FAR_M,
         }
     }
-}
-
-/// A car pose on the ground: position of the body centre (m) and heading (rad, counter-clockwise
-/// from +x). `z` is the ground height (0 in these flat worlds).
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Pose {
-    /// East (m).
-    pub x: f64,
-    /// North (m).
-    pub y: f64,
-    /// Up (m).
-    pub z: f64,
-    /// Heading (rad).
-    pub yaw: f64,
 }
 
 /// The images of one moment; only the requested modalities are filled.

@@ -1,38 +1,7 @@
-//! CARLA semantic tags (0.9.14+ numbering, CityScapes-aligned) and colour maps for viewing.
+//! Colour maps for viewing: CARLA's semantic tags (0.9.14+ numbering, CityScapes-aligned; the ids
+//! the world's primitives carry are [`crate::world::tags`]) with their colours, and a depth colour map.
 
-/// CARLA semantic tag ids used by this simulator.
-pub mod tags {
-    /// Unlabeled.
-    pub const UNLABELED: u8 = 0;
-    /// Road surface.
-    pub const ROAD: u8 = 1;
-    /// Sidewalk (and kerb).
-    pub const SIDEWALK: u8 = 2;
-    /// Building.
-    pub const BUILDING: u8 = 3;
-    /// Wall.
-    pub const WALL: u8 = 4;
-    /// Fence.
-    pub const FENCE: u8 = 5;
-    /// Pole (street lamps).
-    pub const POLE: u8 = 6;
-    /// Traffic sign.
-    pub const TRAFFIC_SIGN: u8 = 8;
-    /// Vegetation (trees, hedges).
-    pub const VEGETATION: u8 = 9;
-    /// Terrain (grass, soil).
-    pub const TERRAIN: u8 = 10;
-    /// Sky.
-    pub const SKY: u8 = 11;
-    /// Pedestrian.
-    pub const PEDESTRIAN: u8 = 12;
-    /// Car.
-    pub const CAR: u8 = 14;
-    /// Static props (cones, barriers).
-    pub const STATIC: u8 = 20;
-    /// Road markings.
-    pub const ROAD_LINE: u8 = 24;
-}
+use super::camera::DEPTH_FAR_M;
 
 /// CARLA's tags 0..=28 with their CityScapes colours.
 pub const CARLA_TAGS: [(u8, &str, [u8; 3]); 29] = [
@@ -78,10 +47,10 @@ pub fn semantic_palette(tag: u8) -> [u8; 3] {
 /// Maps planar depth (metres) to a colour for viewing: near = bright yellow, far = dark blue,
 /// no return (the far plane) = black.
 pub fn depth_colour(d: f32) -> [u8; 3] {
-    if !d.is_finite() || d <= 0.0 || d >= crate::camera::DEPTH_FAR_M {
+    if !d.is_finite() || d <= 0.0 || d >= DEPTH_FAR_M {
         return [0, 0, 0];
     }
-    let t = (d.max(1.0).ln() / crate::camera::DEPTH_FAR_M.ln()).clamp(0.0, 1.0);
+    let t = (d.max(1.0).ln() / DEPTH_FAR_M.ln()).clamp(0.0, 1.0);
     let r = 255.0 * (1.0 - t).powf(0.8);
     let g = 255.0
         * (1.0 - (2.0 * t - 1.0).abs())
@@ -95,6 +64,7 @@ pub fn depth_colour(d: f32) -> [u8; 3] {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::world::tags;
 
     #[test]
     fn table_is_indexed_by_tag() {

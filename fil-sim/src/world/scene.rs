@@ -1,7 +1,7 @@
 //! Render geometry: vertical prisms (oriented boxes, cylinders) and spheres, bucketed in a uniform
 //! 2D grid, plus a coarse grid of route segments for classifying ground points.
 
-use crate::route::Route;
+use super::route::Route;
 
 /// Footprint of a primitive.
 #[derive(Clone, Copy, Debug, PartialEq)]
