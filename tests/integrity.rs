@@ -7,10 +7,12 @@
 //! without a panic or an abort, leaving no file behind, or, where the damage touches no byte a reader
 //! uses, gives exactly what the undamaged input gives.
 
+mod common;
+
 use std::collections::BTreeSet;
 use std::fs::File;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
+use std::process::{Command, Stdio};
 use std::sync::{Arc, OnceLock};
 use std::time::{Duration, Instant};
 
@@ -21,82 +23,13 @@ use parquet::arrow::ArrowWriter;
 use parquet::file::metadata::KeyValue;
 use parquet::file::properties::WriterProperties;
 
+use common::{fil, listing, ok, read, refuses_all, scratch};
+
 // ---------------------------------------------------------------------------------------------------------
-// Running the binary
-
-fn fil(dir: &Path, args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_fil"))
-        .args(args)
-        .current_dir(dir)
-        .output()
-        .unwrap_or_else(|e| panic!("cannot spawn fil: {e}"))
-}
-
-fn ok(dir: &Path, args: &[&str]) -> Output {
-    let out = fil(dir, args);
-    assert!(
-        out.status.success(),
-        "`fil {}` in {} failed ({}):\n{}",
-        args.join(" "),
-        dir.display(),
-        out.status,
-        String::from_utf8_lossy(&out.stderr)
-    );
-    out
-}
-
-fn listing(dir: &Path) -> BTreeSet<String> {
-    std::fs::read_dir(dir)
-        .unwrap_or_else(|e| panic!("listing {}: {e}", dir.display()))
-        .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
-        .collect()
-}
-
-fn read(path: &Path) -> Vec<u8> {
-    std::fs::read(path).unwrap_or_else(|e| panic!("reading {}: {e}", path.display()))
-}
+// Running the binary: `common` (`refuses_all`: a clean failure naming every needle, nothing left behind)
 
 fn write(path: &Path, bytes: &[u8]) {
     std::fs::write(path, bytes).unwrap_or_else(|e| panic!("writing {}: {e}", path.display()));
-}
-
-fn scratch(name: &str) -> PathBuf {
-    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(name);
-    if dir.exists() {
-        std::fs::remove_dir_all(&dir).unwrap_or_else(|e| panic!("clearing {}: {e}", dir.display()));
-    }
-    std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("mkdir {}: {e}", dir.display()));
-    dir
-}
-
-/// `fil ARGS` in `dir` must fail with a message containing every one of `needles`, without a panic
-/// or an abort, and leave `dir` as it was.
-fn refuses(dir: &Path, args: &[&str], needles: &[&str]) -> String {
-    let before = listing(dir);
-    let out = fil(dir, args);
-    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
-    let line = args.join(" ");
-    assert!(
-        !out.status.success(),
-        "`fil {line}` succeeded on bad input:\n{stderr}"
-    );
-    assert!(
-        out.status.code().is_some_and(|c| c != 134 && c != 101),
-        "`fil {line}` aborted or panicked ({}):\n{stderr}",
-        out.status
-    );
-    assert!(
-        !stderr.contains("panicked"),
-        "`fil {line}` panicked:\n{stderr}"
-    );
-    for n in needles {
-        assert!(
-            stderr.contains(n),
-            "`fil {line}`: stderr lacks {n:?}:\n{stderr}"
-        );
-    }
-    assert_eq!(listing(dir), before, "`fil {line}` left files behind");
-    stderr
 }
 
 /// A tiny deterministic generator (seeded positions and instants).
@@ -334,7 +267,7 @@ fn huge_declared_image_sizes_are_refused_before_anything_is_sized() {
         vec!["inspect", &h],
     ];
     for args in &runs {
-        refuses(&d, args, &["huge.parquet", "4096"]);
+        refuses_all(&d, args, &["huge.parquet", "4096"]);
     }
     // Within the camera's limits, but not what the rows hold: the stored metadata hash tells, and
     // without one (a file of an older or foreign writer) the first row's byte length does.
@@ -346,7 +279,7 @@ fn huge_declared_image_sizes_are_refused_before_anything_is_sized() {
         |kv| kv.replace("\"height\":32", "\"height\":48"),
     );
     let t = tall.to_string_lossy().into_owned();
-    refuses(
+    refuses_all(
         &d,
         &[
             "train-local",
@@ -369,7 +302,7 @@ fn huge_declared_image_sizes_are_refused_before_anything_is_sized() {
             v.to_string().replace("\"height\":32", "\"height\":48")
         },
     );
-    refuses(
+    refuses_all(
         &d,
         &[
             "train-local",
@@ -402,7 +335,7 @@ fn nan_and_out_of_range_labels_are_refused_naming_file_and_row() {
         );
         let p = d.join(name).to_string_lossy().into_owned();
         let row = format!("row 5, column {column}");
-        refuses(
+        refuses_all(
             &d,
             &[
                 "train-local",
@@ -415,7 +348,7 @@ fn nan_and_out_of_range_labels_are_refused_naming_file_and_row() {
             ],
             &[name, &row],
         );
-        refuses(
+        refuses_all(
             &d,
             &[
                 "transfer",
@@ -438,7 +371,7 @@ fn nan_and_out_of_range_labels_are_refused_naming_file_and_row() {
     );
     let cloud = abs("cloud.parquet");
     let labels = d.join("fused-nan.parquet").to_string_lossy().into_owned();
-    refuses(
+    refuses_all(
         &d,
         &[
             "train-guide",
@@ -471,13 +404,13 @@ fn diverging_training_stops_and_writes_no_model() {
     ];
     local.extend_from_slice(&TRAIN);
     local.extend(["-o", "m.safetensors"]);
-    refuses(&d, &local, &["diverged", "no model was written"]);
+    refuses_all(&d, &local, &["diverged", "no model was written"]);
     let mut transfer = vec![
         "transfer", "--guide", &guide, "--data", &frames, "--lr", "1e9",
     ];
     transfer.extend_from_slice(&TRAIN);
     transfer.extend(["-o", "t.safetensors"]);
-    refuses(&d, &transfer, &["diverged"]);
+    refuses_all(&d, &transfer, &["diverged"]);
 }
 
 #[test]
@@ -522,7 +455,7 @@ fn non_finite_and_flipped_models_are_refused_everywhere() {
             "f.parquet",
         ],
     ] {
-        refuses(&d, &args, &["nan.safetensors", "tensor", "NaN"]);
+        refuses_all(&d, &args, &["nan.safetensors", "tensor", "NaN"]);
     }
     // Flipped bytes anywhere: the stored hashes (or the structure checks) refuse every one, so
     // export-weights never stamps a fresh hash on damaged weights.
@@ -537,7 +470,7 @@ fn non_finite_and_flipped_models_are_refused_everywhere() {
         let mut bad = good.clone();
         bad[i] ^= 1 << rng.below(8);
         write(&d.join("flipped.safetensors"), &bad);
-        refuses(
+        refuses_all(
             &d,
             &[
                 "export-weights",
@@ -631,8 +564,8 @@ fn a_bad_second_output_path_fails_before_anything_is_written() {
             "m.safetensors",
         ];
         args.extend(TRAIN);
-        refuses(&d, &args, &[log]);
-        refuses(
+        refuses_all(&d, &args, &[log]);
+        refuses_all(
             &d,
             &[
                 "train-guide",
@@ -649,7 +582,7 @@ fn a_bad_second_output_path_fails_before_anything_is_written() {
             ],
             &[log],
         );
-        refuses(
+        refuses_all(
             &d,
             &[
                 "transfer",
@@ -665,7 +598,7 @@ fn a_bad_second_output_path_fails_before_anything_is_written() {
             &[log],
         );
     }
-    refuses(
+    refuses_all(
         &d,
         &[
             "train-local",
@@ -680,7 +613,7 @@ fn a_bad_second_output_path_fails_before_anything_is_written() {
         ],
         &["--log"],
     );
-    refuses(
+    refuses_all(
         &d,
         &[
             "export-weights",
@@ -692,7 +625,7 @@ fn a_bad_second_output_path_fails_before_anything_is_written() {
         ],
         &["missing.parquet"],
     );
-    refuses(
+    refuses_all(
         &d,
         &[
             "render",
@@ -706,7 +639,7 @@ fn a_bad_second_output_path_fails_before_anything_is_written() {
         ],
         &["missing/p.png"],
     );
-    refuses(
+    refuses_all(
         &d,
         &[
             "render",
@@ -722,7 +655,7 @@ fn a_bad_second_output_path_fails_before_anything_is_written() {
         &["adir"],
     );
     // fuse-label -o DIR: no DIR.quality.json; a bad quality path: no fused labels.
-    refuses(
+    refuses_all(
         &d,
         &[
             "fuse-label",
@@ -737,7 +670,7 @@ fn a_bad_second_output_path_fails_before_anything_is_written() {
         ],
         &["adir"],
     );
-    refuses(
+    refuses_all(
         &d,
         &[
             "fuse-label",
@@ -960,18 +893,18 @@ fn report_refuses_unreadable_and_foreign_inputs_naming_them() {
     std::fs::remove_dir_all(d.join("r")).expect("rm");
     write(&d.join("truncated.parquet"), &log[..log.len() / 2]);
     write(&d.join("notes.txt"), b"not results\n");
-    refuses(
+    refuses_all(
         &d,
         &["report", "log.parquet", "truncated.parquet", "-o", "r"],
         &["truncated.parquet"],
     );
-    refuses(
+    refuses_all(
         &d,
         &["report", "log.parquet", "notes.txt", "-o", "r"],
         &["notes.txt"],
     );
     let frames = abs("frames.parquet");
-    refuses(
+    refuses_all(
         &d,
         &["report", "log.parquet", &frames, "-o", "r"],
         &["frames.parquet"],
@@ -982,7 +915,7 @@ fn report_refuses_unreadable_and_foreign_inputs_naming_them() {
     write(&sub.join("log.parquet"), &log);
     write(&sub.join("notes.txt"), b"x");
     write(&sub.join("truncated.parquet"), &log[..log.len() / 2]);
-    refuses(
+    refuses_all(
         &d,
         &["report", "results", "-o", "r"],
         &["truncated.parquet"],

@@ -1,6 +1,7 @@
 //! End-to-end tests of `fil report`'s statistics: result tables written with fil-formats' writer, the real
 //! binary run on them, and the Markdown checked for the paired comparisons, the spread between training
-//! seeds and the diagnostics.
+//! seeds and the diagnostics; and `fil report` on the evaluation results of the shared flow
+//! (`common::flow`).
 
 mod common;
 
@@ -303,4 +304,49 @@ fn report_shows_memorisation_when_rows_mark_training_worlds() {
         line(&md, "| local_rgb | private | rgb | town |"),
         "| local_rgb | private | rgb | town | 100.0% [72.2, 100.0] (10/10) | 40.0% [16.8, 68.7] (4/10) | 60.0 |"
     );
+}
+
+// ---------------------------------------------------------------------------------------------------------
+// On the shared flow's results
+
+#[test]
+fn report_without_table1_results_has_no_table1() {
+    let d = common::flow::flow();
+    let only = common::scratch("e2e-report-table2");
+    std::fs::copy(
+        d.join("results/table2.parquet"),
+        only.join("table2.parquet"),
+    )
+    .expect("copy");
+    common::ok(&only, &["report", "table2.parquet", "-o", "report"]);
+    let md = String::from_utf8(common::read(&only.join("report/report.md"))).expect("UTF-8");
+    assert!(md.contains("## Table 2"), "{md}");
+    assert!(
+        !md.contains("## Table 1"),
+        "Table 1 without private/guide results:\n{md}"
+    );
+}
+
+/// `fil report DIR DIR/file` (or `.` and a subfolder) counts each results file once.
+#[test]
+fn report_counts_each_results_file_once() {
+    let d = common::flow::flow();
+    let once = common::scratch("e2e-report-once");
+    common::ok(
+        d,
+        &["report", "results", "-o", &once.join("r").to_string_lossy()],
+    );
+    common::ok(
+        d,
+        &[
+            "report",
+            "results",
+            "results/table2.parquet",
+            "-o",
+            &once.join("r2").to_string_lossy(),
+        ],
+    );
+    let a = std::fs::read_to_string(once.join("r/report.md")).expect("report");
+    let b = std::fs::read_to_string(once.join("r2/report.md")).expect("report");
+    assert_eq!(a, b, "naming a results file twice changed the counts");
 }

@@ -1,14 +1,21 @@
 //! Helpers shared by the end-to-end test files: running the real `fil` binary in scratch folders,
-//! reading what it wrote, and checking that bad input is refused cleanly.
+//! reading what it wrote, and checking that bad input is refused cleanly; [`flow`], the shared
+//! artifacts of the whole FIL flow; [`safetensors`], model files read by hand.
 //!
 //! Each test file is its own crate and uses a subset, hence the `dead_code` allowance.
 #![allow(dead_code)]
+
+pub mod flow;
+pub mod safetensors;
 
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 use serde_json::Value;
+
+/// Image size of the end-to-end datasets and models: the smallest the networks take.
+pub const SIZE: &str = "32x64";
 
 /// Runs `fil ARGS` in `dir`.
 pub fn fil(dir: &Path, args: &[&str]) -> Output {
@@ -75,6 +82,7 @@ pub fn mkdir(dir: &Path, sub: &str) -> PathBuf {
     p
 }
 
+/// The bytes of `path`.
 pub fn read(path: &Path) -> Vec<u8> {
     std::fs::read(path).unwrap_or_else(|e| panic!("reading {}: {e}", path.display()))
 }
@@ -89,30 +97,51 @@ pub fn scratch(name: &str) -> PathBuf {
     dir
 }
 
-/// Runs a command expected to fail in `dir` (its output folder, empty before) and checks the contract.
-pub fn refuses(dir: &Path, args: &[&str], names: &[&str]) {
+/// `fil ARGS` in `dir` (its output folder) must fail cleanly: a non-zero exit that is neither a
+/// panic nor an abort, and `dir` left as it was. Returns stderr.
+fn fails_cleanly(dir: &Path, args: &[&str]) -> String {
     let before = listing(dir);
     let out = fil(dir, args);
-    let stderr = String::from_utf8_lossy(&out.stderr);
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    let line = args.join(" ");
     assert!(
         !out.status.success(),
-        "`fil {}` succeeded on bad input:\n{stderr}",
-        args.join(" ")
+        "`fil {line}` succeeded on bad input:\n{stderr}"
     );
+    assert!(
+        out.status.code().is_some_and(|c| c != 134 && c != 101),
+        "`fil {line}` aborted or panicked ({}):\n{stderr}",
+        out.status
+    );
+    assert!(
+        !stderr.contains("panicked"),
+        "`fil {line}` panicked:\n{stderr}"
+    );
+    assert_eq!(listing(dir), before, "`fil {line}` left files behind");
+    stderr
+}
+
+/// `fil ARGS` in `dir` must fail cleanly (see [`fails_cleanly`]) with a message naming at least
+/// one of `names` (where either of two files may be the one blamed).
+pub fn refuses(dir: &Path, args: &[&str], names: &[&str]) {
+    let stderr = fails_cleanly(dir, args);
     assert!(
         names.iter().any(|n| stderr.contains(n)),
         "`fil {}`: stderr names none of {names:?}:\n{stderr}",
         args.join(" ")
     );
-    assert!(
-        !stderr.contains("panicked"),
-        "`fil {}` panicked:\n{stderr}",
-        args.join(" ")
-    );
-    assert_eq!(
-        listing(dir),
-        before,
-        "`fil {}` left files behind",
-        args.join(" ")
-    );
+}
+
+/// `fil ARGS` in `dir` must fail cleanly (see [`fails_cleanly`]) with a message containing every
+/// one of `needles`. Returns stderr.
+pub fn refuses_all(dir: &Path, args: &[&str], needles: &[&str]) -> String {
+    let stderr = fails_cleanly(dir, args);
+    for n in needles {
+        assert!(
+            stderr.contains(n),
+            "`fil {}`: stderr lacks {n:?}:\n{stderr}",
+            args.join(" ")
+        );
+    }
+    stderr
 }

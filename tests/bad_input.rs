@@ -1,0 +1,278 @@
+//! Bad input: truncated, foreign and mismatched artifacts (many taken from the shared flow,
+//! `common::flow`) make `fil` fail with a non-zero exit and a message naming the file, without a panic,
+//! leaving nothing behind.
+//!
+//! Every command runs the real binary (`CARGO_BIN_EXE_fil`) in a scratch folder with relative paths, the
+//! way a user runs it, at the smallest sizes that exercise every stage (32x64 images, short drives, one
+//! epoch).
+
+mod common;
+
+use common::flow::flow;
+use common::{mkdir, ok, read, refuses, scratch, SIZE};
+
+#[test]
+fn bad_input_fails_cleanly_naming_the_file() {
+    let d = flow();
+    let bad = scratch("e2e-bad");
+    let inputs = mkdir(&bad, "inputs");
+    let cloud = read(&d.join("cloud/scenes.mcap"));
+    std::fs::write(inputs.join("truncated.mcap"), &cloud[..cloud.len() / 2]).expect("write");
+    // Deterministic junk (no magic of any format).
+    let junk: Vec<u8> = (0u32..4096)
+        .map(|i| (i.wrapping_mul(2_654_435_761) >> 13) as u8)
+        .collect();
+    std::fs::write(inputs.join("random.bin"), &junk).expect("write");
+    std::fs::write(inputs.join("notes.mcap"), b"not an episode log\n").expect("write");
+    let p = |rel: &str| d.join(rel).to_string_lossy().into_owned();
+    let inp = |rel: &str| inputs.join(rel).to_string_lossy().into_owned();
+
+    // Labels for other scenes, and a dataset at another image size.
+    ok(
+        &inputs,
+        &[
+            "record",
+            "--style",
+            "downtown",
+            "--seed",
+            "31",
+            "--duration",
+            "6",
+            "-o",
+            "other.mcap",
+        ],
+    );
+    ok(
+        &inputs,
+        &[
+            "render",
+            "other.mcap",
+            "--sensors",
+            "rgb,depth",
+            "--size",
+            SIZE,
+            "--unlabeled",
+            "-o",
+            "other.parquet",
+        ],
+    );
+    ok(
+        &inputs,
+        &[
+            "fuse-label",
+            "--data",
+            "other.parquet",
+            "--models",
+            &p("uploads/upload_rgb.safetensors"),
+            &p("uploads/upload_depth.safetensors"),
+            "-o",
+            "other_fused.parquet",
+        ],
+    );
+    ok(
+        &inputs,
+        &[
+            "render",
+            &p("new/drive.mcap"),
+            "--sensors",
+            "rgb",
+            "--size",
+            "40x80",
+            "-o",
+            "rgb40.parquet",
+        ],
+    );
+
+    let case = |name: &str| mkdir(&bad, name);
+    refuses(
+        &case("inspect-truncated"),
+        &["inspect", &inp("truncated.mcap")],
+        &["truncated.mcap"],
+    );
+    refuses(
+        &case("inspect-truncated-json"),
+        &["inspect", "--json", &inp("truncated.mcap")],
+        &["truncated.mcap"],
+    );
+    refuses(
+        &case("inspect-random"),
+        &["inspect", &inp("random.bin")],
+        &["random.bin"],
+    );
+    refuses(
+        &case("render-unknown-weather-in-mix"),
+        &[
+            "render",
+            &inp("other.mcap"),
+            "--weather",
+            "clear,hail",
+            "-o",
+            "out.parquet",
+        ],
+        &["hail"],
+    );
+    refuses(
+        &case("record-bad-perturbation"),
+        &[
+            "record",
+            "--duration",
+            "5",
+            "--noise-peak",
+            "0.5,2",
+            "-o",
+            "out.mcap",
+        ],
+        &["--noise-peak", "peak"],
+    );
+    refuses(
+        &case("train-unknown-balance"),
+        &[
+            "train-local",
+            "--data",
+            &p("robots/rgb.parquet"),
+            "--sensor",
+            "rgb",
+            "--balance",
+            "everything",
+            "-o",
+            "m.safetensors",
+        ],
+        &["everything"],
+    );
+    refuses(
+        &case("render-non-mcap"),
+        &["render", &inp("notes.mcap"), "-o", "out.parquet"],
+        &["notes.mcap"],
+    );
+    refuses(
+        &case("render-truncated"),
+        &[
+            "render",
+            &inp("truncated.mcap"),
+            "--size",
+            SIZE,
+            "-o",
+            "out.parquet",
+        ],
+        &["truncated.mcap"],
+    );
+    refuses(
+        &case("train-unlabeled"),
+        &[
+            "train-local",
+            "--data",
+            &p("cloud/scenes.parquet"),
+            "--sensor",
+            "rgb",
+            "--epochs",
+            "1",
+            "-o",
+            "out.safetensors",
+        ],
+        &["scenes.parquet"],
+    );
+    refuses(
+        &case("train-missing-sensor"),
+        &[
+            "train-local",
+            "--data",
+            &p("robots/rgb.parquet"),
+            "--sensor",
+            "depth",
+            "--epochs",
+            "1",
+            "-o",
+            "out.safetensors",
+        ],
+        &["rgb.parquet"],
+    );
+    // The labels match none of the scenes. (The message names the dataset; naming the labels file too
+    // would be better, so either is accepted.)
+    refuses(
+        &case("guide-foreign-labels"),
+        &[
+            "train-guide",
+            "--data",
+            &p("cloud/scenes.parquet"),
+            "--labels",
+            &inp("other_fused.parquet"),
+            "--sensor",
+            "rgb",
+            "--epochs",
+            "1",
+            "-o",
+            "out.safetensors",
+        ],
+        &["other_fused.parquet", "scenes.parquet"],
+    );
+    refuses(
+        &case("fuse-duplicate-id"),
+        &[
+            "fuse-label",
+            "--data",
+            &p("cloud/scenes.parquet"),
+            "--models",
+            &p("uploads/upload_rgb.safetensors"),
+            &p("models/private_rgb.safetensors"),
+            "-o",
+            "out.parquet",
+        ],
+        &["upload_rgb.safetensors", "private_rgb.safetensors"],
+    );
+    refuses(
+        &case("fuse-sensor-absent"),
+        &[
+            "fuse-label",
+            "--data",
+            &p("robots/depth.parquet"),
+            "--models",
+            &p("uploads/upload_rgb.safetensors"),
+            "-o",
+            "out.parquet",
+        ],
+        &["upload_rgb.safetensors", "depth.parquet"],
+    );
+    refuses(
+        &case("transfer-other-size"),
+        &[
+            "transfer",
+            "--guide",
+            &p("models/guide_rgb.safetensors"),
+            "--data",
+            &inp("rgb40.parquet"),
+            "--epochs",
+            "1",
+            "-o",
+            "out.safetensors",
+        ],
+        &["guide_rgb.safetensors", "rgb40.parquet"],
+    );
+    refuses(
+        &case("transfer-other-sensor"),
+        &[
+            "transfer",
+            "--guide",
+            &p("models/guide_rgb.safetensors"),
+            "--data",
+            &p("robots/depth.parquet"),
+            "--epochs",
+            "1",
+            "-o",
+            "out.safetensors",
+        ],
+        &["depth.parquet"],
+    );
+    refuses(
+        &case("evaluate-not-a-model"),
+        &[
+            "evaluate",
+            "--model",
+            &p("cloud/scenes.parquet"),
+            "--laps",
+            "1",
+            "-o",
+            "out.parquet",
+        ],
+        &["scenes.parquet"],
+    );
+}

@@ -1,0 +1,168 @@
+//! The pipeline runner on `pipelines/smoke.toml`: every declared output is made, and a second run is
+//! served from the cache without running anything.
+//!
+//! Every command runs the real binary (`CARGO_BIN_EXE_fil`) in a scratch folder with relative paths, the
+//! way a user runs it, at the smallest sizes that exercise every stage (32x64 images, short drives, one
+//! epoch).
+
+mod common;
+
+use std::collections::BTreeMap;
+use std::process::Output;
+
+use common::{inspect, mkdir, ok, read, scratch};
+use serde_json::Value;
+
+/// Every path a pipeline's stages declare in `outs` (params and matrix values substituted), and the number
+/// of stage instances (a matrix stage counts once per combination).
+fn declared_outs(pipeline: &str) -> (Vec<String>, usize) {
+    let spec: toml::Table = toml::from_str(pipeline).expect("smoke.toml parses");
+    let params: BTreeMap<String, String> = spec["params"]
+        .as_table()
+        .expect("params")
+        .iter()
+        .map(|(k, v)| {
+            (
+                k.clone(),
+                v.as_str().map_or_else(|| v.to_string(), str::to_owned),
+            )
+        })
+        .collect();
+    let subst = |s: &str, vars: &BTreeMap<String, String>| {
+        let mut s = s.to_owned();
+        for (k, v) in vars {
+            s = s.replace(&format!("${{{k}}}"), v);
+        }
+        assert!(!s.contains("${"), "unsubstituted variable in {s}");
+        s
+    };
+    let mut outs = Vec::new();
+    let mut instances = 0;
+    for (name, stage) in spec["stages"].as_table().expect("stages") {
+        // The matrix: every combination of its values.
+        let mut combos = vec![params.clone()];
+        if let Some(m) = stage.get("matrix").and_then(|m| m.as_table()) {
+            for (k, vals) in m {
+                // An array, or "${param}" naming an array param.
+                let vals = match vals.as_str().and_then(|v| v.strip_prefix("${")) {
+                    Some(p) => spec["params"][p.trim_end_matches('}')].as_array(),
+                    None => vals.as_array(),
+                }
+                .unwrap_or_else(|| panic!("{name}: matrix {k}"));
+                combos = combos
+                    .iter()
+                    .flat_map(|c| {
+                        vals.iter().map(move |v| {
+                            let mut c = c.clone();
+                            c.insert(k.clone(), v.as_str().expect("matrix value").to_owned());
+                            c
+                        })
+                    })
+                    .collect();
+            }
+        }
+        instances += combos.len();
+        for vars in &combos {
+            for o in stage["outs"]
+                .as_array()
+                .unwrap_or_else(|| panic!("{name}: outs"))
+            {
+                outs.push(subst(o.as_str().expect("out"), vars));
+            }
+        }
+    }
+    outs.sort();
+    outs.dedup();
+    (outs, instances)
+}
+
+#[test]
+fn smoke_pipeline_runs_then_is_cached() {
+    let root = scratch("e2e-smoke");
+    let pipelines = mkdir(&root, "pipelines");
+    let text = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../pipelines/smoke.toml"
+    ))
+    .expect("reading pipelines/smoke.toml");
+    std::fs::write(pipelines.join("smoke.toml"), &text).expect("copy smoke.toml");
+    let args = [
+        "run",
+        "pipelines/smoke.toml",
+        "--set",
+        "robot_s=15",
+        "--set",
+        "cloud_s=8",
+        "--set",
+        "new_s=10",
+        "--set",
+        "epochs=1",
+        "--set",
+        "guide_epochs=1",
+        "--set",
+        "new_epochs=1",
+    ];
+    let first = ok(&root, &args);
+    let log = |o: &Output| {
+        format!(
+            "{}{}",
+            String::from_utf8_lossy(&o.stdout),
+            String::from_utf8_lossy(&o.stderr)
+        )
+    };
+    let first_log = log(&first);
+    let (outs, stages) = declared_outs(&text);
+    assert!(outs.len() >= 40, "only {} outputs declared", outs.len());
+    let mut kinds: BTreeMap<String, usize> = BTreeMap::new();
+    for out in &outs {
+        let path = pipelines.join(out);
+        assert!(
+            path.exists(),
+            "declared output {out} is missing:\n{first_log}"
+        );
+        let rel = format!("pipelines/{out}");
+        let kind = if path.is_dir() {
+            assert!(path.join("report.md").is_file(), "{out}: no report.md");
+            "report".to_owned()
+        } else if out.ends_with(".json") {
+            serde_json::from_slice::<Value>(&read(&path)).unwrap_or_else(|e| panic!("{out}: {e}"));
+            "json".to_owned()
+        } else {
+            inspect(&root, &rel)["kind"]
+                .as_str()
+                .unwrap_or("?")
+                .to_owned()
+        };
+        *kinds.entry(kind).or_default() += 1;
+    }
+    for k in [
+        "episode",
+        "dataset",
+        "model",
+        "train-log",
+        "fusion",
+        "eval",
+        "report",
+        "json",
+    ] {
+        assert!(kinds.contains_key(k), "no {k} among the outputs: {kinds:?}");
+    }
+    let summary = |l: &str| l.lines().find(|x| x.contains(" ran, ")).map(str::to_owned);
+    let s1 = summary(&first_log).unwrap_or_else(|| panic!("no summary line:\n{first_log}"));
+    assert!(
+        s1.contains(&format!(": {stages} ran, 0 up to date, 0 failed")),
+        "want all {stages} stages run: {s1}"
+    );
+
+    let second = ok(&root, &args);
+    let second_log = log(&second);
+    let s2 = summary(&second_log).unwrap_or_else(|| panic!("no summary line:\n{second_log}"));
+    assert!(
+        s2.contains(": 0 ran,") && s2.contains(" 0 failed"),
+        "second run reran stages: {s2}\n{second_log}"
+    );
+    assert!(
+        !second_log.lines().any(|l| l.starts_with("running")),
+        "second run ran something:\n{second_log}"
+    );
+}
