@@ -1,7 +1,8 @@
 //! End-to-end tests of online FIL on an exchange (Algorithm 1): `fil robot` uploads to a `file://`
 //! exchange, `fil cloud serve` reviews, acks, fuses and publishes guide generations, a robot takes
 //! the guide and transfers. Also: bad uploads refused with a reason each, a second pass that does
-//! nothing, the same inputs giving the same manifests byte for byte, and a cloud killed (-9) in
+//! nothing, the same inputs giving the same manifests byte for byte, a published generation
+//! replayed from its manifest (`fil cloud replay`) into the same guide, and a cloud killed (-9) in
 //! the middle of a pass resuming with nothing lost or counted twice.
 //!
 //! Every command runs the real binary at the smallest sizes (32x64 images, 10 s drives, one epoch).
@@ -14,7 +15,7 @@ use std::process::{Command, Stdio};
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
-use common::{fil, ok, read, scratch};
+use common::{fil, listing, ok, read, scratch};
 use fil_exchange::{Ack, Exchange, GenerationManifest, UploadId, UploadManifest, Verdict};
 
 const SIZE: &str = "32x64";
@@ -271,6 +272,7 @@ fn one_online_round_with_bad_uploads_on_file() {
         assert_eq!(meta.model_id, format!("guide_{sensor}_g1"));
         assert_eq!(meta.architecture, g.guide_spec);
     }
+    replays(&d, &ex);
 
     // Nothing pending, nothing due: a second pass writes nothing.
     let before = tree(&d.join("ex"));
@@ -415,6 +417,127 @@ fn one_online_round_with_bad_uploads_on_file() {
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("robot id"));
     assert!(!d.join("x").exists());
+}
+
+/// Copies the folder `from` to `to`.
+fn copy_tree(from: &Path, to: &Path) {
+    for (rel, bytes) in tree(from) {
+        let path = to.join(rel);
+        std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+        std::fs::write(&path, bytes).unwrap();
+    }
+}
+
+/// Runs a `fil` command that must fail, naming every one of `words`, and write nothing in `d`
+/// (nor in the exchange folder `ex`).
+fn refused(d: &Path, ex: &Path, args: &[&str], words: &[&str]) {
+    let (before, exchange) = (listing(d), tree(ex));
+    let out = fil(d, args);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "`fil {}` succeeded", args.join(" "));
+    for w in words {
+        assert!(
+            err.contains(w),
+            "`fil {}`: no `{w}` in:\n{err}",
+            args.join(" ")
+        );
+    }
+    assert!(!err.contains("panicked"), "{err}");
+    assert_eq!(listing(d), before, "`fil {}` left files", args.join(" "));
+    assert!(
+        tree(ex) == exchange,
+        "`fil {}` wrote to the exchange",
+        args.join(" ")
+    );
+}
+
+/// `fil cloud replay` of generation rgb/1: identical from the manifest alone; a wrong dataset or
+/// a tampered manifest fails with both hashes and writes nothing.
+fn replays(d: &Path, ex: &Exchange) {
+    let g = generations(ex, "rgb").remove(0);
+    let args = |url: &'static str, data: &'static str, out: &'static str| {
+        vec![
+            "cloud",
+            "replay",
+            "--exchange",
+            url,
+            "--generation",
+            "1",
+            "--sensor",
+            "rgb",
+            "--data",
+            data,
+            "-o",
+            out,
+        ]
+    };
+    let before = tree(&d.join("ex"));
+    let out = stdout(&ok(d, &args("ex", "cloud.parquet", "replayed.safetensors")));
+    assert!(
+        out.contains(&format!(
+            "replayed rgb/1: identical (sha256 {})",
+            g.guide.sha256
+        )),
+        "{out}"
+    );
+    assert_eq!(
+        read(&d.join("replayed.safetensors")),
+        ex.guide(&g, 1 << 30).unwrap()
+    );
+    assert!(
+        tree(&d.join("ex")) == before,
+        "the replay wrote to the exchange"
+    );
+
+    // Another dataset than the cloud's: refused before any work, naming both hashes.
+    let rgb = fil_formats::FrameReader::open(&d.join("rgb.parquet"))
+        .unwrap()
+        .info()
+        .content_hash
+        .clone();
+    refused(
+        d,
+        &d.join("ex"),
+        &args("ex", "rgb.parquet", "bad.safetensors"),
+        &["cloud_data_hash", rgb.as_str(), g.cloud_data_hash.as_str()],
+    );
+
+    // Tampered manifests (on a copy of the exchange): another seed gives another guide, another
+    // fusion rule other labels; each fails naming the manifest's hash and the rebuilt one.
+    let tampered = d.join("ex-tampered");
+    copy_tree(&d.join("ex"), &tampered);
+    let manifest = tampered.join("generations/rgb/1.json");
+    let original: serde_json::Value = serde_json::from_slice(&read(&manifest)).unwrap();
+    for (key, value, word, hash) in [
+        (
+            "train",
+            serde_json::json!(1),
+            "rebuilt guide has sha256",
+            &g.guide.sha256,
+        ),
+        (
+            "fusion",
+            serde_json::json!("mean"),
+            "rebuilt fused labels have sha256",
+            &g.fused_labels.sha256,
+        ),
+    ] {
+        let mut m = original.clone();
+        if key == "train" {
+            m["train"]["seed"] = value;
+        } else {
+            m[key] = value;
+        }
+        let text = fil_formats::json::to_canonical_string(&m).unwrap() + "\n";
+        std::fs::write(&manifest, text).unwrap();
+        refused(
+            d,
+            &tampered,
+            &args("ex-tampered", "cloud.parquet", "bad.safetensors"),
+            &["replayed rgb/1 differs", word, hash.as_str()],
+        );
+    }
+    std::fs::remove_dir_all(&tampered).unwrap();
 }
 
 /// Every file under `dir` with its bytes, relative paths sorted.

@@ -14,7 +14,8 @@
 //!    trained (`fil train-guide`) and published as the next generation of that sensor.
 //!
 //! Everything written to the exchange is write-once; a generation another worker published first
-//! is left to it.
+//! is left to it. The fusion and the training go through [`crate::cmd::generation`], which
+//! `fil cloud replay` ([`crate::cmd::replay`]) reruns from a generation's manifest.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -29,12 +30,13 @@ use fil_exchange::{
 use fil_formats::{FrameReader, Sensor};
 use fil_train::{FusionRule, Policy};
 
-use crate::cmd::fuse::{self, FuseArgs};
-use crate::cmd::train::{self, TrainGuideArgs, TrainOpts};
+use crate::cmd::generation::{self, GuideSettings};
+use crate::cmd::replay::{self, ReplayArgs};
+use crate::cmd::train::TrainOpts;
 use crate::progress;
 
 /// The version of fil written into acks and generation manifests.
-const FIL_VERSION: &str = env!("CARGO_PKG_VERSION");
+pub(crate) const FIL_VERSION: &str = env!("CARGO_PKG_VERSION");
 
 /// Arguments of `fil cloud`.
 #[derive(Args, Debug)]
@@ -49,6 +51,8 @@ pub struct CloudArgs {
 pub enum CloudCommand {
     /// Review and ack the robots' uploads, fuse them, train and publish a guide per sensor.
     Serve(ServeArgs),
+    /// Rebuild a published generation's guide from its manifest and check it is identical.
+    Replay(ReplayArgs),
 }
 
 /// Arguments of `fil cloud serve`.
@@ -101,6 +105,7 @@ pub struct ServeArgs {
 pub fn run(a: &CloudArgs) -> Result<()> {
     match &a.command {
         CloudCommand::Serve(s) => serve(s),
+        CloudCommand::Replay(r) => replay::run(r),
     }
 }
 
@@ -111,6 +116,7 @@ struct Cloud<'a> {
     work: PathBuf,
     info: fil_formats::DatasetInfo,
     sensors: Vec<Sensor>,
+    settings: GuideSettings,
     /// Steering of each reviewed model on the cloud's scenes, by blob hash (`--outlier-mae`).
     predictions: BTreeMap<String, BTreeMap<String, f32>>,
 }
@@ -176,6 +182,10 @@ pub fn serve(a: &ServeArgs) -> Result<()> {
         work,
         info,
         sensors,
+        settings: GuideSettings {
+            arch: a.arch.clone(),
+            opts: a.opts.clone(),
+        },
         predictions: BTreeMap::new(),
     };
     loop {
@@ -248,26 +258,10 @@ impl Cloud<'_> {
         Ok(pass)
     }
 
-    fn local_model(&self, sha256: &str) -> PathBuf {
-        self.work
-            .join("uploads")
-            .join(format!("{sha256}.safetensors"))
-    }
-
     /// The upload's model in the working folder, downloaded (and hash-checked) unless a copy with
     /// the right hash is there.
     fn fetch_model(&self, blob: &fil_exchange::BlobRef) -> Result<PathBuf, ExchangeError> {
-        let path = self.local_model(&blob.sha256);
-        if fil_formats::file_sha256(&path).ok().as_deref() == Some(blob.sha256.as_str()) {
-            return Ok(path);
-        }
-        let bytes = self.ex.get_blob(blob, self.a.max_upload_bytes)?;
-        fil_formats::write_bytes_atomic(&path, &bytes).map_err(|e| ExchangeError::Folder {
-            url: self.a.exchange.clone(),
-            path: path.display().to_string(),
-            source: std::io::Error::other(e.to_string()),
-        })?;
-        Ok(path)
+        generation::fetch_upload(&self.ex, blob, &self.work, self.a.max_upload_bytes)
     }
 
     /// Reviews one upload. Bad uploads give a refusing ack; only failures of the store (or of
@@ -518,11 +512,7 @@ impl Cloud<'_> {
             return Ok(());
         }
         // One fusion serves every sensor: the labels are of the cloud's scenes.
-        let tag_source = fil_formats::json::to_canonical_string(&serde_json::json!({
-            "inputs": inputs,
-            "cloud_data_hash": self.info.content_hash,
-        }))?;
-        let tag = fil_formats::sha256_hex(tag_source.as_bytes())[..16].to_string();
+        let tag = generation::tag(&inputs, &self.info.content_hash)?;
         let mut models = Vec::new();
         for blob in &blobs {
             models.push(
@@ -531,32 +521,19 @@ impl Cloud<'_> {
             );
         }
         let fused = self.work.join(format!("fused-{tag}.parquet"));
-        fuse::run(&FuseArgs {
-            data: self.a.data.clone(),
+        generation::fuse_uploads(
+            &self.a.data,
             models,
-            method: FusionRule::Median,
-            truth: None,
-            quality_json: None,
-            corrupt: Vec::new(),
-            batch: self.a.batch,
-            seed: self.a.opts.seed,
-            output: fused.clone(),
-        })
-        .with_context(|| format!("fusing {} uploads", inputs.len()))?;
+            FusionRule::Median,
+            self.a.batch,
+            self.settings.opts.seed,
+            &fused,
+            None,
+        )?;
         let fused_blob = self.put_file(&fused)?;
         for (sensor, n) in due {
             let guide = self.work.join(format!("guide-{sensor}-{tag}.safetensors"));
-            let mut opts = self.a.opts.clone();
-            opts.model_id = Some(format!("guide_{sensor}_g{n}"));
-            train::train_guide(&TrainGuideArgs {
-                data: self.a.data.clone(),
-                labels: fused.clone(),
-                sensor,
-                arch: self.a.arch.clone(),
-                output: guide.clone(),
-                opts,
-            })
-            .with_context(|| format!("training generation {n} of the {sensor} guide"))?;
+            generation::train_guide(&self.a.data, &fused, sensor, n, &self.settings, &guide)?;
             let guide_blob = self.put_file(&guide)?;
             let (meta, _) = fil_formats::read_model(&guide)
                 .with_context(|| format!("reading {}", guide.display()))?;
@@ -570,7 +547,7 @@ impl Cloud<'_> {
                 fused_labels: fused_blob.clone(),
                 fusion: FusionRule::Median.to_string(),
                 cloud_data_hash: self.info.content_hash.clone(),
-                train: self.train_json(),
+                train: self.settings.to_json(),
                 fil_version: FIL_VERSION.to_string(),
             };
             match self.ex.publish_generation(&g) {
@@ -602,23 +579,5 @@ impl Cloud<'_> {
         self.ex
             .put_blob(&bytes)
             .with_context(|| format!("storing {}", path.display()))
-    }
-
-    /// The guides' training settings, as the generation manifest records them.
-    fn train_json(&self) -> serde_json::Value {
-        let o = &self.a.opts;
-        serde_json::json!({
-            "arch": self.a.arch,
-            "epochs": o.epochs,
-            "batch_size": o.batch_size,
-            "lr": o.lr,
-            "l2": o.l2,
-            "seed": o.seed,
-            "threads": o.threads,
-            "val_fraction": o.val_fraction,
-            "augment": o.augment,
-            "shuffle_buffer": o.shuffle_buffer,
-            "balance": o.balance.to_string(),
-        })
     }
 }

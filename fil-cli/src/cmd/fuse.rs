@@ -153,11 +153,50 @@ fn quality_path(a: &FuseArgs) -> PathBuf {
     })
 }
 
+/// What a fusion table's metadata records as the names of its inputs (`data`, `models`).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct InputNames {
+    /// The cloud's dataset.
+    pub data: String,
+    /// The models, in `--models` order.
+    pub models: Vec<String>,
+}
+
+impl InputNames {
+    /// The names a fusion table records (its metadata's `data` and `models`), if it records both.
+    pub fn of(table: &FusionTable) -> Option<InputNames> {
+        let data = table.extra.get("data")?.as_str()?.to_string();
+        let models = table
+            .extra
+            .get("models")?
+            .as_array()?
+            .iter()
+            .map(|m| m.as_str().map(str::to_string))
+            .collect::<Option<Vec<_>>>()?;
+        Some(InputNames { data, models })
+    }
+}
+
 /// Runs `fil fuse-label`.
 ///
 /// The outputs (the fused labels and, with `--truth`, the quality JSON) are checked before any
 /// work and committed together: both files or neither.
 pub fn run(a: &FuseArgs) -> Result<()> {
+    fuse_named(a, None)
+}
+
+/// [`run`], recording `names` as the inputs' names in the labels' metadata instead of the paths
+/// given (`fil cloud replay` rebuilds labels the cloud fused from files in its own folders).
+pub fn fuse_named(a: &FuseArgs, names: Option<&InputNames>) -> Result<()> {
+    if let Some(n) = names {
+        if n.models.len() != a.models.len() {
+            bail!(
+                "{} model names for {} models",
+                n.models.len(),
+                a.models.len()
+            );
+        }
+    }
     fil_formats::check_writable(&a.output)
         .with_context(|| format!("output {}", a.output.display()))?;
     if a.truth.is_some() {
@@ -248,9 +287,12 @@ pub fn run(a: &FuseArgs) -> Result<()> {
         method: a.method.to_string(),
         rows,
         extra: serde_json::json!({
-            "data": a.data.display().to_string(),
+            "data": names.map_or_else(|| a.data.display().to_string(), |n| n.data.clone()),
             "dataset_hash": reader.info().content_hash,
-            "models": a.models.iter().map(|m| m.display().to_string()).collect::<Vec<_>>(),
+            "models": names.map_or_else(
+                || a.models.iter().map(|m| m.display().to_string()).collect::<Vec<_>>(),
+                |n| n.models.clone(),
+            ),
             "missing_predictions": table_missing(&preds, scenes.len()),
             "scenes_without_label": unlabeled,
             "corrupted": corrupt.iter().map(|(k, v)| format!("{k}:{v:?}")).collect::<Vec<_>>(),
