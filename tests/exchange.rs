@@ -2,8 +2,9 @@
 //! exchange, `fil cloud serve` reviews, acks, fuses and publishes guide generations, a robot takes
 //! the guide and transfers. Also: bad uploads refused with a reason each, a second pass that does
 //! nothing, the same inputs giving the same manifests byte for byte, a published generation
-//! replayed from its manifest (`fil cloud replay`) into the same guide, and a cloud killed (-9) in
-//! the middle of a pass resuming with nothing lost or counted twice.
+//! replayed from its manifest (`fil cloud replay`) into the same guide, the traffic tables of
+//! robots and cloud and their section of `fil report`, and a cloud killed (-9) in the middle of a
+//! pass resuming with nothing lost or counted twice.
 //!
 //! Every command runs the real binary at the smallest sizes (32x64 images, 10 s drives, one epoch).
 
@@ -273,6 +274,7 @@ fn one_online_round_with_bad_uploads_on_file() {
         assert_eq!(meta.architecture, g.guide_spec);
     }
     replays(&d, &ex);
+    first_traffic(&d, &ex);
 
     // Nothing pending, nothing due: a second pass writes nothing.
     let before = tree(&d.join("ex"));
@@ -282,6 +284,10 @@ fn one_online_round_with_bad_uploads_on_file() {
         "{again}"
     );
     assert_eq!(tree(&d.join("ex")), before);
+    // ... but it appends its polls to the cloud's traffic table, as a second run.
+    let runs: std::collections::BTreeSet<u32> =
+        traffic(&d.join("work")).iter().map(|r| r.run).collect();
+    assert_eq!(runs.into_iter().collect::<Vec<_>>(), vec![1, 2]);
 
     // A new robot asks for the guide of its sensor and transfers it.
     let c = robot(&d, url, "c", "rgb", &[]);
@@ -296,6 +302,19 @@ fn one_online_round_with_bad_uploads_on_file() {
         read(&d.join("c/guide_rgb_g1.safetensors")),
         ex.guide(&generations(&ex, "rgb")[0], 1 << 30).unwrap()
     );
+    let fetch = traffic(&d.join("c"))
+        .into_iter()
+        .find(|r| r.activity == "guide")
+        .expect("c's guide row");
+    assert_eq!(
+        (fetch.generation, fetch.sensor.as_deref()),
+        (Some(1), Some("rgb"))
+    );
+    assert!(
+        fetch.bytes_down >= generations(&ex, "rgb")[0].guide.bytes,
+        "{fetch:?}"
+    );
+    communication_report(&d);
     // Its upload changes the set: the next pass publishes generation 2 of both sensors.
     let out = cloud(&d, url, &["--max-upload-bytes", &limit]);
     assert!(
@@ -417,6 +436,107 @@ fn one_online_round_with_bad_uploads_on_file() {
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("robot id"));
     assert!(!d.join("x").exists());
+}
+
+/// The rows of `dir/traffic.parquet`.
+fn traffic(dir: &Path) -> Vec<fil_formats::TrafficRow> {
+    fil_formats::read_traffic(&dir.join("traffic.parquet"))
+        .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
+        .0
+}
+
+/// The traffic tables after the first round: robot a's upload and guide request, the cloud's
+/// reviews, fusion and publications, each with counts that fit what moved.
+fn first_traffic(d: &Path, ex: &Exchange) {
+    let rows = traffic(&d.join("a"));
+    let upload = rows
+        .iter()
+        .find(|r| r.activity == "upload")
+        .expect("a's upload row");
+    let model = std::fs::metadata(d.join("a/upload_r1.safetensors"))
+        .unwrap()
+        .len();
+    assert!(
+        upload.bytes_up >= model && upload.requests >= 2,
+        "{upload:?} (model {model} bytes)"
+    );
+    assert_eq!(
+        (
+            upload.run,
+            upload.side.as_str(),
+            upload.robot.as_deref(),
+            upload.round,
+            upload.upload_seq
+        ),
+        (1, "robot", Some("a"), Some(1), Some(1))
+    );
+    let ask = rows
+        .iter()
+        .find(|r| r.activity == "guide")
+        .expect("a's guide row");
+    assert!(
+        ask.generation.is_none() && ask.requests >= 1 && ask.bytes_up == 0,
+        "{ask:?}"
+    );
+    let cloud = traffic(&d.join("work"));
+    assert!(cloud
+        .iter()
+        .all(|r| r.side == "cloud" && r.run == 1 && r.requests > 0));
+    let (a1, _) = ex.upload(&id("a", 1)).unwrap();
+    let review = cloud
+        .iter()
+        .find(|r| r.activity == "review" && r.robot.as_deref() == Some("a"))
+        .expect("the review of a#1");
+    assert!(
+        review.bytes_down >= a1.blob.bytes && review.bytes_up > 0,
+        "{review:?}"
+    );
+    let reviewed: std::collections::BTreeSet<&str> = cloud
+        .iter()
+        .filter(|r| r.activity == "review")
+        .filter_map(|r| r.robot.as_deref())
+        .collect();
+    assert_eq!(reviewed.len(), 8, "{reviewed:?}");
+    for sensor in ["rgb", "depth"] {
+        let g = &generations(ex, sensor)[0];
+        let publish = cloud
+            .iter()
+            .find(|r| r.activity == "publish" && r.sensor.as_deref() == Some(sensor))
+            .expect("a publish row");
+        assert_eq!(publish.generation, Some(1));
+        assert!(publish.bytes_up >= g.guide.bytes, "{publish:?}");
+        let fuse = cloud
+            .iter()
+            .find(|r| r.activity == "fuse")
+            .expect("the fusion row");
+        assert!(fuse.bytes_up >= g.fused_labels.bytes, "{fuse:?}");
+    }
+}
+
+/// `fil report` on the traffic tables: a Communication section whose totals are the tables' sums.
+fn communication_report(d: &Path) {
+    let (mut requests, mut up, mut down) = (0, 0, 0);
+    for dir in ["a", "b", "c", "work"] {
+        for r in traffic(&d.join(dir)) {
+            requests += r.requests;
+            up += r.bytes_up;
+            down += r.bytes_down;
+        }
+    }
+    let out = stdout(&ok(d, &["report", "a", "b", "c", "work", "-o", "rep"]));
+    assert!(out.contains("## Communication"), "{out}");
+    let md = String::from_utf8(read(&d.join("rep/report.md"))).unwrap();
+    for line in [
+        "| a | robot |",
+        "| a | cloud |",
+        "| c | robot |",
+        "| rgb/1 | cloud |",
+        "| rgb/1 | robot |",
+        "| depth/1 | cloud |",
+        &format!("| all | {requests} | {up} | {down} |"),
+    ] {
+        assert!(md.contains(line), "no `{line}` in:\n{md}");
+    }
 }
 
 /// Copies the folder `from` to `to`.

@@ -12,6 +12,7 @@ mod plot;
 mod preview;
 mod progress;
 mod stats;
+mod traffic;
 
 use clap::{Parser, Subcommand};
 

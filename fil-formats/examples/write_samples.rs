@@ -11,10 +11,10 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use fil_formats::{
-    write_eval, write_fusion, write_model, write_train_log, CameraFrame, ControlCommand,
-    EpisodeHeader, EpisodeWriter, EvalRow, Frame, FrameLabels, FrameMeta, FrameWriter, FusionRow,
-    FusionTable, ImageSpec, ModelMeta, NamedTensor, Role, Sensor, StoreDtype, TrainLogRow,
-    VehicleState, MODEL_FORMAT_VERSION,
+    write_eval, write_fusion, write_model, write_traffic, write_train_log, CameraFrame,
+    ControlCommand, EpisodeHeader, EpisodeWriter, EvalRow, Frame, FrameLabels, FrameMeta,
+    FrameWriter, FusionRow, FusionTable, ImageSpec, ModelMeta, NamedTensor, Role, Sensor,
+    StoreDtype, TrafficRow, TrainLogRow, VehicleState, MODEL_FORMAT_VERSION,
 };
 use serde_json::json;
 
@@ -214,6 +214,25 @@ fn write_all(dir: &Path) -> fil_formats::Result<()> {
         }],
         json!(null),
     )?;
+    let traffic = |activity: &str, up, down| TrafficRow {
+        run: 1,
+        side: "robot".into(),
+        activity: activity.into(),
+        exchange: "file:///srv/fleet".into(),
+        robot: Some("r1".into()),
+        sensor: Some("rgb".into()),
+        generation: (activity == "guide").then_some(1),
+        round: Some(1),
+        upload_seq: (activity == "upload").then_some(1),
+        requests: 3,
+        bytes_up: up,
+        bytes_down: down,
+    };
+    write_traffic(
+        &dir.join("traffic.parquet"),
+        &[traffic("upload", 5000, 0), traffic("guide", 0, 7000)],
+        json!(null),
+    )?;
 
     // What the interop check must find.
     let check_row = 7u32;
@@ -261,6 +280,7 @@ fn write_all(dir: &Path) -> fil_formats::Result<()> {
             "fusion.parquet": {"kind": "fusion", "rows": 4},
             "eval.parquet": {"kind": "eval", "rows": 1},
             "train_log.parquet": {"kind": "train-log", "rows": 1},
+            "traffic.parquet": {"kind": "traffic", "rows": 2},
         },
     });
     let text =

@@ -13,14 +13,14 @@ use crate::frames::{FrameReader, DATASET_METADATA_KEY};
 use crate::model::{model_hash, read_model_integrity};
 use crate::pq;
 use crate::tables::{
-    parse_table_json, read_eval, read_fusion, read_train_log, EVAL_KIND, FUSION_KIND,
-    TABLE_METADATA_KEY, TRAIN_LOG_KIND,
+    parse_table_json, read_eval, read_fusion, read_traffic, read_train_log, EVAL_KIND, FUSION_KIND,
+    TABLE_METADATA_KEY, TRAFFIC_KIND, TRAIN_LOG_KIND,
 };
 
 /// Summary of one artifact.
 #[derive(Clone, Debug, Serialize)]
 pub struct Inspection {
-    /// `"episode"`, `"dataset"`, `"model"`, `"fusion"`, `"eval"` or `"train-log"`.
+    /// `"episode"`, `"dataset"`, `"model"`, `"fusion"`, `"eval"`, `"train-log"` or `"traffic"`.
     pub kind: String,
     /// The file inspected.
     pub path: PathBuf,
@@ -104,6 +104,7 @@ pub fn inspect(path: &Path) -> Result<Inspection> {
                     FUSION_KIND => read_fusion(path)?.rows.len(),
                     EVAL_KIND => read_eval(path)?.0.len(),
                     TRAIN_LOG_KIND => read_train_log(path)?.0.len(),
+                    TRAFFIC_KIND => read_traffic(path)?.0.len(),
                     other => {
                         return Err(FormatError::bad_metadata(
                             path,
@@ -115,6 +116,7 @@ pub fn inspect(path: &Path) -> Result<Inspection> {
                 let kind = match kind {
                     FUSION_KIND => "fusion",
                     EVAL_KIND => "eval",
+                    TRAFFIC_KIND => "traffic",
                     _ => "train-log",
                 };
                 (
@@ -236,6 +238,9 @@ mod tests {
         let t = d.join("eval.parquet");
         crate::tables::write_eval(&t, &[], Value::Null).unwrap();
         assert_eq!(inspect(&t).unwrap().kind, "eval");
+        let t = d.join("traffic.parquet");
+        crate::tables::write_traffic(&t, &[], Value::Null).unwrap();
+        assert_eq!(inspect(&t).unwrap().kind, "traffic");
 
         let g = d.join("junk.bin");
         std::fs::write(&g, b"junk").unwrap();

@@ -4,7 +4,7 @@
 //! - [`episode`]: episode logs (MCAP; Foxglove-compatible JSON channels).
 //! - [`frames`]: frame datasets (Parquet; one row per moment, one image column per sensor).
 //! - [`model`]: policy models (safetensors with one canonical-JSON metadata key).
-//! - [`tables`]: fusion labels, evaluation results and training logs (Parquet).
+//! - [`tables`]: fusion labels, evaluation results, training logs and exchange traffic (Parquet).
 //! - [`inspect()`]: sniff any artifact and summarise it.
 //!
 //! Every reader fails with a [`FormatError`] naming the file and the problem, and refuses the
@@ -47,6 +47,6 @@ pub use model::{
 };
 pub use sensor::Sensor;
 pub use tables::{
-    read_eval, read_fusion, read_train_log, write_eval, write_fusion, write_train_log, EvalRow,
-    FusionRow, FusionTable, TrainLogRow,
+    read_eval, read_fusion, read_traffic, read_train_log, write_eval, write_fusion, write_traffic,
+    write_train_log, EvalRow, FusionRow, FusionTable, TrafficRow, TrainLogRow,
 };

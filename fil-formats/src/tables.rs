@@ -1,4 +1,4 @@
-//! Small Parquet tables: fusion labels, evaluation results, training logs.
+//! Small Parquet tables: fusion labels, evaluation results, training logs, exchange traffic.
 //!
 //! Each file is ZSTD-compressed and carries the key/value metadata key [`TABLE_METADATA_KEY`]
 //! holding canonical JSON `{"kind": ..., "schema_version": 1, ...}` plus the caller's `extra`
@@ -23,6 +23,14 @@
 //! `wall_s` Float64 (a per-kind MAE is NaN when the validation split has no frame of that challenge
 //! kind). `wall_s` is a measurement, so it is the one column that differs between otherwise
 //! identical runs.
+//!
+//! **Traffic** (`kind = "traffic"`): `run` UInt32 (1 for the first run that wrote the table, one
+//! more for each run that appended to it), `side` Utf8 (`robot` or `cloud`), `activity` Utf8 (what
+//! the requests were for: `upload`, `guide`, `review`, `poll`, `fuse`, `publish`), `exchange`
+//! Utf8 (its URL), `robot` Utf8 nullable, `sensor` Utf8 nullable, `generation` UInt64 nullable,
+//! `round` UInt64 nullable, `upload_seq` UInt64 nullable, `requests`, `bytes_up`, `bytes_down`
+//! UInt64. One row per accounted activity of one run; the counts are what the exchange handle
+//! measured (polls while waiting depend on timing).
 
 use std::path::Path;
 use std::sync::Arc;
@@ -52,6 +60,8 @@ pub const FUSION_KIND: &str = "fusion";
 pub const EVAL_KIND: &str = "eval";
 /// `kind` of training logs.
 pub const TRAIN_LOG_KIND: &str = "train-log";
+/// `kind` of exchange traffic tables.
+pub const TRAFFIC_KIND: &str = "traffic";
 
 /// One scene's predictions and fused label.
 #[derive(Clone, Debug, PartialEq)]
@@ -139,6 +149,35 @@ pub struct TrainLogRow {
     pub val_mae_straight: f64,
     /// Wall-clock seconds since training started (a measurement).
     pub wall_s: f64,
+}
+
+/// Traffic of one activity of one run with an exchange (communication accounting).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct TrafficRow {
+    /// Which run appended the row: 1, 2, ... in the order the runs wrote the table.
+    pub run: u32,
+    /// `robot` or `cloud`.
+    pub side: String,
+    /// What the requests were for (`upload`, `guide`, `review`, `poll`, `fuse`, `publish`).
+    pub activity: String,
+    /// The exchange's URL.
+    pub exchange: String,
+    /// The robot concerned (the robot itself, or the robot whose upload the cloud reviewed).
+    pub robot: Option<String>,
+    /// The sensor concerned.
+    pub sensor: Option<String>,
+    /// The guide generation concerned (fetched by a robot, published by the cloud).
+    pub generation: Option<u64>,
+    /// The robot's training round.
+    pub round: Option<u64>,
+    /// The upload concerned (its sequence number among the robot's uploads).
+    pub upload_seq: Option<u64>,
+    /// Requests sent to the store.
+    pub requests: u64,
+    /// Payload bytes written.
+    pub bytes_up: u64,
+    /// Payload bytes read.
+    pub bytes_down: u64,
 }
 
 fn table_json(path: &Path, kind: &str, fixed: Vec<(&str, Value)>, extra: &Value) -> Result<String> {
@@ -660,6 +699,113 @@ pub fn read_train_log(path: &Path) -> Result<(Vec<TrainLogRow>, Value)> {
     Ok((rows, extra_of(obj, &[])))
 }
 
+const TRAFFIC_COLUMNS: [(&str, DataType, bool); 12] = [
+    ("run", DataType::UInt32, false),
+    ("side", DataType::Utf8, false),
+    ("activity", DataType::Utf8, false),
+    ("exchange", DataType::Utf8, false),
+    ("robot", DataType::Utf8, true),
+    ("sensor", DataType::Utf8, true),
+    ("generation", DataType::UInt64, true),
+    ("round", DataType::UInt64, true),
+    ("upload_seq", DataType::UInt64, true),
+    ("requests", DataType::UInt64, false),
+    ("bytes_up", DataType::UInt64, false),
+    ("bytes_down", DataType::UInt64, false),
+];
+
+/// The rule every traffic row obeys (checked by the writer and the reader): runs count from 1.
+fn check_traffic_row(r: &TrafficRow) -> std::result::Result<(), String> {
+    if r.run == 0 {
+        return Err("run 0 (runs count from 1)".into());
+    }
+    Ok(())
+}
+
+/// Writes a traffic table (columns in the module docs).
+pub fn write_traffic(path: &Path, rows: &[TrafficRow], extra: Value) -> Result<()> {
+    for (i, r) in rows.iter().enumerate() {
+        check_traffic_row(r)
+            .map_err(|d| FormatError::bad_value(path, format!("row {i}, column run"), d))?;
+    }
+    let s = |f: fn(&TrafficRow) -> &str| -> ArrayRef {
+        Arc::new(StringArray::from_iter_values(rows.iter().map(f)))
+    };
+    let so = |f: fn(&TrafficRow) -> Option<&str>| -> ArrayRef {
+        Arc::new(StringArray::from(rows.iter().map(f).collect::<Vec<_>>()))
+    };
+    let uo = |f: fn(&TrafficRow) -> Option<u64>| -> ArrayRef {
+        Arc::new(UInt64Array::from(rows.iter().map(f).collect::<Vec<_>>()))
+    };
+    let u = |f: fn(&TrafficRow) -> u64| -> ArrayRef {
+        Arc::new(UInt64Array::from_iter_values(rows.iter().map(f)))
+    };
+    let cols: Vec<ArrayRef> = vec![
+        Arc::new(UInt32Array::from_iter_values(rows.iter().map(|r| r.run))),
+        s(|r| &r.side),
+        s(|r| &r.activity),
+        s(|r| &r.exchange),
+        so(|r| r.robot.as_deref()),
+        so(|r| r.sensor.as_deref()),
+        uo(|r| r.generation),
+        uo(|r| r.round),
+        uo(|r| r.upload_seq),
+        u(|r| r.requests),
+        u(|r| r.bytes_up),
+        u(|r| r.bytes_down),
+    ];
+    let json = table_json(path, TRAFFIC_KIND, vec![], &extra)?;
+    write_table(path, pq::schema(owned(&TRAFFIC_COLUMNS)), cols, json)
+}
+
+/// Reads and validates a traffic table; returns its rows and `extra`.
+pub fn read_traffic(path: &Path) -> Result<(Vec<TrafficRow>, Value)> {
+    let (batches, obj) = read_table(path, TRAFFIC_KIND, &spec_of(&TRAFFIC_COLUMNS))?;
+    let mut rows = Vec::new();
+    for batch in &batches {
+        let c = Columns { path, batch };
+        check_nulls(&c, &TRAFFIC_COLUMNS)?;
+        let run = c.get::<UInt32Array>("run", "UInt32")?;
+        let s = |n: &str| c.get::<StringArray>(n, "Utf8");
+        let u = |n: &str| c.get::<UInt64Array>(n, "UInt64");
+        let (side, activity, exchange, robot, sensor) = (
+            s("side")?,
+            s("activity")?,
+            s("exchange")?,
+            s("robot")?,
+            s("sensor")?,
+        );
+        let (generation, round, seq) = (u("generation")?, u("round")?, u("upload_seq")?);
+        let (requests, up, down) = (u("requests")?, u("bytes_up")?, u("bytes_down")?);
+        let so = |a: &StringArray, r: usize| {
+            (!arrow_array::Array::is_null(a, r)).then(|| a.value(r).to_string())
+        };
+        let uo =
+            |a: &UInt64Array, r: usize| (!arrow_array::Array::is_null(a, r)).then(|| a.value(r));
+        for r in 0..batch.num_rows() {
+            let row = TrafficRow {
+                run: run.value(r),
+                side: side.value(r).to_string(),
+                activity: activity.value(r).to_string(),
+                exchange: exchange.value(r).to_string(),
+                robot: so(robot, r),
+                sensor: so(sensor, r),
+                generation: uo(generation, r),
+                round: uo(round, r),
+                upload_seq: uo(seq, r),
+                requests: requests.value(r),
+                bytes_up: up.value(r),
+                bytes_down: down.value(r),
+            };
+            check_traffic_row(&row).map_err(|d| {
+                FormatError::bad_value(path, format!("row {}, column run", rows.len()), d)
+            })?;
+            rows.push(row);
+        }
+    }
+    Ok((rows, extra_of(obj, &[])))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -719,6 +865,49 @@ mod tests {
                 wall_s: 1.5,
             })
             .collect()
+    }
+
+    fn traffic() -> Vec<TrafficRow> {
+        (0..3u32)
+            .map(|i| TrafficRow {
+                run: 1 + i / 2,
+                side: if i == 2 { "cloud" } else { "robot" }.into(),
+                activity: ["upload", "guide", "publish"][i as usize].into(),
+                exchange: "file:///srv/fleet".into(),
+                robot: (i < 2).then(|| "r1".into()),
+                sensor: Some("rgb".into()),
+                generation: (i > 0).then_some(3),
+                round: (i < 2).then_some(2),
+                upload_seq: (i == 0).then_some(1),
+                requests: u64::from(i) + 2,
+                bytes_up: 1 << 40,
+                bytes_down: u64::from(i) * 1000,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn traffic_round_trip_and_checks() {
+        let dir = TestDir::new("t-traffic");
+        let (a, b) = (dir.path().join("a.parquet"), dir.path().join("b.parquet"));
+        write_traffic(&a, &traffic(), json!({"by": "robot"})).unwrap();
+        write_traffic(&b, &traffic(), json!({"by": "robot"})).unwrap();
+        assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
+        assert_eq!(
+            read_traffic(&a).unwrap(),
+            (traffic(), json!({"by": "robot"}))
+        );
+        write_traffic(&b, &[], Value::Null).unwrap();
+        assert_eq!(read_traffic(&b).unwrap(), (Vec::new(), Value::Null));
+        // Another kind of table is refused, naming the file; so is a row of run 0.
+        let e = read_eval(&a).unwrap_err();
+        assert!(matches!(e, FormatError::BadMetadata { .. }), "{e}");
+        let mut bad = traffic();
+        bad[1].run = 0;
+        let c = dir.path().join("c.parquet");
+        let e = write_traffic(&c, &bad, Value::Null).unwrap_err();
+        assert!(e.to_string().contains("row 1"), "{e}");
+        assert!(!c.exists());
     }
 
     #[test]

@@ -16,6 +16,10 @@
 //! Everything written to the exchange is write-once; a generation another worker published first
 //! is left to it. The fusion and the training go through [`crate::cmd::generation`], which
 //! `fil cloud replay` ([`crate::cmd::replay`]) reruns from a generation's manifest.
+//!
+//! Every pass books its traffic with the exchange (per reviewed upload, fusion and published
+//! generation; polls merged) and appends it to `traffic.parquet` in the working folder, after
+//! every pass that did something (and after the one pass of `--once`).
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -34,6 +38,7 @@ use crate::cmd::generation::{self, GuideSettings};
 use crate::cmd::replay::{self, ReplayArgs};
 use crate::cmd::train::TrainOpts;
 use crate::progress;
+use crate::traffic::{self, Entry, Ledger};
 
 /// The version of fil written into acks and generation manifests.
 pub(crate) const FIL_VERSION: &str = env!("CARGO_PKG_VERSION");
@@ -117,6 +122,7 @@ struct Cloud<'a> {
     info: fil_formats::DatasetInfo,
     sensors: Vec<Sensor>,
     settings: GuideSettings,
+    ledger: Ledger,
     /// Steering of each reviewed model on the cloud's scenes, by blob hash (`--outlier-mae`).
     predictions: BTreeMap<String, BTreeMap<String, f32>>,
 }
@@ -176,6 +182,7 @@ pub fn serve(a: &ServeArgs) -> Result<()> {
     };
     std::fs::create_dir_all(work.join("uploads"))
         .with_context(|| format!("creating the working folder {}", work.display()))?;
+    let ledger = Ledger::open(&work, "cloud", &ex)?;
     let mut cloud = Cloud {
         a,
         ex,
@@ -186,10 +193,34 @@ pub fn serve(a: &ServeArgs) -> Result<()> {
             arch: a.arch.clone(),
             opts: a.opts.clone(),
         },
+        ledger,
         predictions: BTreeMap::new(),
     };
     loop {
-        match cloud.pass() {
+        let result = cloud.pass();
+        // Idle (or failing) passes of a service only merge their polls into the rows booked so
+        // far; the table is written after a pass that did something, and after `--once`.
+        let busy = match &result {
+            Ok(p) => p.accepted + p.refused > 0 || !p.published.is_empty(),
+            Err(_) => false,
+        };
+        cloud.ledger.book(
+            &cloud.ex,
+            Entry::of(if result.is_ok() {
+                traffic::POLL
+            } else {
+                traffic::OTHER
+            }),
+        );
+        if a.once || busy {
+            if let Err(e) = cloud.ledger.write() {
+                if a.once && result.is_ok() {
+                    return Err(e);
+                }
+                progress::log(format!("{e:#}"));
+            }
+        }
+        match result {
             Ok(p) => {
                 let mut line = format!(
                     "cloud {}: {} accepted, {} refused",
@@ -236,6 +267,7 @@ impl Cloud<'_> {
         for p in &snap.problems {
             progress::log(format!("exchange {}: ignoring {p}", self.a.exchange));
         }
+        self.ledger.book(&self.ex, Entry::of(traffic::POLL));
         for id in snap.pending() {
             let ack = self.review(&id, &snap)?;
             match ack.verdict {
@@ -253,6 +285,16 @@ impl Cloud<'_> {
                 None => progress::log(format!("upload {id}: accepted")),
                 Some(r) => progress::log(format!("upload {id}: refused: {r}")),
             }
+            self.ledger.book(
+                &self.ex,
+                Entry {
+                    activity: "review",
+                    robot: Some(id.robot.clone()),
+                    sensor: ack.sensor.clone(),
+                    upload_seq: Some(id.seq),
+                    ..Entry::default()
+                },
+            );
         }
         self.publish_due(&mut pass)?;
         Ok(pass)
@@ -511,6 +553,7 @@ impl Cloud<'_> {
         if due.is_empty() {
             return Ok(());
         }
+        self.ledger.book(&self.ex, Entry::of(traffic::POLL));
         // One fusion serves every sensor: the labels are of the cloud's scenes.
         let tag = generation::tag(&inputs, &self.info.content_hash)?;
         let mut models = Vec::new();
@@ -531,6 +574,7 @@ impl Cloud<'_> {
             None,
         )?;
         let fused_blob = self.put_file(&fused)?;
+        self.ledger.book(&self.ex, Entry::of("fuse"));
         for (sensor, n) in due {
             let guide = self.work.join(format!("guide-{sensor}-{tag}.safetensors"));
             generation::train_guide(&self.a.data, &fused, sensor, n, &self.settings, &guide)?;
@@ -550,7 +594,17 @@ impl Cloud<'_> {
                 train: self.settings.to_json(),
                 fil_version: FIL_VERSION.to_string(),
             };
-            match self.ex.publish_generation(&g) {
+            let published = self.ex.publish_generation(&g);
+            self.ledger.book(
+                &self.ex,
+                Entry {
+                    activity: "publish",
+                    sensor: Some(sensor.name().to_string()),
+                    generation: Some(n),
+                    ..Entry::default()
+                },
+            );
+            match published {
                 Ok(Put::Created) => {
                     progress::log(format!(
                         "published generation {n} of the {sensor} guide ({} uploads)",

@@ -1,8 +1,9 @@
 //! `fil report`: the paper's tables and figures from a folder of results.
 //!
-//! Reads every evaluation table, training log and fusion-quality JSON under the input folder and writes
-//! `report.md` (Table 1: local vs cloud controllers; Table 2: standard vs transferred controllers by
-//! weather; fusion quality) plus training-curve charts (Fig. 11) as PNG and SVG.
+//! Reads every evaluation table, training log, fusion-quality JSON and traffic table under the input
+//! folder and writes `report.md` (Table 1: local vs cloud controllers; Table 2: standard vs
+//! transferred controllers by weather; fusion quality; communication with the exchange) plus
+//! training-curve charts (Fig. 11) as PNG and SVG.
 //!
 //! Each table is followed by the statistics of the paper's claims (cloud fails less than local,
 //! transferred less than standard): the two controllers drove the same challenges, so their outcomes are
@@ -18,7 +19,7 @@ use crate::stats::{
 };
 use anyhow::{bail, Context, Result};
 use clap::Args;
-use fil_formats::{read_eval, read_train_log, EvalRow, TrainLogRow};
+use fil_formats::{read_eval, read_traffic, read_train_log, EvalRow, TrafficRow, TrainLogRow};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -49,10 +50,12 @@ struct Inputs {
     totals: BTreeMap<(String, String), DriveTotals>,
     logs: Vec<(PathBuf, Vec<TrainLogRow>, serde_json::Value)>,
     quality: Vec<(PathBuf, serde_json::Value)>,
+    traffic: Vec<(PathBuf, Vec<TrafficRow>)>,
 }
 
 /// Reads one input named on the command line. A file named there must be a results file (an
-/// evaluation table, a training log or a `.quality.json`); in a folder, files of other kinds are
+/// evaluation table, a training log, a traffic table or a `.quality.json`); in a folder, files of
+/// other kinds are
 /// passed over. Either way, a `.parquet` file that cannot be read is an error naming it.
 fn collect(path: &Path, acc: &mut Inputs) -> Result<()> {
     collect_in(path, acc, true)
@@ -93,8 +96,8 @@ fn collect_in(path: &Path, acc: &mut Inputs, named: bool) -> Result<()> {
     if !name.ends_with(".parquet") {
         if named {
             bail!(
-                "{}: not a results file (expected an evaluation table or training log, .parquet, or a \
-fusion-quality .quality.json)",
+                "{}: not a results file (expected an evaluation table, training log or traffic table, \
+.parquet, or a fusion-quality .quality.json)",
                 path.display()
             );
         }
@@ -138,8 +141,13 @@ fusion-quality .quality.json)",
                 read_train_log(path).with_context(|| format!("reading {}", path.display()))?;
             acc.logs.push((path.to_path_buf(), rows, extra));
         }
+        "traffic" => {
+            let (rows, _) =
+                read_traffic(path).with_context(|| format!("reading {}", path.display()))?;
+            acc.traffic.push((path.to_path_buf(), rows));
+        }
         other if named => bail!(
-            "{}: a {other} file, not an evaluation table or training log",
+            "{}: a {other} file, not an evaluation table, training log or traffic table",
             path.display()
         ),
         _ => {}
@@ -682,6 +690,94 @@ fn quality_tables(q: &[(PathBuf, serde_json::Value)]) -> String {
     s
 }
 
+/// Requests and bytes, summed.
+#[derive(Clone, Copy, Default)]
+struct Sum {
+    requests: u64,
+    up: u64,
+    down: u64,
+}
+
+impl Sum {
+    fn add(&mut self, r: &TrafficRow) {
+        self.requests += r.requests;
+        self.up += r.bytes_up;
+        self.down += r.bytes_down;
+    }
+
+    fn cells(&self) -> String {
+        format!("{} | {} | {}", self.requests, self.up, self.down)
+    }
+}
+
+/// The communication section: traffic with the exchange per robot, per generation and in all,
+/// from the traffic tables of `fil robot` and `fil cloud serve` runs.
+fn communication(tables: &[(PathBuf, Vec<TrafficRow>)]) -> Option<String> {
+    if tables.is_empty() {
+        return None;
+    }
+    let rows: Vec<&TrafficRow> = tables.iter().flat_map(|(_, r)| r).collect();
+    let runs: usize = tables
+        .iter()
+        .map(|(_, r)| {
+            r.iter()
+                .map(|x| x.run)
+                .collect::<std::collections::BTreeSet<_>>()
+                .len()
+        })
+        .sum();
+    let mut s = format!(
+        "Traffic with the exchange as `fil robot` and `fil cloud serve` counted it ({} traffic \
+tables, {runs} runs): requests sent, payload bytes written (up) and read (down). A robot's own rows \
+are its uploads and guide fetches; the cloud's rows for a robot are its reviews of that robot's \
+uploads; a generation's cloud rows are its publication (guide and manifest), its robot rows the \
+robots' fetches of its guide.\n\n",
+        tables.len()
+    );
+    let mut robots: BTreeMap<(&str, &str), Sum> = BTreeMap::new();
+    let mut generations: BTreeMap<(&str, u64, &str), Sum> = BTreeMap::new();
+    let mut totals: BTreeMap<&str, Sum> = BTreeMap::new();
+    let mut all = Sum::default();
+    for r in &rows {
+        if let Some(robot) = &r.robot {
+            robots
+                .entry((robot.as_str(), r.side.as_str()))
+                .or_default()
+                .add(r);
+        }
+        if let (Some(sensor), Some(g)) = (&r.sensor, r.generation) {
+            generations
+                .entry((sensor.as_str(), g, r.side.as_str()))
+                .or_default()
+                .add(r);
+        }
+        totals.entry(r.side.as_str()).or_default().add(r);
+        all.add(r);
+    }
+    if !robots.is_empty() {
+        s.push_str("| Robot | Side | Requests | Bytes up | Bytes down |\n|---|---|---|---|---|\n");
+        for ((robot, side), sum) in &robots {
+            s.push_str(&format!("| {robot} | {side} | {} |\n", sum.cells()));
+        }
+        s.push('\n');
+    }
+    if !generations.is_empty() {
+        s.push_str(
+            "| Generation | Side | Requests | Bytes up | Bytes down |\n|---|---|---|---|---|\n",
+        );
+        for ((sensor, g, side), sum) in &generations {
+            s.push_str(&format!("| {sensor}/{g} | {side} | {} |\n", sum.cells()));
+        }
+        s.push('\n');
+    }
+    s.push_str("| Total | Requests | Bytes up | Bytes down |\n|---|---|---|---|\n");
+    for (side, sum) in &totals {
+        s.push_str(&format!("| {side} | {} |\n", sum.cells()));
+    }
+    s.push_str(&format!("| all | {} |\n\n", all.cells()));
+    Some(s)
+}
+
 /// Fig. 11: validation MAE against samples seen, standard vs transferred, one chart per sensor.
 fn curves(
     logs: &[(PathBuf, Vec<TrainLogRow>, serde_json::Value)],
@@ -771,8 +867,15 @@ pub fn run(a: &ReportArgs) -> Result<()> {
         }
         collect(p, &mut acc)?;
     }
-    if acc.evals.is_empty() && acc.logs.is_empty() && acc.quality.is_empty() {
-        bail!("no evaluation tables, training logs or fusion-quality files found in the inputs");
+    if acc.evals.is_empty()
+        && acc.logs.is_empty()
+        && acc.quality.is_empty()
+        && acc.traffic.is_empty()
+    {
+        bail!(
+            "no evaluation tables, training logs, fusion-quality files or traffic tables found in \
+             the inputs"
+        );
     }
     std::fs::create_dir_all(&a.output)
         .with_context(|| format!("creating {}", a.output.display()))?;
@@ -838,6 +941,11 @@ the lowest and highest error rate of a single model in each cell.\n\n{t}\n"
         .filter(|c| c.ends_with(".png"))
     {
         md.push_str(&format!("## Error rate by weather\n\n![{c}]({c})\n\n"));
+    }
+    if let Some(t) = communication(&acc.traffic) {
+        let block = format!("## Communication\n\n{t}");
+        md.push_str(&block);
+        printed.push_str(&block);
     }
     let charts = curves(&acc.logs, &a.output)?;
     if !charts.is_empty() {
@@ -1037,5 +1145,50 @@ mod tests {
             r.obstacle_kind = None;
         }
         assert!(obstacle_table(&rows).is_none());
+    }
+
+    #[test]
+    fn communication_sums_per_robot_generation_and_side() {
+        let t =
+            |side: &str, activity: &str, robot: Option<&str>, g: Option<u64>, n: u64| TrafficRow {
+                run: 1,
+                side: side.into(),
+                activity: activity.into(),
+                exchange: "ex".into(),
+                robot: robot.map(str::to_string),
+                sensor: Some("rgb".into()),
+                generation: g,
+                round: None,
+                upload_seq: None,
+                requests: n,
+                bytes_up: 10 * n,
+                bytes_down: 100 * n,
+            };
+        let robot = vec![
+            t("robot", "upload", Some("a"), None, 1),
+            t("robot", "guide", Some("a"), Some(2), 2),
+        ];
+        let cloud = vec![
+            t("cloud", "review", Some("a"), None, 3),
+            t("cloud", "publish", None, Some(2), 4),
+            t("cloud", "publish", None, Some(10), 5),
+            t("cloud", "poll", None, None, 6),
+        ];
+        let s = communication(&[("r.parquet".into(), robot), ("c.parquet".into(), cloud)]).unwrap();
+        for line in [
+            "(2 traffic tables, 2 runs)",
+            "| a | cloud | 3 | 30 | 300 |",
+            "| a | robot | 3 | 30 | 300 |",
+            "| rgb/2 | cloud | 4 | 40 | 400 |",
+            "| rgb/2 | robot | 2 | 20 | 200 |",
+            "| cloud | 18 | 180 | 1800 |",
+            "| robot | 3 | 30 | 300 |",
+            "| all | 21 | 210 | 2100 |",
+        ] {
+            assert!(s.contains(line), "no `{line}` in:\n{s}");
+        }
+        // Generations in numeric order.
+        assert!(s.find("rgb/2 | cloud") < s.find("rgb/10 | cloud"), "{s}");
+        assert!(communication(&[]).is_none());
     }
 }

@@ -8,7 +8,8 @@
 //! guide's sha256, and transfers it onto its local data (`fil transfer`, conv layers frozen).
 //!
 //! Files in `--out`: `private_rT`, `upload_rT`, `guide_<sensor>_gN`, `transferred_<sensor>_gN_rT`
-//! (`.safetensors`, training logs beside them).
+//! (`.safetensors`, training logs beside them), and `traffic.parquet`: every run appends its
+//! traffic with the exchange (requests, bytes up and down per upload and guide fetch).
 
 use std::ffi::OsString;
 use std::path::{Path, PathBuf};
@@ -23,6 +24,7 @@ use fil_train::Freeze;
 use crate::cmd::export::{self, Dtype, ExportArgs};
 use crate::cmd::train::{self, TrainLocalArgs, TrainOpts, TransferArgs};
 use crate::progress;
+use crate::traffic::{Entry, Ledger};
 
 /// Largest guide a robot downloads, in bytes.
 const MAX_GUIDE_BYTES: u64 = 256 << 20;
@@ -133,6 +135,21 @@ pub fn run(a: &RobotArgs) -> Result<()> {
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let ex = Exchange::open(&a.exchange)
         .with_context(|| format!("opening the exchange {}", a.exchange))?;
+    let mut ledger = Ledger::open(&a.out, "robot", &ex)?;
+    let result = rounds(a, &ex, &mut ledger);
+    ledger.finish(&ex, result)
+}
+
+/// The robot's rounds, each exchange step booked in `ledger`.
+fn rounds(a: &RobotArgs, ex: &Exchange, ledger: &mut Ledger) -> Result<()> {
+    let entry = |activity, t, seq: Option<u64>| Entry {
+        activity,
+        robot: Some(a.id.clone()),
+        sensor: Some(a.sensor.name().to_string()),
+        round: Some(t),
+        upload_seq: seq,
+        ..Entry::default()
+    };
     let rounds = if a.model.is_some() { 1 } else { a.rounds };
     for t in 1..=rounds {
         let idx = (t as usize).min(a.data.len()) - 1;
@@ -158,10 +175,19 @@ pub fn run(a: &RobotArgs) -> Result<()> {
             println!("robot {} round {t}: trained {}", a.id, private.display());
             continue;
         }
-        let id = upload(a, &ex, t, data, &private)?;
+        let id = upload(a, ex, t, data, &private)?;
+        ledger.book(ex, entry("upload", t, Some(id.seq)));
         let mut line = format!("robot {} round {t}: uploaded {id}", a.id);
         if !a.no_guide {
-            match ask_for_guide(a, &ex, &id)? {
+            let got = ask_for_guide(a, ex, &id)?;
+            ledger.book(
+                ex,
+                Entry {
+                    generation: got.as_ref().map(|(g, _)| g.generation),
+                    ..entry("guide", t, Some(id.seq))
+                },
+            );
+            match got {
                 Some((g, guide)) => {
                     let out = a.out.join(format!(
                         "transferred_{}_g{}_r{t}.safetensors",
@@ -195,6 +221,8 @@ pub fn run(a: &RobotArgs) -> Result<()> {
             }
         }
         println!("{line}");
+        // Each round's traffic is on disk before the next round trains.
+        ledger.write()?;
     }
     Ok(())
 }
@@ -339,6 +367,6 @@ fn ask_for_guide(
     let Some(g) = latest else {
         return Ok(None);
     };
-    let path = save_guide(&ex, &g, &a.out)?;
+    let path = save_guide(ex, &g, &a.out)?;
     Ok(Some((g, path)))
 }
