@@ -14,7 +14,12 @@
 //!    trained (`fil train-guide`) and published as the next generation of that sensor.
 //!
 //! Everything written to the exchange is write-once; a generation another worker published first
-//! is left to it.
+//! is left to it. The fusion and the training go through [`crate::cmd::generation`], which
+//! `fil cloud replay` ([`crate::cmd::replay`]) reruns from a generation's manifest.
+//!
+//! Every pass books its traffic with the exchange (per reviewed upload, fusion and published
+//! generation; polls merged) and appends it to `traffic.parquet` in the working folder, after
+//! every pass that did something (and after the one pass of `--once`).
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -29,12 +34,14 @@ use fil_exchange::{
 use fil_formats::{FrameReader, Sensor};
 use fil_train::{FusionRule, Policy};
 
-use crate::cmd::fuse::{self, FuseArgs};
-use crate::cmd::train::{self, TrainGuideArgs, TrainOpts};
+use crate::cmd::generation::{self, GuideSettings};
+use crate::cmd::replay::{self, ReplayArgs};
+use crate::cmd::train::TrainOpts;
 use crate::progress;
+use crate::traffic::{self, Entry, Ledger};
 
 /// The version of fil written into acks and generation manifests.
-const FIL_VERSION: &str = env!("CARGO_PKG_VERSION");
+pub(crate) const FIL_VERSION: &str = env!("CARGO_PKG_VERSION");
 
 /// Arguments of `fil cloud`.
 #[derive(Args, Debug)]
@@ -49,6 +56,8 @@ pub struct CloudArgs {
 pub enum CloudCommand {
     /// Review and ack the robots' uploads, fuse them, train and publish a guide per sensor.
     Serve(ServeArgs),
+    /// Rebuild a published generation's guide from its manifest and check it is identical.
+    Replay(ReplayArgs),
 }
 
 /// Arguments of `fil cloud serve`.
@@ -101,6 +110,7 @@ pub struct ServeArgs {
 pub fn run(a: &CloudArgs) -> Result<()> {
     match &a.command {
         CloudCommand::Serve(s) => serve(s),
+        CloudCommand::Replay(r) => replay::run(r),
     }
 }
 
@@ -111,6 +121,8 @@ struct Cloud<'a> {
     work: PathBuf,
     info: fil_formats::DatasetInfo,
     sensors: Vec<Sensor>,
+    settings: GuideSettings,
+    ledger: Ledger,
     /// Steering of each reviewed model on the cloud's scenes, by blob hash (`--outlier-mae`).
     predictions: BTreeMap<String, BTreeMap<String, f32>>,
 }
@@ -170,16 +182,45 @@ pub fn serve(a: &ServeArgs) -> Result<()> {
     };
     std::fs::create_dir_all(work.join("uploads"))
         .with_context(|| format!("creating the working folder {}", work.display()))?;
+    let ledger = Ledger::open(&work, "cloud", &ex)?;
     let mut cloud = Cloud {
         a,
         ex,
         work,
         info,
         sensors,
+        settings: GuideSettings {
+            arch: a.arch.clone(),
+            opts: a.opts.clone(),
+        },
+        ledger,
         predictions: BTreeMap::new(),
     };
     loop {
-        match cloud.pass() {
+        let result = cloud.pass();
+        // Idle (or failing) passes of a service only merge their polls into the rows booked so
+        // far; the table is written after a pass that did something, and after `--once`.
+        let busy = match &result {
+            Ok(p) => p.accepted + p.refused > 0 || !p.published.is_empty(),
+            Err(_) => false,
+        };
+        cloud.ledger.book(
+            &cloud.ex,
+            Entry::of(if result.is_ok() {
+                traffic::POLL
+            } else {
+                traffic::OTHER
+            }),
+        );
+        if a.once || busy {
+            if let Err(e) = cloud.ledger.write() {
+                if a.once && result.is_ok() {
+                    return Err(e);
+                }
+                progress::log(format!("{e:#}"));
+            }
+        }
+        match result {
             Ok(p) => {
                 let mut line = format!(
                     "cloud {}: {} accepted, {} refused",
@@ -226,6 +267,7 @@ impl Cloud<'_> {
         for p in &snap.problems {
             progress::log(format!("exchange {}: ignoring {p}", self.a.exchange));
         }
+        self.ledger.book(&self.ex, Entry::of(traffic::POLL));
         for id in snap.pending() {
             let ack = self.review(&id, &snap)?;
             match ack.verdict {
@@ -243,31 +285,25 @@ impl Cloud<'_> {
                 None => progress::log(format!("upload {id}: accepted")),
                 Some(r) => progress::log(format!("upload {id}: refused: {r}")),
             }
+            self.ledger.book(
+                &self.ex,
+                Entry {
+                    activity: "review",
+                    robot: Some(id.robot.clone()),
+                    sensor: ack.sensor.clone(),
+                    upload_seq: Some(id.seq),
+                    ..Entry::default()
+                },
+            );
         }
         self.publish_due(&mut pass)?;
         Ok(pass)
     }
 
-    fn local_model(&self, sha256: &str) -> PathBuf {
-        self.work
-            .join("uploads")
-            .join(format!("{sha256}.safetensors"))
-    }
-
     /// The upload's model in the working folder, downloaded (and hash-checked) unless a copy with
     /// the right hash is there.
     fn fetch_model(&self, blob: &fil_exchange::BlobRef) -> Result<PathBuf, ExchangeError> {
-        let path = self.local_model(&blob.sha256);
-        if fil_formats::file_sha256(&path).ok().as_deref() == Some(blob.sha256.as_str()) {
-            return Ok(path);
-        }
-        let bytes = self.ex.get_blob(blob, self.a.max_upload_bytes)?;
-        fil_formats::write_bytes_atomic(&path, &bytes).map_err(|e| ExchangeError::Folder {
-            url: self.a.exchange.clone(),
-            path: path.display().to_string(),
-            source: std::io::Error::other(e.to_string()),
-        })?;
-        Ok(path)
+        generation::fetch_upload(&self.ex, blob, &self.work, self.a.max_upload_bytes)
     }
 
     /// Reviews one upload. Bad uploads give a refusing ack; only failures of the store (or of
@@ -517,12 +553,9 @@ impl Cloud<'_> {
         if due.is_empty() {
             return Ok(());
         }
+        self.ledger.book(&self.ex, Entry::of(traffic::POLL));
         // One fusion serves every sensor: the labels are of the cloud's scenes.
-        let tag_source = fil_formats::json::to_canonical_string(&serde_json::json!({
-            "inputs": inputs,
-            "cloud_data_hash": self.info.content_hash,
-        }))?;
-        let tag = fil_formats::sha256_hex(tag_source.as_bytes())[..16].to_string();
+        let tag = generation::tag(&inputs, &self.info.content_hash)?;
         let mut models = Vec::new();
         for blob in &blobs {
             models.push(
@@ -531,32 +564,20 @@ impl Cloud<'_> {
             );
         }
         let fused = self.work.join(format!("fused-{tag}.parquet"));
-        fuse::run(&FuseArgs {
-            data: self.a.data.clone(),
+        generation::fuse_uploads(
+            &self.a.data,
             models,
-            method: FusionRule::Median,
-            truth: None,
-            quality_json: None,
-            corrupt: Vec::new(),
-            batch: self.a.batch,
-            seed: self.a.opts.seed,
-            output: fused.clone(),
-        })
-        .with_context(|| format!("fusing {} uploads", inputs.len()))?;
+            FusionRule::Median,
+            self.a.batch,
+            self.settings.opts.seed,
+            &fused,
+            None,
+        )?;
         let fused_blob = self.put_file(&fused)?;
+        self.ledger.book(&self.ex, Entry::of("fuse"));
         for (sensor, n) in due {
             let guide = self.work.join(format!("guide-{sensor}-{tag}.safetensors"));
-            let mut opts = self.a.opts.clone();
-            opts.model_id = Some(format!("guide_{sensor}_g{n}"));
-            train::train_guide(&TrainGuideArgs {
-                data: self.a.data.clone(),
-                labels: fused.clone(),
-                sensor,
-                arch: self.a.arch.clone(),
-                output: guide.clone(),
-                opts,
-            })
-            .with_context(|| format!("training generation {n} of the {sensor} guide"))?;
+            generation::train_guide(&self.a.data, &fused, sensor, n, &self.settings, &guide)?;
             let guide_blob = self.put_file(&guide)?;
             let (meta, _) = fil_formats::read_model(&guide)
                 .with_context(|| format!("reading {}", guide.display()))?;
@@ -570,10 +591,20 @@ impl Cloud<'_> {
                 fused_labels: fused_blob.clone(),
                 fusion: FusionRule::Median.to_string(),
                 cloud_data_hash: self.info.content_hash.clone(),
-                train: self.train_json(),
+                train: self.settings.to_json(),
                 fil_version: FIL_VERSION.to_string(),
             };
-            match self.ex.publish_generation(&g) {
+            let published = self.ex.publish_generation(&g);
+            self.ledger.book(
+                &self.ex,
+                Entry {
+                    activity: "publish",
+                    sensor: Some(sensor.name().to_string()),
+                    generation: Some(n),
+                    ..Entry::default()
+                },
+            );
+            match published {
                 Ok(Put::Created) => {
                     progress::log(format!(
                         "published generation {n} of the {sensor} guide ({} uploads)",
@@ -602,23 +633,5 @@ impl Cloud<'_> {
         self.ex
             .put_blob(&bytes)
             .with_context(|| format!("storing {}", path.display()))
-    }
-
-    /// The guides' training settings, as the generation manifest records them.
-    fn train_json(&self) -> serde_json::Value {
-        let o = &self.a.opts;
-        serde_json::json!({
-            "arch": self.a.arch,
-            "epochs": o.epochs,
-            "batch_size": o.batch_size,
-            "lr": o.lr,
-            "l2": o.l2,
-            "seed": o.seed,
-            "threads": o.threads,
-            "val_fraction": o.val_fraction,
-            "augment": o.augment,
-            "shuffle_buffer": o.shuffle_buffer,
-            "balance": o.balance.to_string(),
-        })
     }
 }
