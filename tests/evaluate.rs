@@ -7,7 +7,7 @@ mod common;
 
 use std::path::{Path, PathBuf};
 
-use common::{ok, read, scratch};
+use common::{ok, read, record, scratch};
 use std::sync::OnceLock;
 
 /// A folder with `town.parquet` (30 s of town seed 1, RGB and semantic 32x64, labelled),
@@ -17,20 +17,7 @@ fn trained() -> &'static Path {
     static DIR: OnceLock<PathBuf> = OnceLock::new();
     DIR.get_or_init(|| {
         let d = scratch("evaluate-trained");
-        ok(
-            &d,
-            &[
-                "record",
-                "--style",
-                "town",
-                "--seed",
-                "1",
-                "--duration",
-                "30",
-                "-o",
-                "town.mcap",
-            ],
-        );
+        record(&d, "town", "1", "30", "town.mcap");
         ok(
             &d,
             &[

@@ -23,7 +23,7 @@ use parquet::arrow::ArrowWriter;
 use parquet::file::metadata::KeyValue;
 use parquet::file::properties::WriterProperties;
 
-use common::{fil, listing, ok, read, refuses_all, scratch};
+use common::{fil, listing, ok, read, record, refuses_all, scratch};
 
 // ---------------------------------------------------------------------------------------------------------
 // Running the binary: `common` (`refuses_all`: a clean failure naming every needle, nothing left behind)
@@ -71,20 +71,7 @@ fn base() -> &'static Path {
     static BASE: OnceLock<PathBuf> = OnceLock::new();
     BASE.get_or_init(|| {
         let d = scratch("integrity-base");
-        ok(
-            &d,
-            &[
-                "record",
-                "--style",
-                "town",
-                "--seed",
-                "1",
-                "--duration",
-                "8",
-                "-o",
-                "run.mcap",
-            ],
-        );
+        record(&d, "town", "1", "8", "run.mcap");
         ok(
             &d,
             &[

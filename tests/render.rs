@@ -4,26 +4,13 @@
 
 mod common;
 
-use common::{fil, inspect, ok, scratch};
+use common::{fil, inspect, ok, record, scratch};
 use fil_formats::read_episode;
 
 #[test]
 fn every_kind_thins_the_kinds_it_names_and_keeps_the_rest() {
     let d = scratch("render-every-kind");
-    ok(
-        &d,
-        &[
-            "record",
-            "--style",
-            "town",
-            "--seed",
-            "1",
-            "--duration",
-            "30",
-            "-o",
-            "r.mcap",
-        ],
-    );
+    record(&d, "town", "1", "30", "r.mcap");
     let states = read_episode(&d.join("r.mcap"))
         .expect("reading r.mcap")
         .states;

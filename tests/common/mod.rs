@@ -41,6 +41,25 @@ pub fn ok(dir: &Path, args: &[&str]) -> Output {
     out
 }
 
+/// `fil record --style STYLE --seed SEED --duration SECONDS -o OUT` in `dir` (the expert's
+/// default perturbed drive), failing the test unless it exits 0.
+pub fn record(dir: &Path, style: &str, seed: &str, seconds: &str, out: &str) -> Output {
+    ok(
+        dir,
+        &[
+            "record",
+            "--style",
+            style,
+            "--seed",
+            seed,
+            "--duration",
+            seconds,
+            "-o",
+            out,
+        ],
+    )
+}
+
 /// `fil inspect --json PATH` in `dir`, parsed.
 pub fn inspect(dir: &Path, path: &str) -> Value {
     let out = ok(dir, &["inspect", "--json", path]);
