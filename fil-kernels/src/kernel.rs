@@ -321,7 +321,7 @@ pub fn serially<R>(f: impl FnOnce() -> R) -> R {
 }
 
 /// Threads a kernel call may split its work over: rayon's pool, or 1 inside [`serially`].
-fn threads() -> usize {
+pub(crate) fn threads() -> usize {
     if SERIAL.with(|s| s.get()) {
         1
     } else {

@@ -10,7 +10,9 @@
 //! the input gradient is skipped when the input is not tracked (the network input). Unlike candle
 //! 0.11's, the backward pass works for every size, stride and padding.
 //!
-//! [`dense`] holds the fully connected layers' forward and backward passes.
+//! [`dense`] holds the fully connected layers' forward and backward passes; [`gather`] the
+//! convolution over a one-hot (class-index) image, which picks weights by class instead of
+//! multiplying by the one-hot tensor.
 //!
 //! [`team`] runs short, frequent parallel regions on threads that spin between them.
 //!
@@ -21,6 +23,7 @@ mod conv;
 pub mod dense;
 mod direct;
 mod error;
+pub mod gather;
 pub mod geometry;
 pub mod kernel;
 mod lowering;

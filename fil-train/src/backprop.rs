@@ -18,6 +18,7 @@ use std::collections::{BTreeMap, BTreeSet};
 
 use candle_core::Var;
 use fil_kernels::dense::{linear_backward, linear_forward};
+use fil_kernels::gather::{onehot_conv2d_backward, onehot_conv2d_forward};
 use fil_kernels::kernel::{
     conv2d_backward_with, conv2d_forward_with, serially, Activation, ConvWeights, Needs, Path,
 };
@@ -126,10 +127,10 @@ impl<'a> Net<'a> {
         })
     }
 
-    /// Forward pass on `n` encoded, cropped inputs (`x` is `[n, C, h, w]`), in
-    /// [`shard_count`] shards.
+    /// Forward pass on `n` encoded, cropped inputs (`x` is `[n, C, h, w]`, or `[n, h, w]` class
+    /// indices where [`PolicySpec::feeds_class_indices`]), in [`shard_count`] shards.
     pub fn forward(&self, x: &[f32], n: usize) -> Result<Activations, TrainError> {
-        let per = self.spec.input_len();
+        let per = self.spec.feed_len();
         if x.len() != n * per {
             return Err(TrainError::Spec(format!(
                 "input of {} floats for {n} images of {per} floats",
@@ -185,15 +186,23 @@ impl<'a> Net<'a> {
             let wshape = [l.out_channels, shape[1], l.kernel, l.kernel];
             let g = ConvGeometry::new(&shape, &wshape, l.stride, l.padding)
                 .map_err(|e| TrainError::Spec(e.to_string()))?;
-            let input = conv.last().map_or(x, |v| v.as_slice());
-            conv.push(conv2d_forward_with(
-                &g,
-                input,
-                w,
-                Some(p.b.as_slice()),
-                Activation::Elu,
-                Path::best(),
-            ));
+            conv.push(match conv.last() {
+                None if s.feeds_class_indices() => onehot_conv2d_forward(
+                    &g,
+                    x,
+                    p.w.as_slice(),
+                    Some(p.b.as_slice()),
+                    Activation::Elu,
+                ),
+                last => conv2d_forward_with(
+                    &g,
+                    last.map_or(x, |v| v.as_slice()),
+                    w,
+                    Some(p.b.as_slice()),
+                    Activation::Elu,
+                    Path::best(),
+                ),
+            });
             shape = [n, g.o, g.oh, g.ow];
             geoms.push(g);
         }
@@ -222,7 +231,7 @@ impl<'a> Net<'a> {
         dout: &[f32],
         trainable: &BTreeSet<String>,
     ) -> BTreeMap<String, Vec<f32>> {
-        let per = self.spec.input_len();
+        let per = self.spec.feed_len();
         let weights = self.conv_weights();
         let shard = |&(i0, ref s): &(usize, ShardActs)| {
             let (xs, ds) = (&x[i0 * per..(i0 + s.n) * per], &dout[i0..i0 + s.n]);
@@ -319,6 +328,17 @@ impl<'a> Net<'a> {
                 weight: w,
                 bias: b,
             };
+            if i == 0 && self.spec.feeds_class_indices() {
+                let (dw, db) =
+                    onehot_conv2d_backward(&a.geoms[0], x, &a.conv[0], &g, Activation::Elu, w, b);
+                if let Some(dw) = dw {
+                    grads.insert(p.weight.clone(), dw);
+                }
+                if let Some(db) = db {
+                    grads.insert(p.bias.clone(), db);
+                }
+                break;
+            }
             let gr = conv2d_backward_with(
                 &a.geoms[i],
                 input,
@@ -374,9 +394,27 @@ mod tests {
             .collect();
         let [c, h, w] = spec.input_shape();
         let dims = [n, c, h, w];
-        let x = noise(dims.iter().product(), 5);
+        // The network's feed, and the dense input candle sees: for semantic input, random class
+        // indices (-1 and c included: all-zero pixels) and their one-hot encoding.
+        let (x, dense) = if spec.feeds_class_indices() {
+            let idx: Vec<f32> = noise(n * h * w, 5)
+                .iter()
+                .map(|v| ((v.abs() * 1000.0) as usize % (c + 2)) as f32 - 1.0)
+                .collect();
+            let mut hot = vec![0.0; n * c * h * w];
+            for (p, &t) in idx.iter().enumerate() {
+                let (img, px) = (p / (h * w), p % (h * w));
+                if t >= 0.0 && (t as usize) < c {
+                    hot[(img * c + t as usize) * h * w + px] = 1.0;
+                }
+            }
+            (idx, hot)
+        } else {
+            let x = noise(dims.iter().product(), 5);
+            (x.clone(), x)
+        };
         let y = noise(n, 6);
-        let xt = Tensor::from_vec(x.clone(), &dims, &Device::Cpu).unwrap();
+        let xt = Tensor::from_vec(dense, &dims, &Device::Cpu).unwrap();
         let yt = Tensor::from_vec(y.clone(), n, &Device::Cpu).unwrap();
         let pred = policy.forward(&xt, &trainable).unwrap();
         let reference = pred.sub(&yt).unwrap().sqr().unwrap().mean_all().unwrap();
@@ -420,6 +458,11 @@ mod tests {
             all,
         );
         compare(PolicySpec::vgg(Sensor::Semantic, 24, 40).unwrap(), 3, all);
+        compare(
+            PolicySpec::pilotnet(Sensor::Semantic, 66, 200).unwrap(),
+            2,
+            all,
+        );
     }
 
     #[test]

@@ -5,7 +5,8 @@
 //! in [`crate::train`] resident memory is about `(shuffle_buffer + CHANNEL_DEPTH + one row
 //! group)` raw images plus one encoded batch, independent of the dataset size. At 66x200 a raw
 //! image is 39.6 kB (RGB), 52.8 kB (depth) or 13.2 kB (semantic), against 1.4 MB for the
-//! one-hot float encoding of a semantic crop.
+//! one-hot float encoding of a semantic crop, which is never built: semantic input is fed as one
+//! class index per pixel (48 kB) and the first convolution gathers its weights by class.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::PathBuf;

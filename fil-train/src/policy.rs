@@ -235,9 +235,10 @@ impl Policy {
         &self.vars
     }
 
-    /// Floats per encoded, cropped input ([`PolicySpec::input_len`]).
+    /// Floats per network feed: the encoded, cropped input, or one class index per crop pixel
+    /// for semantic input ([`PolicySpec::feed_len`]).
     pub fn encoded_len(&self) -> usize {
-        self.spec.input_len()
+        self.spec.feed_len()
     }
 
     /// Bytes per raw input image.
@@ -247,8 +248,9 @@ impl Policy {
             * self.spec.sensor.bytes_per_pixel()
     }
 
-    /// Encodes one raw image (normalise, then crop) into `out` (`encoded_len()` floats). This is the
-    /// single preprocessing path of training, batch inference and closed-loop inference.
+    /// Encodes one raw image (normalise, then crop) into `out` (`encoded_len()` floats; class
+    /// indices for semantic input, [`crate::Normaliser::feed_window`]). This is the single
+    /// preprocessing path of training, batch inference and closed-loop inference.
     pub fn encode_into(&self, raw: &[u8], out: &mut [f32]) -> Result<(), TrainError> {
         encode_checked(&self.spec, &self.norm, raw, out)
     }
@@ -409,7 +411,7 @@ fn encode_checked(
             w: spec.input_width,
         });
     }
-    norm.encode_window(raw, spec.input_width, &spec.crop, out);
+    norm.feed_window(raw, spec.input_width, &spec.crop, out);
     Ok(())
 }
 
@@ -422,7 +424,7 @@ pub(crate) struct Encoder {
 
 impl Encoder {
     pub fn encoded_len(&self) -> usize {
-        self.spec.input_len()
+        self.spec.feed_len()
     }
 
     pub fn encode_into(&self, raw: &[u8], out: &mut [f32]) -> Result<(), TrainError> {

@@ -261,6 +261,31 @@ impl Normaliser {
         self.encode_window(raw, width, &full, out);
     }
 
+    /// What the network is fed for the `crop` window ([`crate::PolicySpec::feed_len`] floats):
+    /// [`Normaliser::encode_window`]'s encoding, except for semantic images, whose one-hot
+    /// encoding is given by its class indices, one per pixel (`-1.0` for a tag outside the
+    /// one-hot channels, an all-zero pixel), for the first convolution to gather by.
+    pub fn feed_window(&self, raw: &[u8], width: u32, crop: &Crop, out: &mut [f32]) {
+        if self.sensor != Sensor::Semantic {
+            return self.encode_window(raw, width, crop, out);
+        }
+        let (w, cw) = (width as usize, crop.width as usize);
+        for (y, dst) in out
+            .chunks_exact_mut(cw)
+            .take(crop.height as usize)
+            .enumerate()
+        {
+            let row = (crop.top as usize + y) * w + crop.left as usize;
+            for (d, &id) in dst.iter_mut().zip(&raw[row..row + cw]) {
+                *d = if (id as usize) < SEMANTIC_CLASSES {
+                    id as f32
+                } else {
+                    -1.0
+                };
+            }
+        }
+    }
+
     /// Encodes the `crop` window of a raw image `width` pixels wide into `out`, planar
     /// `C x crop.height x crop.width`. The caller checks `raw` holds the full image (its height is
     /// `raw.len() / (width * bytes per pixel)`).

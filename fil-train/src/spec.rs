@@ -272,6 +272,24 @@ impl PolicySpec {
         self.input_shape().iter().product()
     }
 
+    /// Whether the network is fed class indices instead of its one-hot encoding: semantic
+    /// input, whose first convolution gathers weights by class (`fil_kernels::gather`) and never
+    /// builds the one-hot tensor. The network computes the same function either way.
+    pub fn feeds_class_indices(&self) -> bool {
+        self.sensor == Sensor::Semantic
+    }
+
+    /// Floats of one network feed, what the encoder writes and the passes read: the encoded
+    /// input ([`PolicySpec::input_len`]), or for [`PolicySpec::feeds_class_indices`] one class
+    /// index per crop pixel (`crop.height * crop.width`).
+    pub fn feed_len(&self) -> usize {
+        if self.feeds_class_indices() {
+            self.crop.height as usize * self.crop.width as usize
+        } else {
+            self.input_len()
+        }
+    }
+
     /// Spatial size (h, w) after each conv layer, or `None` if some layer does not fit exactly.
     pub fn feature_map_sizes(&self) -> Option<Vec<(u32, u32)>> {
         let (mut h, mut w) = (self.crop.height, self.crop.width);

@@ -43,6 +43,9 @@ pub enum BenchWhat {
         /// Input size HxW.
         #[arg(long, default_value = "66x200")]
         size: String,
+        /// The network's sensor (rgb, depth, semantic): its input channels and encoding.
+        #[arg(long, default_value = "rgb")]
+        sensor: Sensor,
         /// Batch size.
         #[arg(long, default_value_t = 32)]
         batch: usize,
@@ -166,13 +169,14 @@ fn once(a: &BenchArgs) -> Result<BTreeMap<&'static str, f64>> {
         }
         BenchWhat::Train {
             size,
+            sensor,
             batch,
             threads,
             seconds,
             only,
         } => {
             let (h, w) = parse_size(size)?;
-            let spec = PolicySpec::pilotnet(Sensor::Rgb, h, w)?;
+            let spec = PolicySpec::pilotnet(*sensor, h, w)?;
             let which: Vec<Measure> = if only.is_empty() {
                 Measure::ALL.to_vec()
             } else {
