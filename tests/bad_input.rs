@@ -276,3 +276,38 @@ fn bad_input_fails_cleanly_naming_the_file() {
         &["scenes.parquet"],
     );
 }
+
+/// `--max-memory`: a shuffle buffer whose raw images would not fit is refused before training,
+/// naming the limit and the buffer size that would fit; a limit it fits trains.
+#[test]
+fn a_shuffle_buffer_over_max_memory_is_refused_before_training() {
+    let d = flow();
+    let dir = scratch("e2e-max-memory");
+    let data = d.join("robots/semantic.parquet").to_string_lossy().into_owned();
+    let train = |extra: &[&'static str]| -> Vec<String> {
+        let mut a: Vec<String> = ["train-local", "--data", &data, "--sensor", "semantic"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+        a.extend(
+            ["--epochs", "1", "-o", "m.safetensors"]
+                .iter()
+                .chain(extra)
+                .map(|s| s.to_string()),
+        );
+        a
+    };
+    let args = train(&["--max-memory", "4M"]);
+    let refs: Vec<&str> = args.iter().map(String::as_str).collect();
+    let stderr = common::refuses_all(&dir, &refs, &["--max-memory 4.0 MiB", "--shuffle-buffer"]);
+    assert!(stderr.contains("4096"), "names the buffer size:\n{stderr}");
+    for bad in ["0", "lots", "2X"] {
+        let args = train(&["--max-memory", bad]);
+        let refs: Vec<&str> = args.iter().map(String::as_str).collect();
+        common::refuses_all(&dir, &refs, &["--max-memory"]);
+    }
+    let args = train(&["--max-memory", "4M", "--shuffle-buffer", "16"]);
+    let refs: Vec<&str> = args.iter().map(String::as_str).collect();
+    ok(&dir, &refs);
+    assert!(dir.join("m.safetensors").exists());
+}

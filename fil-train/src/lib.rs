@@ -33,6 +33,7 @@ pub use balance::{Balance, FrameKind};
 pub use bench::{bench, Measure, TrainBench};
 pub use error::TrainError;
 pub use fusion::{fuse, spread, FusionRule};
+pub use loader::CHANNEL_DEPTH;
 pub use policy::{check_dataset, output_json, predict_dataset, Policy};
 pub use preprocess::{Crop, DepthOptics, Normaliser, SEMANTIC_CLASSES};
 pub use spec::{ConvLayer, PolicySpec};

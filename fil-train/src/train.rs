@@ -186,6 +186,14 @@ impl Default for TrainConfig {
 }
 
 impl TrainConfig {
+    /// Most bytes of image data training holds for `policy` at once: the shuffle buffer and the
+    /// loader's channel ([`crate::loader::CHANNEL_DEPTH`] samples), each sample its stored raw
+    /// image. This is the part of resident memory that grows with `shuffle_buffer`; one row group
+    /// being decoded, one encoded batch, the activations and the program come on top of it.
+    pub fn buffered_image_bytes(&self, policy: &Policy) -> u64 {
+        (self.shuffle_buffer as u64 + crate::loader::CHANNEL_DEPTH as u64) * policy.raw_len() as u64
+    }
+
     /// Checks every value's range.
     pub fn validate(&self) -> Result<(), TrainError> {
         let bad = |m: String| Err(TrainError::Config(m));

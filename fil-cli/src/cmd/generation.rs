@@ -135,6 +135,7 @@ impl GuideSettings {
                 val_fraction: number("val_fraction")?,
                 augment,
                 shuffle_buffer: usize_of("shuffle_buffer")?,
+                max_memory: None,
                 balance,
                 lr_schedule,
                 select,

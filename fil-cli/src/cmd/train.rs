@@ -1,5 +1,6 @@
 //! `fil train-local`, `fil train-guide` and `fil transfer`: the three training steps of FIL.
 
+use crate::args::show_bytes;
 use crate::progress;
 use anyhow::{bail, Context, Result};
 use clap::Args;
@@ -41,6 +42,10 @@ pub struct TrainOpts {
     /// Shuffle-buffer size in frames (bounds memory on large datasets).
     #[arg(long, default_value_t = 4096)]
     pub shuffle_buffer: usize,
+    /// Refuse to start when the images the shuffle buffer (and the loader's queue) would hold
+    /// exceed this size, e.g. 512M or 2G (a robot's computer, a laptop).
+    #[arg(long, value_parser = crate::args::parse_bytes)]
+    pub max_memory: Option<u64>,
     /// Loss weights by challenge kind and |steering| band: none, kind, steer or kind-steer
     /// (rare bins weigh more; see fil_train::balance).
     #[arg(long, default_value = "none")]
@@ -257,7 +262,26 @@ fn run_training(
     labels: Labels,
     cfg: &TrainConfig,
     what: &'static str,
+    max_memory: Option<u64>,
 ) -> Result<TrainOutcome> {
+    if let Some(max) = max_memory {
+        let need = cfg.buffered_image_bytes(policy);
+        if need > max {
+            let per = policy.raw_len() as u64;
+            let fits = (max / per.max(1)).saturating_sub(fil_train::CHANNEL_DEPTH as u64);
+            bail!(
+                "--max-memory {}: a shuffle buffer of {} {} images ({} each, with {} more queued) \
+                 holds {}; use --shuffle-buffer {} or less, or raise --max-memory",
+                show_bytes(max),
+                cfg.shuffle_buffer,
+                policy.sensor(),
+                show_bytes(per),
+                fil_train::CHANNEL_DEPTH,
+                show_bytes(need),
+                fits
+            );
+        }
+    }
     let total = reader.info().rows * u64::from(cfg.epochs);
     let mut bar = Bar {
         pb: progress::bar(total, what),
@@ -373,7 +397,7 @@ pub fn train_local(a: &TrainLocalArgs) -> Result<()> {
     let norm = Normaliser::from_dataset(reader.info(), a.sensor);
     let mut policy = Policy::new(spec, norm, a.opts.seed)?;
     let cfg = a.opts.config(Freeze::None, None);
-    let outcome = run_training(&mut policy, &reader, Labels::Dataset, &cfg, "train-local")?;
+    let outcome = run_training(&mut policy, &reader, Labels::Dataset, &cfg, "train-local", a.opts.max_memory)?;
     save(
         &policy,
         &a.output,
@@ -402,6 +426,7 @@ pub fn train_guide(a: &TrainGuideArgs) -> Result<()> {
         Labels::Fused(&fused),
         &cfg,
         "train-guide",
+        a.opts.max_memory,
     )
     .with_context(|| format!("with the fused labels of {}", a.labels.display()))?;
     let labels_hash = fil_formats::hash::file_sha256(&a.labels)?;
@@ -468,7 +493,7 @@ pub fn transfer(a: &TransferArgs) -> Result<()> {
         let norm = Normaliser::from_dataset(reader.info(), sensor);
         let mut policy = Policy::new(gs.clone(), norm, a.opts.seed)?;
         let cfg = a.opts.config(Freeze::None, None);
-        let outcome = run_training(&mut policy, &reader, Labels::Dataset, &cfg, "standard")?;
+        let outcome = run_training(&mut policy, &reader, Labels::Dataset, &cfg, "standard", a.opts.max_memory)?;
         let extra = serde_json::json!({"baseline_for_guide": parent_hash});
         return save(
             &policy,
@@ -483,7 +508,7 @@ pub fn transfer(a: &TransferArgs) -> Result<()> {
     }
     let mut policy = guide;
     let cfg = a.opts.config(a.freeze.clone(), a.lr_decision);
-    let outcome = run_training(&mut policy, &reader, Labels::Dataset, &cfg, "transfer")?;
+    let outcome = run_training(&mut policy, &reader, Labels::Dataset, &cfg, "transfer", a.opts.max_memory)?;
     let extra = serde_json::json!({
         "parent_model_hash": parent_hash,
         "parent_model_id": guide_meta.model_id,
