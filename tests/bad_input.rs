@@ -283,7 +283,10 @@ fn bad_input_fails_cleanly_naming_the_file() {
 fn a_shuffle_buffer_over_max_memory_is_refused_before_training() {
     let d = flow();
     let dir = scratch("e2e-max-memory");
-    let data = d.join("robots/semantic.parquet").to_string_lossy().into_owned();
+    let data = d
+        .join("robots/semantic.parquet")
+        .to_string_lossy()
+        .into_owned();
     let train = |extra: &[&'static str]| -> Vec<String> {
         let mut a: Vec<String> = ["train-local", "--data", &data, "--sensor", "semantic"]
             .iter()

@@ -64,3 +64,62 @@ fn bench_train_reports_what_it_measured() {
     let bad = fil(&dir, &[&base[..], &["--only", "fly"]].concat());
     assert!(!bad.status.success());
 }
+
+/// `fil bench memory` builds a dataset of about the size asked for, trains one epoch per sensor
+/// in a child process and reports its peak RSS and samples/s; `--dir` keeps (and reuses) the
+/// dataset; bad sizes are refused.
+#[test]
+fn bench_memory_reports_peak_rss_per_sensor() {
+    let dir = scratch("bench-memory");
+    let keep = dir.join("data");
+    let args = [
+        "bench",
+        "memory",
+        "--gib",
+        "0.004",
+        "--drive-s",
+        "12",
+        "--sensors",
+        "semantic,rgb",
+        "--threads",
+        "2",
+        "--dir",
+        "data",
+        "--json",
+    ];
+    let out = ok(&dir, &args);
+    let text = String::from_utf8_lossy(&out.stdout);
+    let v: Value =
+        serde_json::from_str(text.trim()).unwrap_or_else(|e| panic!("bad JSON ({e}):\n{text}"));
+    let bytes = v["dataset_bytes"].as_f64().unwrap_or(0.0);
+    assert!(bytes >= 0.004 * (1u64 << 30) as f64, "{v}");
+    assert!(v["dataset_frames"].as_f64().is_some_and(|n| n > 0.0), "{v}");
+    for s in ["semantic", "rgb"] {
+        // At least the binary's own pages; far below the machine.
+        let rss = v[format!("{s}_peak_rss_mb")].as_f64().unwrap_or(0.0);
+        assert!(rss > 5.0 && rss < 8192.0, "{s}: {v}");
+        let rate = v[format!("{s}_train_samples_per_s")]
+            .as_f64()
+            .unwrap_or(0.0);
+        assert!(rate > 0.0, "{s}: {v}");
+    }
+    assert!(
+        v.get("depth_peak_rss_mb").is_none(),
+        "only the sensors asked for: {v}"
+    );
+    // Only the dataset stays; a second run reuses it.
+    let listing: Vec<String> = std::fs::read_dir(&keep)
+        .expect("data dir")
+        .map(|e| e.expect("entry").file_name().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(listing, vec!["frames.parquet".to_string()]);
+    let again = ok(
+        &dir,
+        &[&args[..6], &["--sensors", "rgb", "--dir", "data", "--json"]].concat(),
+    );
+    assert!(String::from_utf8_lossy(&again.stderr).contains("reusing"));
+    for bad in ["0", "-1", "nan"] {
+        let out = fil(&dir, &["bench", "memory", "--gib", bad, "--dir", "x"]);
+        assert!(!out.status.success(), "--gib {bad} accepted");
+    }
+}

@@ -89,6 +89,9 @@ pub enum BenchWhat {
         #[arg(long, default_value_t = 0)]
         threads: usize,
     },
+    /// Peak RSS and samples/s of one training epoch per sensor on a large frame dataset (built
+    /// from long drives, default 10 GiB; measured once, `--repeat` does not apply).
+    Memory(crate::cmd::bench_memory::MemoryArgs),
 }
 
 /// A measurement of `fil bench train`.
@@ -140,6 +143,17 @@ fn medians(runs: Vec<BTreeMap<&'static str, f64>>) -> BTreeMap<&'static str, f64
 
 /// Runs `fil bench`.
 pub fn run(a: &BenchArgs) -> Result<()> {
+    if let BenchWhat::Memory(m) = &a.what {
+        let figures = crate::cmd::bench_memory::run(m, a.seed)?;
+        if a.json {
+            println!("{}", serde_json::to_string(&figures)?);
+        } else {
+            for (k, v) in &figures {
+                println!("{k:<32} {v:>14.1}");
+            }
+        }
+        return Ok(());
+    }
     let mut runs = Vec::new();
     for _ in 0..a.repeat.max(1) {
         runs.push(once(a)?);
@@ -360,6 +374,7 @@ fn once(a: &BenchArgs) -> Result<BTreeMap<&'static str, f64>> {
             );
             out.insert("cars", *cars as f64);
         }
+        BenchWhat::Memory(_) => anyhow::bail!("bench memory runs once, outside the repetitions"),
     }
     Ok(out)
 }

@@ -2,6 +2,7 @@
 //! holds the steps `cloud serve` and `cloud replay` share).
 
 pub mod bench;
+pub mod bench_memory;
 pub mod cloud;
 pub mod evaluate;
 pub mod export;

@@ -397,7 +397,14 @@ pub fn train_local(a: &TrainLocalArgs) -> Result<()> {
     let norm = Normaliser::from_dataset(reader.info(), a.sensor);
     let mut policy = Policy::new(spec, norm, a.opts.seed)?;
     let cfg = a.opts.config(Freeze::None, None);
-    let outcome = run_training(&mut policy, &reader, Labels::Dataset, &cfg, "train-local", a.opts.max_memory)?;
+    let outcome = run_training(
+        &mut policy,
+        &reader,
+        Labels::Dataset,
+        &cfg,
+        "train-local",
+        a.opts.max_memory,
+    )?;
     save(
         &policy,
         &a.output,
@@ -493,7 +500,14 @@ pub fn transfer(a: &TransferArgs) -> Result<()> {
         let norm = Normaliser::from_dataset(reader.info(), sensor);
         let mut policy = Policy::new(gs.clone(), norm, a.opts.seed)?;
         let cfg = a.opts.config(Freeze::None, None);
-        let outcome = run_training(&mut policy, &reader, Labels::Dataset, &cfg, "standard", a.opts.max_memory)?;
+        let outcome = run_training(
+            &mut policy,
+            &reader,
+            Labels::Dataset,
+            &cfg,
+            "standard",
+            a.opts.max_memory,
+        )?;
         let extra = serde_json::json!({"baseline_for_guide": parent_hash});
         return save(
             &policy,
@@ -508,7 +522,14 @@ pub fn transfer(a: &TransferArgs) -> Result<()> {
     }
     let mut policy = guide;
     let cfg = a.opts.config(a.freeze.clone(), a.lr_decision);
-    let outcome = run_training(&mut policy, &reader, Labels::Dataset, &cfg, "transfer", a.opts.max_memory)?;
+    let outcome = run_training(
+        &mut policy,
+        &reader,
+        Labels::Dataset,
+        &cfg,
+        "transfer",
+        a.opts.max_memory,
+    )?;
     let extra = serde_json::json!({
         "parent_model_hash": parent_hash,
         "parent_model_id": guide_meta.model_id,
