@@ -484,6 +484,67 @@ struct McapFile {
     header: EpisodeHeader,
 }
 
+/// Most bytes one chunk may declare it decompresses to: far above what [`EpisodeWriter`] writes
+/// (chunks of a few MB), and checked before anything is decompressed, so a corrupted header
+/// cannot make the reader reserve exabytes.
+const MAX_CHUNK_BYTES: u64 = 256 << 20;
+
+/// Walks the file's top-level records and, inside each chunk, the records' lengths, refusing a
+/// chunk that declares more than [`MAX_CHUNK_BYTES`] decompressed bytes, decompresses to another
+/// size, or holds a record longer than what follows it. The mcap crate's message stream trusts
+/// those lengths and reserves what they say, so they are checked before it runs.
+fn check_chunks(path: &Path, bytes: &[u8]) -> Result<()> {
+    let records = mcap::read::LinearReader::new(bytes)
+        .map_err(|e| FormatError::corrupt(path, format!("MCAP records: {e}")))?;
+    for (i, r) in records.enumerate() {
+        let r = r.map_err(|e| FormatError::corrupt(path, format!("MCAP record {i}: {e}")))?;
+        let mcap::records::Record::Chunk { header, data } = r else {
+            continue;
+        };
+        let bad =
+            |what: String| FormatError::corrupt(path, format!("MCAP record {i} (a chunk): {what}"));
+        if header.uncompressed_size > MAX_CHUNK_BYTES {
+            return Err(bad(format!(
+                "declares {} decompressed bytes (at most {MAX_CHUNK_BYTES})",
+                header.uncompressed_size
+            )));
+        }
+        let raw: std::borrow::Cow<'_, [u8]> = match header.compression.as_str() {
+            "" => data,
+            "zstd" => zstd::bulk::decompress(&data, header.uncompressed_size as usize)
+                .map_err(|e| bad(format!("zstd: {e}")))?
+                .into(),
+            // Refused by the message stream itself.
+            _ => continue,
+        };
+        if raw.len() as u64 != header.uncompressed_size {
+            return Err(bad(format!(
+                "decompresses to {} bytes, declares {}",
+                raw.len(),
+                header.uncompressed_size
+            )));
+        }
+        let mut at = 0usize;
+        while at < raw.len() {
+            let rest = raw.len() - at;
+            if rest < 9 {
+                return Err(bad(format!("truncated record header at byte {at}")));
+            }
+            let mut len = [0u8; 8];
+            len.copy_from_slice(&raw[at + 1..at + 9]);
+            let len = u64::from_le_bytes(len);
+            if len > (rest - 9) as u64 {
+                return Err(bad(format!(
+                    "a record at byte {at} declares {len} bytes, {} follow",
+                    rest - 9
+                )));
+            }
+            at += 9 + len as usize;
+        }
+    }
+    Ok(())
+}
+
 fn open_mcap(path: &Path) -> Result<McapFile> {
     let bytes = std::fs::read(path).map_err(|e| FormatError::io(path, e))?;
     if bytes.len() < mcap::MAGIC.len() || !bytes.starts_with(mcap::MAGIC) {
@@ -497,6 +558,7 @@ fn open_mcap(path: &Path) -> Result<McapFile> {
             "truncated MCAP file (no end magic)",
         ));
     }
+    check_chunks(path, &bytes)?;
     let summary = mcap::Summary::read(&bytes)
         .map_err(|e| FormatError::corrupt(path, format!("summary section: {e}")))?
         .ok_or_else(|| FormatError::corrupt(path, "MCAP file has no summary section"))?;
@@ -507,6 +569,22 @@ fn open_mcap(path: &Path) -> Result<McapFile> {
         .ok_or_else(|| FormatError::NoMetadata {
             path: path.to_path_buf(),
         })?;
+    // The mcap crate adds offset and length unchecked and slices with them.
+    if index
+        .offset
+        .checked_add(index.length)
+        .is_none_or(|end| end > bytes.len() as u64)
+    {
+        return Err(FormatError::corrupt(
+            path,
+            format!(
+                "metadata index points at bytes {}+{}, outside the {}-byte file",
+                index.offset,
+                index.length,
+                bytes.len()
+            ),
+        ));
+    }
     let record = mcap::read::metadata(&bytes, index)
         .map_err(|e| FormatError::corrupt(path, format!("metadata record: {e}")))?;
     let header = parse_header(path, &record.metadata)?;

@@ -51,7 +51,44 @@ pub(crate) fn open(path: &Path) -> Result<(File, ArrowReaderMetadata)> {
     }
     let meta = ArrowReaderMetadata::load(&file, ArrowReaderOptions::new())
         .map_err(|e| FormatError::corrupt(path, format!("unreadable Parquet footer: {e}")))?;
+    let len = file.metadata().map_err(|e| FormatError::io(path, e))?.len();
+    check_layout(path, &meta, len)?;
     Ok((file, meta))
+}
+
+/// Checks what the footer says about where the data lies before anything reads it (the parquet
+/// crate panics on a negative offset): every column chunk's pages start at a non-negative offset
+/// and end inside the file, and every row group's row count is non-negative.
+fn check_layout(path: &Path, meta: &ArrowReaderMetadata, file_len: u64) -> Result<()> {
+    for (g, rg) in meta.metadata().row_groups().iter().enumerate() {
+        if rg.num_rows() < 0 {
+            return Err(FormatError::corrupt(
+                path,
+                format!("row group {g} declares {} rows", rg.num_rows()),
+            ));
+        }
+        for (c, col) in rg.columns().iter().enumerate() {
+            let start = col
+                .dictionary_page_offset()
+                .unwrap_or(col.data_page_offset());
+            let size = col.compressed_size();
+            let inside = start >= 0
+                && col.data_page_offset() >= 0
+                && size >= 0
+                && (start as u64)
+                    .checked_add(size as u64)
+                    .is_some_and(|end| end <= file_len);
+            if !inside {
+                return Err(FormatError::corrupt(
+                    path,
+                    format!(
+                        "row group {g}, column {c}: pages at offset {start}, {size} bytes, outside the {file_len}-byte file"
+                    ),
+                ));
+            }
+        }
+    }
+    Ok(())
 }
 
 /// The file-level key/value metadata value under `key`.

@@ -1,0 +1,74 @@
+#!/usr/bin/env bash
+# Fuzzes every reader of fil-formats (fuzz/fuzz_targets: episode, frames, tables, model) for a set time
+# each, with libFuzzer through the cargo-fuzz layout in fuzz/ (nightly toolchain; `cargo fuzz` is not
+# needed: this builds the targets with the same instrumentation flags).
+#
+# usage: scripts/fuzz.sh [SECONDS_PER_TARGET] [TARGET...]      (default: 30 s, every target)
+#        RUNS=N scripts/fuzz.sh ...   also stops each target after N executions
+#
+# Seeds come from the `fil` binary (FIL, default target/debug/fil: `cargo build -p fil-cli` first):
+# a short episode log, a small three-sensor frame dataset, an evaluation table, a training log,
+# fused labels and a model. A crash is saved under fuzz/artifacts/TARGET/ and fails the script; found
+# crashes become regression inputs in fuzz/regressions/TARGET/ (replayed first by every run, and fed to the
+# real binary by tests/fuzz_regressions.rs). Prints, per target, executions and crashes.
+set -euo pipefail
+ROOT="$(cd "$(dirname "$0")/.." && pwd)"
+SECS="${1:-30}"
+shift || true
+TARGETS=("$@")
+[ ${#TARGETS[@]} -gt 0 ] || TARGETS=(episode frames tables model)
+FIL="${FIL:-$ROOT/target/debug/fil}"
+[ -x "$FIL" ] || { echo "fuzz.sh: no fil binary at $FIL (cargo build -p fil-cli, or set FIL)" >&2; exit 2; }
+TRIPLE="x86_64-unknown-linux-gnu"
+export RUSTFLAGS="-Cpasses=sancov-module -Cllvm-args=-sanitizer-coverage-level=4 \
+-Cllvm-args=-sanitizer-coverage-inline-8bit-counters -Cllvm-args=-sanitizer-coverage-pc-table \
+-Cllvm-args=-sanitizer-coverage-trace-compares --cfg fuzzing -Cdebug-assertions -Coverflow-checks"
+(cd "$ROOT/fuzz" && cargo +nightly build --release --target "$TRIPLE" --bins --quiet)
+BIN="$ROOT/fuzz/target/$TRIPLE/release"
+
+# Seeds, once per checkout (fuzz/corpus is ignored by git).
+SEEDS="$ROOT/fuzz/corpus"
+if [ ! -f "$SEEDS/.seeded" ]; then
+  tmp="$(mktemp -d)"
+  trap 'rm -rf "$tmp"' EXIT
+  (
+    cd "$tmp"
+    "$FIL" record --style town --seed 1 --duration 3 -o ep.mcap 2>/dev/null
+    "$FIL" record --style town --seed 2 --duration 3 --camera rgb -o cam.mcap 2>/dev/null
+    "$FIL" render ep.mcap --sensors rgb,depth,semantic --size 32x64 --every 6 -o frames.parquet 2>/dev/null
+    "$FIL" render ep.mcap --sensors rgb --size 32x64 --every 6 --unlabeled -o cloud.parquet 2>/dev/null
+    "$FIL" train-local --data frames.parquet --sensor rgb --epochs 1 -o m.safetensors 2>/dev/null
+    "$FIL" fuse-label --data cloud.parquet --models m.safetensors -o fused.parquet 2>/dev/null
+    "$FIL" evaluate --model m.safetensors --style town --seed 3 --laps 1 -o eval.parquet 2>/dev/null
+  )
+  mkdir -p "$SEEDS"/{episode,frames,tables,model}
+  cp "$tmp/ep.mcap" "$tmp/cam.mcap" "$SEEDS/episode/"
+  cp "$tmp/frames.parquet" "$tmp/cloud.parquet" "$SEEDS/frames/"
+  cp "$tmp/eval.parquet" "$tmp/m.log.parquet" "$tmp/fused.parquet" "$SEEDS/tables/"
+  cp "$tmp/m.safetensors" "$SEEDS/model/"
+  touch "$SEEDS/.seeded"
+fi
+
+status=0
+for t in "${TARGETS[@]}"; do
+  mkdir -p "$SEEDS/$t" "$ROOT/fuzz/artifacts/$t"
+  # The regression inputs join the corpus, so every run replays them first.
+  [ -d "$ROOT/fuzz/regressions/$t" ] && cp -n "$ROOT/fuzz/regressions/$t"/* "$SEEDS/$t/" 2>/dev/null || true
+  log="$(mktemp)"
+  runs=()
+  [ -n "${RUNS:-}" ] && runs=(-runs="$RUNS")
+  if "$BIN/$t" "$SEEDS/$t" "${runs[@]}" -max_total_time="$SECS" -rss_limit_mb=4096 -malloc_limit_mb=4096 \
+      -max_len=2000000 -print_final_stats=1 -artifact_prefix="$ROOT/fuzz/artifacts/$t/" >"$log" 2>&1; then
+    crashes=0
+  else
+    crashes=1
+    status=1
+  fi
+  execs="$(grep -o 'stat::number_of_executed_units: *[0-9]*' "$log" | grep -o '[0-9]*$' || echo 0)"
+  echo "$t: ${execs:-0} executions (limit ${SECS} s${RUNS:+ or $RUNS runs}), ${crashes} crash(es)"
+  if [ "$crashes" != 0 ]; then
+    grep -E "panicked|ERROR|SUMMARY|Test unit written" "$log" | head -20 >&2
+  fi
+  rm -f "$log"
+done
+exit $status

@@ -1,0 +1,107 @@
+//! The inputs the fuzzers crashed on (`fuzz/regressions/TARGET/`, found by `scripts/fuzz.sh`), fed to
+//! the real binary through the commands that read them: each must be refused (or read) without a
+//! panic or an abort.
+//!
+//! - episode: a chunk declaring exabytes of decompressed data; a record inside a chunk declaring
+//!   more bytes than follow it (the mcap crate reserved both); a metadata index whose offset plus
+//!   length overflowed (the mcap crate sliced with it).
+//! - frames, tables: a column chunk at a negative offset (the parquet crate asserted on it).
+
+mod common;
+
+use common::{fil, scratch};
+use std::path::PathBuf;
+
+/// Every regression input of `target`, with the extension its readers expect.
+fn inputs(target: &str) -> Vec<PathBuf> {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../fuzz/regressions")
+        .join(target);
+    let mut out: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .unwrap_or_else(|e| panic!("reading {}: {e}", dir.display()))
+        .map(|e| e.expect("entry").path())
+        .collect();
+    out.sort();
+    assert!(!out.is_empty(), "no regression inputs in {}", dir.display());
+    out
+}
+
+/// Runs `fil ARGS` (with `{}` replaced by `file`) in `dir`: it must not panic or abort.
+fn no_panic(dir: &std::path::Path, args: &[&str], file: &str) {
+    let args: Vec<String> = args.iter().map(|a| a.replace("{}", file)).collect();
+    let refs: Vec<&str> = args.iter().map(String::as_str).collect();
+    let out = fil(dir, &refs);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        out.status.code().is_some_and(|c| c != 101 && c != 134) && !stderr.contains("panicked"),
+        "`fil {}` panicked or aborted ({}):\n{stderr}",
+        args.join(" "),
+        out.status
+    );
+}
+
+fn check(target: &str, ext: &str, commands: &[&[&str]]) {
+    let dir = scratch(&format!("fuzz-regressions-{target}"));
+    for (i, src) in inputs(target).iter().enumerate() {
+        let file = format!("input{i}.{ext}");
+        std::fs::copy(src, dir.join(&file)).expect("copy");
+        for cmd in commands {
+            no_panic(&dir, cmd, &file);
+        }
+    }
+}
+
+#[test]
+fn episode_crashes_are_refused_cleanly() {
+    check(
+        "episode",
+        "mcap",
+        &[
+            &["inspect", "{}"],
+            &[
+                "render",
+                "{}",
+                "--sensors",
+                "rgb",
+                "--size",
+                "32x64",
+                "-o",
+                "out.parquet",
+            ],
+            &[
+                "evaluate",
+                "--model",
+                "{}",
+                "--laps",
+                "1",
+                "-o",
+                "out.parquet",
+            ],
+        ],
+    );
+}
+
+#[test]
+fn parquet_crashes_are_refused_cleanly() {
+    for target in ["frames", "tables"] {
+        check(
+            target,
+            "parquet",
+            &[
+                &["inspect", "{}"],
+                &[
+                    "train-local",
+                    "--data",
+                    "{}",
+                    "--sensor",
+                    "rgb",
+                    "--epochs",
+                    "1",
+                    "-o",
+                    "m.safetensors",
+                ],
+                &["report", "{}", "-o", "report"],
+            ],
+        );
+    }
+}
