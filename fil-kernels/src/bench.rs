@@ -70,6 +70,17 @@ pub fn pilotnet_geometries(
     Ok(out)
 }
 
+/// Largest `|a - b|` over `max(1e-3, max |b|)`: how far `a` is from the reference `b`, relative
+/// to `b`'s scale (the tests' measure for kernels that sum in another order).
+pub fn max_rel_diff(a: &[f32], b: &[f32]) -> f32 {
+    assert_eq!(a.len(), b.len(), "compared slices differ in length");
+    let scale = b.iter().fold(1e-3f32, |m, v| m.max(v.abs()));
+    a.iter()
+        .zip(b)
+        .fold(0.0f32, |m, (x, y)| m.max((x - y).abs()))
+        / scale
+}
+
 /// Deterministic values in [-1, 1) from a seed (xorshift), for weights and data (benchmarks and
 /// tests).
 pub fn noise(len: usize, seed: u64) -> Vec<f32> {

@@ -227,7 +227,7 @@ pub fn onehot_conv2d_backward(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::bench::noise;
+    use crate::bench::{max_rel_diff as max_rel, noise};
     use crate::kernel::{conv2d_backward, conv2d_forward, Needs};
 
     /// Random class indices in `-1..c+1` (out-of-range ones are all-zero pixels).
@@ -249,15 +249,6 @@ mod tests {
             }
         }
         x
-    }
-
-    fn max_rel(a: &[f32], b: &[f32]) -> f32 {
-        assert_eq!(a.len(), b.len());
-        let scale = b.iter().fold(1e-3f32, |m, v| m.max(v.abs()));
-        a.iter()
-            .zip(b)
-            .fold(0.0f32, |m, (x, y)| m.max((x - y).abs()))
-            / scale
     }
 
     /// Both passes against the dense kernels on the one-hot tensor, for strides, paddings and

@@ -371,17 +371,7 @@ mod tests {
     use crate::preprocess::Normaliser;
     use candle_core::{Device, Tensor};
     use fil_formats::Sensor;
-    use fil_kernels::bench::noise;
-
-    /// Largest |a - b| over max(1e-3, max |b|).
-    fn rel(a: &[f32], b: &[f32]) -> f32 {
-        assert_eq!(a.len(), b.len());
-        let scale = b.iter().fold(1e-3f32, |m, v| m.max(v.abs()));
-        a.iter()
-            .zip(b)
-            .fold(0.0f32, |m, (x, y)| m.max((x - y).abs()))
-            / scale
-    }
+    use fil_kernels::bench::{max_rel_diff as rel, noise};
 
     /// The hand-written passes against candle autograd on the same policy, input and targets.
     fn compare(spec: PolicySpec, n: usize, trainable: impl Fn(&str) -> bool) {
