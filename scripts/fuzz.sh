@@ -5,6 +5,7 @@
 #
 # usage: scripts/fuzz.sh [SECONDS_PER_TARGET] [TARGET...]      (default: 30 s, every target)
 #        RUNS=N scripts/fuzz.sh ...   also stops each target after N executions
+#        FUZZ_SEED=S scripts/fuzz.sh ... fixes libFuzzer's seed (with RUNS: the same inputs every time, as in CI)
 #
 # Seeds come from the `fil` binary (FIL, default target/debug/fil: `cargo build -p fil-cli` first):
 # a short episode log, a small three-sensor frame dataset, an evaluation table, a training log,
@@ -39,7 +40,7 @@ if [ ! -f "$SEEDS/.seeded" ]; then
     "$FIL" render ep.mcap --sensors rgb --size 32x64 --every 6 --unlabeled -o cloud.parquet 2>/dev/null
     "$FIL" train-local --data frames.parquet --sensor rgb --epochs 1 -o m.safetensors 2>/dev/null
     "$FIL" fuse-label --data cloud.parquet --models m.safetensors -o fused.parquet 2>/dev/null
-    "$FIL" evaluate --model m.safetensors --style town --seed 3 --laps 1 -o eval.parquet 2>/dev/null
+    "$FIL" evaluate --model m.safetensors --style town --seed 3 --laps 1 -o eval.parquet >/dev/null 2>&1
   )
   mkdir -p "$SEEDS"/{episode,frames,tables,model}
   cp "$tmp/ep.mcap" "$tmp/cam.mcap" "$SEEDS/episode/"
@@ -57,6 +58,7 @@ for t in "${TARGETS[@]}"; do
   log="$(mktemp)"
   runs=()
   [ -n "${RUNS:-}" ] && runs=(-runs="$RUNS")
+  [ -n "${FUZZ_SEED:-}" ] && runs+=(-seed="$FUZZ_SEED")
   if "$BIN/$t" "$SEEDS/$t" "${runs[@]}" -max_total_time="$SECS" -rss_limit_mb=4096 -malloc_limit_mb=4096 \
       -max_len=2000000 -print_final_stats=1 -artifact_prefix="$ROOT/fuzz/artifacts/$t/" >"$log" 2>&1; then
     crashes=0
