@@ -81,6 +81,27 @@ pub fn max_rel_diff(a: &[f32], b: &[f32]) -> f32 {
         / scale
 }
 
+/// Seeded class indices in `-1..=classes` (one per value; `-1` and `classes` stand for all-zero
+/// pixels), the input of [`crate::gather`] (tests).
+pub fn class_indices(len: usize, classes: usize, seed: u64) -> Vec<f32> {
+    noise(len, seed)
+        .iter()
+        .map(|v| ((v.abs() * 997.0) as usize % (classes + 2)) as f32 - 1.0)
+        .collect()
+}
+
+/// The one-hot tensor `[n, classes, hw]` of `[n, hw]` class indices (an index outside
+/// `0..classes` gives an all-zero pixel): what [`crate::gather`] computes on without building it.
+pub fn one_hot(indices: &[f32], classes: usize, hw: usize) -> Vec<f32> {
+    let mut x = vec![0.0; indices.len() * classes];
+    for (p, &t) in indices.iter().enumerate() {
+        if t >= 0.0 && (t as usize) < classes {
+            x[((p / hw) * classes + t as usize) * hw + p % hw] = 1.0;
+        }
+    }
+    x
+}
+
 /// Deterministic values in [-1, 1) from a seed (xorshift), for weights and data (benchmarks and
 /// tests).
 pub fn noise(len: usize, seed: u64) -> Vec<f32> {

@@ -227,28 +227,15 @@ pub fn onehot_conv2d_backward(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::bench::{max_rel_diff as max_rel, noise};
+    use crate::bench::{class_indices, max_rel_diff as max_rel, noise, one_hot};
     use crate::kernel::{conv2d_backward, conv2d_forward, Needs};
 
-    /// Random class indices in `-1..c+1` (out-of-range ones are all-zero pixels).
     fn tags(len: usize, c: usize, seed: u64) -> Vec<f32> {
-        noise(len, seed)
-            .iter()
-            .map(|v| ((v.abs() * 997.0) as usize % (c + 2)) as f32 - 1.0)
-            .collect()
+        class_indices(len, c, seed)
     }
 
     fn onehot(g: &ConvGeometry, t: &[f32]) -> Vec<f32> {
-        let mut x = vec![0.0; g.n * g.c * g.hw()];
-        for img in 0..g.n {
-            for p in 0..g.hw() {
-                let v = t[img * g.hw() + p];
-                if v >= 0.0 && (v as usize) < g.c {
-                    x[(img * g.c + v as usize) * g.hw() + p] = 1.0;
-                }
-            }
-        }
-        x
+        one_hot(t, g.c, g.hw())
     }
 
     /// Both passes against the dense kernels on the one-hot tensor, for strides, paddings and

@@ -371,7 +371,7 @@ mod tests {
     use crate::preprocess::Normaliser;
     use candle_core::{Device, Tensor};
     use fil_formats::Sensor;
-    use fil_kernels::bench::{max_rel_diff as rel, noise};
+    use fil_kernels::bench::{class_indices, max_rel_diff as rel, noise, one_hot};
 
     /// The hand-written passes against candle autograd on the same policy, input and targets.
     fn compare(spec: PolicySpec, n: usize, trainable: impl Fn(&str) -> bool) {
@@ -387,17 +387,8 @@ mod tests {
         // The network's feed, and the dense input candle sees: for semantic input, random class
         // indices (-1 and c included: all-zero pixels) and their one-hot encoding.
         let (x, dense) = if spec.feeds_class_indices() {
-            let idx: Vec<f32> = noise(n * h * w, 5)
-                .iter()
-                .map(|v| ((v.abs() * 1000.0) as usize % (c + 2)) as f32 - 1.0)
-                .collect();
-            let mut hot = vec![0.0; n * c * h * w];
-            for (p, &t) in idx.iter().enumerate() {
-                let (img, px) = (p / (h * w), p % (h * w));
-                if t >= 0.0 && (t as usize) < c {
-                    hot[(img * c + t as usize) * h * w + px] = 1.0;
-                }
-            }
+            let idx = class_indices(n * h * w, c, 5);
+            let hot = one_hot(&idx, c, h * w);
             (idx, hot)
         } else {
             let x = noise(dims.iter().product(), 5);
