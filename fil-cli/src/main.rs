@@ -1,18 +1,16 @@
 //! `fil`: the command-line front end of the FIL toolkit.
 //!
-//! Every subcommand is a thin layer over the library crates (`fil-formats`, `fil-sim`, `fil-train`):
-//! it parses arguments, opens the input artifacts, calls the library and writes the output artifacts.
+//! Every subcommand is a thin layer over the library crates (`fil-steps` for the FIL steps, over
+//! `fil-formats`, `fil-sim`, `fil-train` and `fil-exchange`): it parses arguments, shows progress
+//! and reports errors with their context.
 //! Logs go to stderr, data to files or stdout.
 
 mod args;
 mod cmd;
-mod driver;
 mod pipeline;
 mod plot;
 mod preview;
 mod progress;
-mod stats;
-mod traffic;
 
 use clap::{Parser, Subcommand};
 
@@ -32,19 +30,19 @@ enum Command {
     /// Re-render recorded moments into a Parquet frame dataset (one or several sensors).
     Render(cmd::render::RenderArgs),
     /// Behavioural cloning on a robot's private data (role `private`).
-    TrainLocal(cmd::train::TrainLocalArgs),
+    TrainLocal(fil_steps::train::TrainLocalArgs),
     /// Keep only the parameters that leave the robot (the upload to the cloud).
-    ExportWeights(cmd::export::ExportArgs),
+    ExportWeights(fil_steps::export::ExportArgs),
     /// Label the cloud's scenes with the fused (median) outputs of the uploaded models.
-    FuseLabel(cmd::fuse::FuseArgs),
+    FuseLabel(fil_steps::fuse::FuseArgs),
     /// Train the cloud's guide policy for one sensor on fused labels (role `guide`).
-    TrainGuide(cmd::train::TrainGuideArgs),
+    TrainGuide(fil_steps::train::TrainGuideArgs),
     /// Layer transfer from a guide (conv frozen), or the from-scratch baseline.
-    Transfer(cmd::train::TransferArgs),
+    Transfer(fil_steps::train::TransferArgs),
     /// The cloud of online FIL on an exchange: ack uploads, fuse, publish guide generations.
     Cloud(cmd::cloud::CloudArgs),
     /// One robot of online FIL on an exchange: train, upload every q rounds, take a guide, transfer.
-    Robot(cmd::robot::RobotArgs),
+    Robot(fil_steps::robot::RobotArgs),
     /// Closed-loop drives scored challenge by challenge.
     Evaluate(cmd::evaluate::EvaluateArgs),
     /// The paper's tables and figures from a folder of results.
@@ -80,6 +78,11 @@ fn keep_large_blocks() {
 #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
 fn keep_large_blocks() {}
 
+/// A step of the library, its error as the CLI reports errors.
+fn step(r: fil_steps::Result<()>) -> anyhow::Result<()> {
+    Ok(r?)
+}
+
 fn main() -> std::process::ExitCode {
     keep_large_blocks();
     // candle's elementwise thread pool spins while rayon (gemm, the conv kernels) works; on small
@@ -88,16 +91,17 @@ fn main() -> std::process::ExitCode {
         std::env::set_var("CANDLE_NUM_THREADS", "1");
     }
     let cli = Cli::parse();
+    progress::install();
     let result = match &cli.command {
         Command::Record(a) => cmd::record::run(a),
         Command::Render(a) => cmd::render::run(a),
-        Command::TrainLocal(a) => cmd::train::train_local(a),
-        Command::ExportWeights(a) => cmd::export::run(a),
-        Command::FuseLabel(a) => cmd::fuse::run(a),
-        Command::TrainGuide(a) => cmd::train::train_guide(a),
-        Command::Transfer(a) => cmd::train::transfer(a),
+        Command::TrainLocal(a) => step(fil_steps::train::train_local(a)),
+        Command::ExportWeights(a) => step(fil_steps::export::run(a)),
+        Command::FuseLabel(a) => step(fil_steps::fuse::run(a)),
+        Command::TrainGuide(a) => step(fil_steps::train::train_guide(a)),
+        Command::Transfer(a) => step(fil_steps::train::transfer(a)),
         Command::Cloud(a) => cmd::cloud::run(a),
-        Command::Robot(a) => cmd::robot::run(a),
+        Command::Robot(a) => step(fil_steps::robot::run(a)),
         Command::Evaluate(a) => cmd::evaluate::run(a),
         Command::Report(a) => cmd::report::run(a),
         Command::Inspect(a) => cmd::inspect::run(a),

@@ -1,14 +1,15 @@
 //! `fil bench`: throughput figures of the simulator, training, fusion and closed-loop evaluation.
 //! Figures are medians over repeated runs; `--json` prints one JSON object for scripts.
 
-use crate::args::{modality, parse_size};
-use crate::cmd::evaluate::{drive_all, Drive};
+use crate::args::parse_size;
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
 use fil_formats::{Frame, FrameMeta, FrameReader, FrameWriter, ImageSpec, Sensor};
 use fil_sim::{
     CameraConfig, Degradation, DriveConfig, ExpertTimes, Style, Weather, World, WorldSpec,
 };
+use fil_steps::evaluate::{drive_all, Drive};
+use fil_steps::sensors::modality;
 use fil_train::{FusionRule, Measure, Normaliser, Policy, PolicySpec};
 use std::collections::BTreeMap;
 use std::time::Instant;
@@ -288,7 +289,7 @@ fn once(a: &BenchArgs) -> Result<BTreeMap<&'static str, f64>> {
                 .into_iter()
                 .map(|(m, _)| m.scene_id)
                 .collect();
-            let rows = crate::cmd::fuse::fuse_rows(&scenes_ids, &preds, &FusionRule::Median)?;
+            let rows = fil_steps::fuse::fuse_rows(&scenes_ids, &preds, &FusionRule::Median)?;
             let dt = t0.elapsed().as_secs_f64();
             std::fs::remove_dir_all(&dir).ok();
             out.insert("fuse_scenes_per_s", rows.len() as f64 / dt);

@@ -16,7 +16,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use crate::args::{parse_sensors, show_bytes};
+use crate::args::parse_sensors;
+use fil_steps::units::show_bytes;
 
 /// Arguments of `fil bench memory`.
 #[derive(Args, Debug)]

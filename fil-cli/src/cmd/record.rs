@@ -6,8 +6,7 @@
 //! the state the car is in. The log is an ordinary episode log: `ControlCommand.source` says who
 //! drove each frame (`policy`, `expert` or `expert+noise`) and the header names the policy.
 
-use crate::args::{frame_bytes, modality, parse_sensors, parse_size};
-use crate::driver::PolicyDriver;
+use crate::args::{parse_sensors, parse_size};
 use crate::progress;
 use anyhow::{bail, Context, Result};
 use clap::Args;
@@ -18,6 +17,8 @@ use fil_sim::{
     CameraConfig, Degradation, Learner, NoiseShape, RecordConfig, Renderer, Style, Weather, World,
     WorldSpec,
 };
+use fil_steps::driver::PolicyDriver;
+use fil_steps::sensors::{frame_bytes, modality};
 use fil_train::Policy;
 use std::path::PathBuf;
 

@@ -1,6 +1,6 @@
 //! `fil render`: re-render recorded moments into a Parquet frame dataset.
 
-use crate::args::{frame_bytes, modality, parse_sensors, parse_size};
+use crate::args::{parse_sensors, parse_size};
 use crate::{preview, progress};
 use anyhow::{bail, Context, Result};
 use clap::Args;
@@ -8,6 +8,7 @@ use fil_formats::{
     read_episode, Frame, FrameLabels, FrameMeta, FrameWriter, ImageSpec, Sensor, VehicleState,
 };
 use fil_sim::{CameraConfig, Degradation, Pose, Renderer, Weather, World, WorldSpec};
+use fil_steps::sensors::{frame_bytes, modality};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 

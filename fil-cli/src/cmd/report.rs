@@ -14,12 +14,12 @@
 
 use crate::plot::{line_chart, Series};
 use crate::progress;
-use crate::stats::{
-    compare, failure_rate as rate, seed_spread, Comparison, DriveTotals, Pairing, Rate,
-};
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use fil_formats::{read_eval, read_traffic, read_train_log, EvalRow, TrafficRow, TrainLogRow};
+use fil_steps::stats::{
+    compare, failure_rate as rate, seed_spread, Comparison, DriveTotals, Pairing, Rate,
+};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -930,9 +930,9 @@ the lowest and highest error rate of a single model in each cell.\n\n{t}\n"
         printed.push_str(&block);
     }
     if !acc.evals.is_empty() {
-        let summary = crate::stats::summarise(&acc.evals, &acc.totals);
+        let summary = fil_steps::stats::summarise(&acc.evals, &acc.totals);
         md.push_str("## All controllers by weather\n\n```\n");
-        md.push_str(&crate::cmd::evaluate::summary_table(&summary));
+        md.push_str(&fil_steps::evaluate::summary_table(&summary));
         md.push_str("```\n\n");
         md.push_str(&diagnostics(&acc.evals, |r| r.training_world));
     }

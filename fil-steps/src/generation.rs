@@ -6,14 +6,15 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{bail, Context, Result};
+use crate::bail;
+use crate::error::{Context, Result};
 use fil_exchange::{BlobRef, Exchange, ExchangeError, GenerationInput};
 use fil_formats::Sensor;
 use fil_train::{Balance, FusionRule, LrSchedule, Select};
 use serde_json::Value;
 
-use crate::cmd::fuse::{self, FuseArgs, InputNames};
-use crate::cmd::train::{self, TrainGuideArgs, TrainOpts};
+use crate::fuse::{self, FuseArgs, InputNames};
+use crate::train::{self, TrainGuideArgs, TrainOpts};
 
 /// The training settings of a generation's guides: the network family and the training options.
 #[derive(Clone, Debug)]

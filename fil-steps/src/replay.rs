@@ -5,7 +5,7 @@
 //! manifest, its blob checked against the hash the generation recorded), the fusion rule, the
 //! cloud's dataset (by content hash: `--data` must be that dataset), the training settings and the
 //! fused labels. The replay reruns the fusion and the guide training through the same code as
-//! `fil cloud serve` ([`crate::cmd::generation`]); the rebuilt labels must be the stored
+//! `fil cloud serve` ([`crate::generation`]); the rebuilt labels must be the stored
 //! fused-labels blob and the rebuilt guide must hash to the manifest's guide. The labels' metadata
 //! names the cloud's local files (its `--data` and working folder); those names are taken over
 //! from the stored labels, since they name files, not content.
@@ -19,16 +19,17 @@
 
 use std::path::PathBuf;
 
-use anyhow::{bail, Context, Result};
+use crate::bail;
+use crate::error::{Context, Result};
 use clap::Args;
 use fil_exchange::Exchange;
 use fil_formats::{FrameReader, Sensor};
 use fil_train::FusionRule;
 
-use crate::cmd::cloud::FIL_VERSION;
-use crate::cmd::fuse::InputNames;
-use crate::cmd::generation::{self, GuideSettings};
+use crate::fuse::InputNames;
+use crate::generation::{self, GuideSettings};
 use crate::progress;
+use crate::FIL_VERSION;
 
 /// Largest upload or fused-labels blob a replay downloads, in bytes.
 const MAX_BLOB_BYTES: u64 = 1 << 30;
@@ -219,6 +220,6 @@ pub fn run(a: &ReplayArgs) -> Result<()> {
         fil_formats::write_bytes_atomic(o, &bytes)
             .with_context(|| format!("writing {}", o.display()))?;
     }
-    println!("replayed {what}: identical (sha256 {guide_sha})");
+    progress::print(format!("replayed {what}: identical (sha256 {guide_sha})"));
     Ok(())
 }

@@ -1,7 +1,8 @@
 //! `fil export-weights`: the "parameters transmitting" step — what leaves the robot.
 
+use crate::bail;
+use crate::error::{Context, Result};
 use crate::progress;
-use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
 use fil_formats::{model_hash, read_model_integrity, write_model, StoreDtype};
 use std::path::PathBuf;
@@ -109,7 +110,7 @@ verified; retrain it, or pass --no-verify to export it unverified",
             home as f64 / sent.max(1) as f64
         ));
     }
-    println!("{line}");
+    progress::print(&line);
     progress::log(format!("-> {}", a.output.display()));
     Ok(())
 }

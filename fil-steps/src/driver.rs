@@ -1,7 +1,7 @@
 //! A trained policy as a simulator [`Driver`](fil_sim::Driver), shared by `fil evaluate` (closed-loop
 //! drives) and `fil record --policy` (on-policy data aggregation).
 
-use crate::args::frame_bytes;
+use crate::sensors::frame_bytes;
 use fil_sim::{CarState, SensorFrame, SimError};
 use fil_train::Policy;
 

@@ -1,15 +1,15 @@
 //! `fil train-local`, `fil train-guide` and `fil transfer`: the three training steps of FIL.
 
-use crate::args::show_bytes;
+use crate::bail;
+use crate::error::{Context, Result};
 use crate::progress;
-use anyhow::{bail, Context, Result};
+use crate::units::show_bytes;
 use clap::Args;
 use fil_formats::{read_fusion, write_train_log, FrameReader, Role, Sensor};
 use fil_train::{
     Balance, Freeze, Labels, LrSchedule, Normaliser, Policy, PolicySpec, Select, TrainConfig,
     TrainOutcome,
 };
-use indicatif::ProgressBar;
 use std::path::{Path, PathBuf};
 
 /// Training options shared by every training subcommand.
@@ -44,7 +44,7 @@ pub struct TrainOpts {
     pub shuffle_buffer: usize,
     /// Refuse to start when the images the shuffle buffer (and the loader's queue) would hold
     /// exceed this size, e.g. 512M or 2G (a robot's computer, a laptop).
-    #[arg(long, value_parser = crate::args::parse_bytes)]
+    #[arg(long, value_parser = crate::units::parse_bytes)]
     pub max_memory: Option<u64>,
     /// Loss weights by challenge kind and |steering| band: none, kind, steer or kind-steer
     /// (rare bins weigh more; see fil_train::balance).
@@ -236,23 +236,24 @@ fn open_for(data: &Path, sensor: Sensor) -> Result<(FrameReader, u32, u32)> {
     Ok((reader, spec.height, spec.width))
 }
 
-/// Progress sink: a bar on a terminal, one line per epoch otherwise.
+/// Progress sink: the observer's bar where it draws one, one line per epoch otherwise.
 struct Bar {
-    pb: ProgressBar,
+    pb: Option<Box<dyn progress::Bar>>,
     what: &'static str,
 }
 
 impl fil_train::Progress for Bar {
     fn epoch(&mut self, e: u32, of: u32) {
-        if progress::is_tty() {
-            self.pb.set_message(format!("{} {}/{}", self.what, e, of));
-        } else {
-            progress::log(format!("{}: epoch {}/{}", self.what, e, of));
+        match &self.pb {
+            Some(pb) => pb.set_message(format!("{} {}/{}", self.what, e, of)),
+            None => progress::log(format!("{}: epoch {}/{}", self.what, e, of)),
         }
     }
     fn step(&mut self, samples_seen: u64, loss: f64) {
-        self.pb.set_position(samples_seen);
-        self.pb.set_message(format!("{} loss {loss:.4}", self.what));
+        if let Some(pb) = &self.pb {
+            pb.set_position(samples_seen);
+            pb.set_message(format!("{} loss {loss:.4}", self.what));
+        }
     }
 }
 
@@ -289,7 +290,9 @@ fn run_training(
     };
     let outcome = fil_train::train(policy, reader, labels, cfg, &mut bar)
         .with_context(|| format!("training on {}", reader.path().display()))?;
-    bar.pb.finish_and_clear();
+    if let Some(pb) = &bar.pb {
+        pb.finish();
+    }
     Ok(outcome)
 }
 
@@ -465,7 +468,7 @@ fn resolve_guide(guide: &Path, output: &Path) -> Result<PathBuf> {
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
         _ => PathBuf::from("."),
     };
-    crate::cmd::robot::save_guide(&ex, &g, &dir).with_context(|| format!("--guide {text}"))
+    crate::robot::save_guide(&ex, &g, &dir).with_context(|| format!("--guide {text}"))
 }
 
 /// Runs `fil transfer` (and its `--from-scratch` baseline).

@@ -8,7 +8,7 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result};
+use crate::error::{Context, Result};
 use fil_exchange::{Exchange, Traffic};
 use fil_formats::{read_traffic, write_traffic, TrafficRow};
 
@@ -156,7 +156,7 @@ impl Ledger {
             Err(e) => {
                 self.book(ex, Entry::of(OTHER));
                 if let Err(w) = self.write() {
-                    crate::progress::log(format!("{w:#}"));
+                    crate::progress::log(crate::error::chain(&w));
                 }
                 Err(e)
             }

@@ -11,20 +11,20 @@
 //! (`.safetensors`, training logs beside them), and `traffic.parquet`: every run appends its
 //! traffic with the exchange (requests, bytes up and down per upload and guide fetch).
 
-use std::ffi::OsString;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use anyhow::{bail, Context, Result};
-use clap::{Args, Parser, ValueEnum};
+use crate::bail;
+use crate::error::{Context, Result};
+use clap::Args;
 use fil_exchange::{BlobRef, Exchange, GenerationManifest, Put, UploadId, UploadManifest, Verdict};
 use fil_formats::{FrameReader, Sensor};
 use fil_train::Freeze;
 
-use crate::cmd::export::{self, Dtype, ExportArgs};
-use crate::cmd::train::{self, TrainLocalArgs, TrainOpts, TransferArgs};
+use crate::export::{self, Dtype, ExportArgs};
 use crate::progress;
 use crate::traffic::{Entry, Ledger};
+use crate::train::{self, TrainLocalArgs, TrainOpts, TransferArgs};
 
 /// Largest guide a robot downloads, in bytes.
 const MAX_GUIDE_BYTES: u64 = 256 << 20;
@@ -172,7 +172,11 @@ fn rounds(a: &RobotArgs, ex: &Exchange, ledger: &mut Ledger) -> Result<()> {
             }
         };
         if !t.is_multiple_of(a.q) && a.model.is_none() {
-            println!("robot {} round {t}: trained {}", a.id, private.display());
+            progress::print(format!(
+                "robot {} round {t}: trained {}",
+                a.id,
+                private.display()
+            ));
             continue;
         }
         let id = upload(a, ex, t, data, &private)?;
@@ -220,37 +224,23 @@ fn rounds(a: &RobotArgs, ex: &Exchange, ledger: &mut Ledger) -> Result<()> {
                 None => line.push_str(&format!("; no {} guide yet", a.sensor)),
             }
         }
-        println!("{line}");
+        progress::print(&line);
         // Each round's traffic is on disk before the next round trains.
         ledger.write()?;
     }
     Ok(())
 }
 
-/// `fil export-weights MODEL --dtype D --seed S -o OUT` as its own parser reads it (every other
-/// option at its default).
-fn export_args(model: &Path, out: &Path, dtype: Dtype, seed: u64) -> Result<ExportArgs> {
-    #[derive(clap::Parser)]
-    struct Export {
-        #[command(flatten)]
-        args: ExportArgs,
+/// `fil export-weights MODEL --dtype D --seed S -o OUT` (every other option at its default).
+fn export_args(model: &Path, out: &Path, dtype: Dtype, seed: u64) -> ExportArgs {
+    ExportArgs {
+        model: model.to_path_buf(),
+        data: None,
+        dtype,
+        seed,
+        no_verify: false,
+        output: out.to_path_buf(),
     }
-    let dtype = dtype
-        .to_possible_value()
-        .context("the upload dtype has no name")?;
-    let argv: Vec<OsString> = vec![
-        "export-weights".into(),
-        model.as_os_str().to_owned(),
-        "--dtype".into(),
-        dtype.get_name().into(),
-        "--seed".into(),
-        seed.to_string().into(),
-        "-o".into(),
-        out.as_os_str().to_owned(),
-    ];
-    Ok(Export::try_parse_from(argv)
-        .context("the export-weights arguments of an upload")?
-        .args)
 }
 
 /// Exports the private model's parameters and publishes them as the robot's next upload.
@@ -276,7 +266,7 @@ fn upload(a: &RobotArgs, ex: &Exchange, t: u64, data: &Path, private: &Path) -> 
         );
     }
     let file = a.out.join(format!("upload_r{t}.safetensors"));
-    export::run(&export_args(private, &file, a.dtype, a.opts.seed)?)
+    export::run(&export_args(private, &file, a.dtype, a.opts.seed))
         .with_context(|| format!("exporting {}", private.display()))?;
     let bytes = std::fs::read(&file).with_context(|| format!("reading {}", file.display()))?;
     let data_hash = FrameReader::open(data)
@@ -297,7 +287,7 @@ fn upload(a: &RobotArgs, ex: &Exchange, t: u64, data: &Path, private: &Path) -> 
         },
         model_spec: meta.architecture,
         data_hash,
-        fil_version: env!("CARGO_PKG_VERSION").to_string(),
+        fil_version: crate::FIL_VERSION.to_string(),
     };
     match ex.publish_upload(&manifest, &bytes) {
         Ok(Put::Created) | Ok(Put::Identical) => {}

@@ -1,5 +1,5 @@
-//! Small statistics: Wilson score intervals, the per-model × weather summary of evaluations, and paired
-//! comparisons of two controllers (McNemar's exact test, Newcombe's interval for a difference of
+//! Small statistics: the errors of steering against labels (MAE, RMSE), Wilson score intervals,
+//! the per-model × weather summary of evaluations, and paired comparisons of two controllers (McNemar's exact test, Newcombe's interval for a difference of
 //! proportions, Fisher's exact test when the drives cannot be paired).
 
 use fil_formats::EvalRow;
@@ -496,9 +496,31 @@ pub fn seed_spread(rows: &[&EvalRow]) -> Option<(f64, f64, usize)> {
     Some((lo, hi, per.len()))
 }
 
+/// Mean absolute and root-mean-square error of `pred` against `truth` over the scenes both have.
+pub fn errors(pred: impl Iterator<Item = (f32, f32)>) -> (f64, f64, usize) {
+    let (mut abs, mut sq, mut n) = (0.0f64, 0.0f64, 0usize);
+    for (p, t) in pred {
+        let d = f64::from(p - t);
+        abs += d.abs();
+        sq += d * d;
+        n += 1;
+    }
+    if n == 0 {
+        return (f64::NAN, f64::NAN, 0);
+    }
+    (abs / n as f64, (sq / n as f64).sqrt(), n)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn errors_of_known_pairs() {
+        let (mae, rmse, n) = errors([(1.0f32, 0.0f32), (0.0, 1.0)].into_iter());
+        assert_eq!(n, 2);
+        assert!((mae - 1.0).abs() < 1e-12 && (rmse - 1.0).abs() < 1e-12);
+    }
 
     #[test]
     fn wilson_matches_known_values() {

@@ -1,7 +1,9 @@
 //! `fil fuse-label`: the cloud labels its own scenes from the uploaded private models (knowledge fusion).
 
+use crate::bail;
+use crate::error::{Context, Result};
 use crate::progress;
-use anyhow::{bail, Context, Result};
+use crate::stats::errors;
 use clap::Args;
 use fil_formats::{FrameReader, FusionRow, FusionTable};
 use fil_train::{fuse, spread, FusionRule, Policy};
@@ -124,21 +126,6 @@ pub fn fuse_rows(
 /// Scene × model predictions that are absent (a model produced no output for that scene).
 fn table_missing(preds: &[BTreeMap<String, f32>], scenes: usize) -> usize {
     preds.iter().map(|p| scenes.saturating_sub(p.len())).sum()
-}
-
-/// Mean absolute and root-mean-square error of `pred` against `truth` over the scenes both have.
-pub fn errors(pred: impl Iterator<Item = (f32, f32)>) -> (f64, f64, usize) {
-    let (mut abs, mut sq, mut n) = (0.0f64, 0.0f64, 0usize);
-    for (p, t) in pred {
-        let d = f64::from(p - t);
-        abs += d.abs();
-        sq += d * d;
-        n += 1;
-    }
-    if n == 0 {
-        return (f64::NAN, f64::NAN, 0);
-    }
-    (abs / n as f64, (sq / n as f64).sqrt(), n)
 }
 
 /// Where the scoring table goes: `--quality-json`, or `<out>.quality.json` beside the output.
@@ -308,7 +295,7 @@ pub fn fuse_named(a: &FuseArgs, names: Option<&InputNames>) -> Result<()> {
             .with_context(|| format!("writing {}", qpath.display()))?;
         fil_formats::atomic::write_bytes_atomic(&staged, text.as_bytes())
             .with_context(|| format!("writing {}", qpath.display()))?;
-        print!("{}", quality_table(&q));
+        progress::print(quality_table(&q));
     }
     let staged = outputs
         .stage(&a.output)
@@ -359,7 +346,7 @@ fn quality(
     }
     let rules = ["median", "mean", "trimmed-mean:0.2"];
     for r in rules {
-        let rule: FusionRule = r.parse().map_err(|e| anyhow::anyhow!("{e}"))?;
+        let rule: FusionRule = r.parse().map_err(crate::StepError::msg)?;
         let rows = fuse_rows(scenes, preds, &rule)?;
         let (mae, rmse, n) = errors(rows.iter().filter_map(|row| {
             row.fused
@@ -420,12 +407,5 @@ mod tests {
         assert!((-1.0..=1.0).contains(&n));
         assert_eq!(n, Corruption::Noise.apply(0.0, 1, 2));
         assert_ne!(n, Corruption::Noise.apply(0.0, 1, 3));
-    }
-
-    #[test]
-    fn errors_of_known_pairs() {
-        let (mae, rmse, n) = errors([(1.0f32, 0.0f32), (0.0, 1.0)].into_iter());
-        assert_eq!(n, 2);
-        assert!((mae - 1.0).abs() < 1e-12 && (rmse - 1.0).abs() < 1e-12);
     }
 }
