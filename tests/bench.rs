@@ -123,3 +123,45 @@ fn bench_memory_reports_peak_rss_per_sensor() {
         assert!(!out.status.success(), "--gib {bad} accepted");
     }
 }
+
+/// `fil bench exchange` runs robots and a cloud on a file:// exchange in a temporary folder and
+/// reports uploads/s, the upload-to-ack latency and the bookkeeping share of a generation's
+/// pass; it prints nothing but its figures, writes nothing into its working folder, and refuses
+/// a fleet of one.
+#[test]
+fn bench_exchange_reports_uploads_latency_and_bookkeeping() {
+    let dir = scratch("bench-exchange");
+    let args = [
+        "bench", "exchange", "--robots", "5", "--scenes", "16", "--size", "32x64", "--repeat", "1",
+        "--json",
+    ];
+    let out = ok(&dir, &args);
+    let text = String::from_utf8_lossy(&out.stdout);
+    let v: Value =
+        serde_json::from_str(text.trim()).unwrap_or_else(|e| panic!("bad JSON ({e}):\n{text}"));
+    assert_eq!(v["robots"].as_f64(), Some(5.0), "{v}");
+    for k in [
+        "uploads_per_s",
+        "upload_ms_median",
+        "ack_latency_ms_median",
+        "ack_latency_ms_p95",
+        "generation_pass_s",
+        "fuse_and_train_s",
+    ] {
+        assert!(v[k].as_f64().is_some_and(|x| x > 0.0), "{k}: {v}");
+    }
+    assert!(
+        v["ack_latency_ms_p95"].as_f64() >= v["ack_latency_ms_median"].as_f64(),
+        "{v}"
+    );
+    assert!(
+        v["bookkeeping_pct"].as_f64().is_some_and(f64::is_finite),
+        "{v}"
+    );
+    assert!(
+        std::fs::read_dir(&dir).expect("dir").next().is_none(),
+        "the benchmark wrote into its working folder"
+    );
+    let bad = fil(&dir, &["bench", "exchange", "--robots", "1"]);
+    assert!(!bad.status.success());
+}

@@ -15,7 +15,6 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::OnceLock;
 
-use clap::Parser;
 use common::{ok, record, scratch, SIZE};
 use fil_exchange::{Exchange, UploadId, Verdict};
 use fil_formats::{read_model, write_model, StoreDtype};
@@ -26,18 +25,6 @@ const ROBOTS: usize = 100;
 const UPLOADS_PER_ROBOT: u64 = 2;
 const ROBOT_THREADS: usize = 4;
 const TRAIN: [&str; 6] = ["--epochs", "1", "--batch-size", "16", "--seed", "0"];
-
-#[derive(Parser)]
-struct Robot {
-    #[command(flatten)]
-    a: RobotArgs,
-}
-
-#[derive(Parser)]
-struct Serve {
-    #[command(flatten)]
-    a: ServeArgs,
-}
 
 /// The robots' labelled data `rgb.parquet`, the cloud's unlabeled `cloud.parquet` and the one
 /// private model `base.safetensors` every robot's uploads are perturbed copies of.
@@ -125,7 +112,7 @@ fn cloud_pass(url: &str, dir: &Path, worker: usize) {
         "rgb".into(),
     ];
     argv.extend(TRAIN.iter().map(|s| s.to_string()));
-    let a = Serve::try_parse_from(argv).expect("serve arguments").a;
+    let a: ServeArgs = fil_steps::parse_args(argv).expect("serve arguments");
     fil_steps::cloud::serve(&a).unwrap_or_else(|e| panic!("cloud worker {worker}: {e}"));
 }
 
@@ -149,7 +136,7 @@ fn robot_upload(url: &str, dir: &Path, k: usize, seq: u64) {
         "-o".into(),
         out.display().to_string(),
     ];
-    let a = Robot::try_parse_from(argv).expect("robot arguments").a;
+    let a: RobotArgs = fil_steps::parse_args(argv).expect("robot arguments");
     fil_steps::robot::run(&a).unwrap_or_else(|e| panic!("robot {k} upload {seq}: {e}"));
 }
 
@@ -180,10 +167,16 @@ fn fleet(url: &str, dir: &Path) {
             });
         }
     });
-    eprintln!("{url}: robots done after {:.1} s", start.elapsed().as_secs_f64());
+    eprintln!(
+        "{url}: robots done after {:.1} s",
+        start.elapsed().as_secs_f64()
+    );
     // What the robots uploaded after the workers' last passes.
     cloud_pass(url, dir, 0);
-    eprintln!("{url}: last pass done after {:.1} s", start.elapsed().as_secs_f64());
+    eprintln!(
+        "{url}: last pass done after {:.1} s",
+        start.elapsed().as_secs_f64()
+    );
     check(&Exchange::open(url).expect("opening the exchange"));
 }
 
@@ -216,12 +209,26 @@ fn check(ex: &Exchange) {
         let g = ex.generation("rgb", n).expect("a generation");
         let inputs: Vec<UploadId> = g.uploads.iter().map(|i| i.upload.clone()).collect();
         let robots: BTreeSet<&str> = inputs.iter().map(|u| u.robot.as_str()).collect();
-        assert_eq!(robots.len(), inputs.len(), "generation {n} holds a robot twice");
-        assert!(inputs.len() >= 2, "generation {n} fused fewer than --min-uploads");
+        assert_eq!(
+            robots.len(),
+            inputs.len(),
+            "generation {n} holds a robot twice"
+        );
+        assert!(
+            inputs.len() >= 2,
+            "generation {n} fused fewer than --min-uploads"
+        );
         for u in &inputs {
-            assert!(snap.acks.contains_key(u), "generation {n}: {u} was never acked");
+            assert!(
+                snap.acks.contains_key(u),
+                "generation {n}: {u} was never acked"
+            );
         }
-        assert_ne!(previous.as_ref(), Some(&inputs), "generation {n} repeats its predecessor");
+        assert_ne!(
+            previous.as_ref(),
+            Some(&inputs),
+            "generation {n} repeats its predecessor"
+        );
         previous = Some(inputs);
     }
     let last = previous.expect("a generation");
@@ -231,7 +238,10 @@ fn check(ex: &Exchange) {
             seq: UPLOADS_PER_ROBOT,
         })
         .collect();
-    assert_eq!(last, want, "the last generation fuses every robot's latest upload");
+    assert_eq!(
+        last, want,
+        "the last generation fuses every robot's latest upload"
+    );
 }
 
 #[test]

@@ -166,3 +166,112 @@ fn smoke_pipeline_runs_then_is_cached() {
         "second run ran something:\n{second_log}"
     );
 }
+
+/// `pipelines/online.toml`: three robots and a cloud service on one file:// exchange per update
+/// frequency q, round by round. Every declared output is made; the exchange of q holds R/q
+/// generations of each sensor's guide, each fusing the three robots' uploads of its round; the
+/// report has every generation's scores and the traffic of each q; a second run is all cached.
+#[test]
+fn online_pipeline_runs_every_round_for_each_q() {
+    let root = scratch("e2e-online");
+    let pipelines = mkdir(&root, "pipelines");
+    let text = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../pipelines/online.toml"
+    ))
+    .expect("reading pipelines/online.toml");
+    std::fs::write(pipelines.join("online.toml"), &text).expect("copy online.toml");
+    let args = [
+        "run",
+        "pipelines/online.toml",
+        "--set",
+        "robot_s=10",
+        "--set",
+        "cloud_s=10",
+        "--set",
+        "epochs=1",
+        "--set",
+        "guide_epochs=1",
+    ];
+    let first = ok(&root, &args);
+    let (outs, stages) = declared_outs(&text);
+    for out in &outs {
+        assert!(
+            pipelines.join(out).exists(),
+            "declared output {out} is missing"
+        );
+    }
+    let runs = pipelines.join("../runs/online");
+    let rounds = 4u64;
+    for q in [1u64, 2] {
+        let ex = fil_exchange::Exchange::open(
+            runs.join(format!("online-q{q}/exchange"))
+                .to_str()
+                .expect("path"),
+        )
+        .expect("exchange");
+        let snap = ex.snapshot().expect("snapshot");
+        assert_eq!(
+            snap.uploads.len() as u64,
+            3 * rounds / q,
+            "q = {q}: uploads"
+        );
+        assert!(snap.pending().is_empty(), "q = {q}: unacked uploads");
+        for sensor in ["rgb", "depth", "semantic"] {
+            let gens = ex.generations(sensor).expect("generations");
+            assert_eq!(
+                gens,
+                (1..=rounds / q).collect::<Vec<_>>(),
+                "q = {q}, {sensor}"
+            );
+            for n in gens {
+                let g = ex.generation(sensor, n).expect("generation");
+                assert_eq!(g.uploads.len(), 3, "q = {q}, {sensor}/{n}");
+                assert!(g.uploads.iter().all(|u| u.upload.seq == n), "{sensor}/{n}");
+            }
+        }
+    }
+    let report = String::from_utf8_lossy(&read(&runs.join("report/report.md"))).into_owned();
+    let section = report
+        .split("## Online FIL: guides per generation")
+        .nth(1)
+        .expect("an online section")
+        .split("\n## ")
+        .next()
+        .unwrap_or_default();
+    let rows = |q: u64| {
+        section
+            .lines()
+            .filter(|l| l.starts_with(&format!("| online-q{q}/cloud |")))
+            .count() as u64
+    };
+    assert_eq!(
+        (rows(1), rows(2)),
+        (3 * rounds, 3 * rounds / 2),
+        "{section}"
+    );
+    for q in [1, 2] {
+        assert!(
+            report.contains(&format!("| online-q{q} | robot |")),
+            "no traffic row for q = {q}:\n{report}"
+        );
+    }
+    let summary = |o: &Output| {
+        String::from_utf8_lossy(&o.stderr)
+            .lines()
+            .find(|x| x.contains(" ran, "))
+            .map(str::to_owned)
+            .unwrap_or_default()
+    };
+    assert!(
+        summary(&first).contains(&format!(": {stages} ran, 0 up to date, 0 failed")),
+        "{}",
+        summary(&first)
+    );
+    let second = ok(&root, &args);
+    assert!(
+        summary(&second).contains(": 0 ran,"),
+        "{}",
+        summary(&second)
+    );
+}

@@ -77,6 +77,12 @@ pub struct ServeArgs {
     /// Inference batch size (fusion and review).
     #[arg(long, default_value_t = 64)]
     pub batch: usize,
+    /// Withheld labels of the cloud's scenes (`fil render --truth-out`), for evaluation only: with
+    /// them, every published generation's fused labels and guide are scored against them, in
+    /// `quality/<sensor>-g<N>.quality.json` of the working folder (`fil report` reads it). They
+    /// never enter fusion or training.
+    #[arg(long)]
+    pub truth: Option<PathBuf>,
     /// Local working folder (uploads as downloaded, fused labels, guides and their logs).
     /// Default: `fil-cloud/<hash of the exchange URL>` in the system's temporary folder.
     #[arg(long)]
@@ -130,6 +136,12 @@ pub fn serve(a: &ServeArgs) -> Result<()> {
     let reader =
         FrameReader::open(&a.data).with_context(|| format!("opening {}", a.data.display()))?;
     let info = reader.info().clone();
+    if let Some(t) = &a.truth {
+        let truth = FrameReader::open(t).with_context(|| format!("--truth {}", t.display()))?;
+        if !truth.info().labelled {
+            bail!("--truth {}: it holds no labels", t.display());
+        }
+    }
     let sensors = if a.sensors.is_empty() {
         info.sensors()
     } else {
@@ -154,6 +166,10 @@ pub fn serve(a: &ServeArgs) -> Result<()> {
     };
     std::fs::create_dir_all(work.join("uploads"))
         .with_context(|| format!("creating the working folder {}", work.display()))?;
+    if a.truth.is_some() {
+        std::fs::create_dir_all(work.join("quality"))
+            .with_context(|| format!("creating {}", work.join("quality").display()))?;
+    }
     let ledger = Ledger::open(&work, "cloud", &ex)?;
     let mut cloud = Cloud {
         a,
@@ -539,6 +555,10 @@ impl Cloud<'_> {
             );
         }
         let fused = self.work.join(format!("fused-{tag}.parquet"));
+        let scored = self.a.truth.as_ref().map(|t| {
+            let q = self.work.join("quality").join(format!("fused-{tag}.json"));
+            (t.clone(), q)
+        });
         generation::fuse_uploads(
             &self.a.data,
             models,
@@ -547,6 +567,7 @@ impl Cloud<'_> {
             self.settings.opts.seed,
             &fused,
             None,
+            scored.as_ref(),
         )?;
         let fused_blob = self.put_file(&fused)?;
         self.ledger.book(&self.ex, Entry::of("fuse"));
@@ -585,6 +606,9 @@ impl Cloud<'_> {
                         "published generation {n} of the {sensor} guide ({} uploads)",
                         inputs.len()
                     ));
+                    if let Some((truth, fusion_quality)) = &scored {
+                        self.score_generation(&g, &guide, truth, fusion_quality)?;
+                    }
                     pass.published.push(format!("{sensor}/{n}"));
                 }
                 Ok(Put::Identical) => progress::log(format!(
@@ -600,6 +624,59 @@ impl Cloud<'_> {
                 }
             }
         }
+        Ok(())
+    }
+
+    /// Writes `quality/<sensor>-g<N>.quality.json`: the fusion's scores against the withheld
+    /// labels (`fusion_quality`, every upload and fusion rule) with the generation's guide added
+    /// (its steering on the cloud's scenes against the same labels).
+    fn score_generation(
+        &self,
+        g: &GenerationManifest,
+        guide: &Path,
+        truth: &Path,
+        fusion_quality: &Path,
+    ) -> Result<()> {
+        let text = std::fs::read_to_string(fusion_quality)
+            .with_context(|| format!("reading {}", fusion_quality.display()))?;
+        let mut q: serde_json::Value = serde_json::from_str(&text)
+            .with_context(|| format!("reading {}", fusion_quality.display()))?;
+        let (policy, meta) =
+            Policy::load(guide).with_context(|| format!("loading {}", guide.display()))?;
+        let reader = FrameReader::open(&self.a.data)
+            .with_context(|| format!("opening {}", self.a.data.display()))?;
+        let steer: BTreeMap<String, f32> =
+            fil_train::predict_dataset(&policy, &reader, self.a.batch)
+                .with_context(|| format!("steering the cloud's scenes with {}", guide.display()))?
+                .into_iter()
+                .collect();
+        let labels: BTreeMap<String, f32> = FrameReader::open(truth)
+            .with_context(|| format!("opening {}", truth.display()))?
+            .read_meta()
+            .with_context(|| format!("reading {}", truth.display()))?
+            .into_iter()
+            .filter_map(|(m, l)| l.map(|l| (m.scene_id, l.steering)))
+            .collect();
+        let (mae, rmse, n) = crate::stats::errors(
+            steer
+                .iter()
+                .filter_map(|(s, v)| labels.get(s).map(|t| (*v, *t))),
+        );
+        q["sensor"] = serde_json::json!(g.sensor);
+        q["generation"] = serde_json::json!(g.generation);
+        q["uploads"] = serde_json::json!(g.uploads.len());
+        if let Some(sources) = q["sources"].as_array_mut() {
+            sources.push(serde_json::json!({
+                "source": meta.model_id, "kind": "guide", "mae": mae, "rmse": rmse, "scenes": n
+            }));
+        }
+        let path = self
+            .work
+            .join("quality")
+            .join(format!("{}-g{}.quality.json", g.sensor, g.generation));
+        let text = serde_json::to_string_pretty(&q)? + "\n";
+        fil_formats::write_bytes_atomic(&path, text.as_bytes())
+            .with_context(|| format!("writing {}", path.display()))?;
         Ok(())
     }
 

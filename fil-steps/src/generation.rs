@@ -196,6 +196,9 @@ pub fn tag(inputs: &[GenerationInput], cloud_data_hash: &str) -> Result<String> 
 
 /// Fuses the uploads' steering on the cloud's scenes into labels (`fil fuse-label` with `rule`),
 /// written to `output`. `names`: what the labels record as the inputs' names (default: the paths).
+/// `scored`: withheld labels and where to write the scores against them (the labels are the
+/// same bytes either way).
+#[allow(clippy::too_many_arguments)]
 pub fn fuse_uploads(
     data: &Path,
     models: Vec<PathBuf>,
@@ -204,6 +207,7 @@ pub fn fuse_uploads(
     seed: u64,
     output: &Path,
     names: Option<&InputNames>,
+    scored: Option<&(PathBuf, PathBuf)>,
 ) -> Result<()> {
     let n = models.len();
     fuse::fuse_named(
@@ -211,8 +215,8 @@ pub fn fuse_uploads(
             data: data.to_path_buf(),
             models,
             method: rule,
-            truth: None,
-            quality_json: None,
+            truth: scored.map(|(t, _)| t.clone()),
+            quality_json: scored.map(|(_, q)| q.clone()),
             corrupt: Vec::new(),
             batch,
             seed,

@@ -2,6 +2,7 @@
 //! [`Observer`], which the front end installs once ([`set_observer`]). Without one, log lines go
 //! to stderr, result lines to stdout, and no bar is drawn (a library caller's default).
 
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::OnceLock;
 
 /// A progress bar the front end draws.
@@ -26,6 +27,13 @@ pub trait Observer: Send + Sync {
 }
 
 static OBSERVER: OnceLock<Box<dyn Observer>> = OnceLock::new();
+static QUIET: AtomicBool = AtomicBool::new(false);
+
+/// Silences (or restores) the steps' log and result lines, for a caller that runs many steps
+/// and reports on them itself (a benchmark of 100 robots); bars are not affected.
+pub fn set_quiet(quiet: bool) {
+    QUIET.store(quiet, Ordering::SeqCst);
+}
 
 /// Installs the process's observer; false if one was installed before (that one stays).
 pub fn set_observer(o: Box<dyn Observer>) -> bool {
@@ -34,6 +42,9 @@ pub fn set_observer(o: Box<dyn Observer>) -> bool {
 
 /// Reports one log line.
 pub fn log(msg: impl AsRef<str>) {
+    if QUIET.load(Ordering::SeqCst) {
+        return;
+    }
     match OBSERVER.get() {
         Some(o) => o.log(msg.as_ref()),
         None => eprintln!("{}", msg.as_ref()),
@@ -42,6 +53,9 @@ pub fn log(msg: impl AsRef<str>) {
 
 /// Reports one result line (text without a trailing newline is given one).
 pub fn print(msg: impl AsRef<str>) {
+    if QUIET.load(Ordering::SeqCst) {
+        return;
+    }
     let m = msg.as_ref();
     let m = m.strip_suffix('\n').unwrap_or(m);
     match OBSERVER.get() {

@@ -189,6 +189,7 @@ pub fn run(a: &ReplayArgs) -> Result<()> {
         settings.opts.seed,
         &fused,
         Some(&names),
+        None,
     )?;
     let fused_sha =
         fil_formats::file_sha256(&fused).with_context(|| format!("hashing {}", fused.display()))?;

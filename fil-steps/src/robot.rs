@@ -1,7 +1,8 @@
 //! `fil robot`: one robot of online FIL (the paper's Algorithm 1) on an exchange.
 //!
-//! For every round t = 1..=T the robot learns from its local data (`fil train-local`; round t
-//! takes the t-th `--data` file, the last one once they run out), or takes `--model` as is. Every
+//! For every round t = F..F+T-1 (`--from-round F`, default 1; `--rounds T`) the robot learns from
+//! its local data (`fil train-local`; its k-th round takes the k-th `--data` file, the last one
+//! once they run out), or takes `--model` as is. Every
 //! q-th round (t % q == 0) it exports the parameters that leave the robot (`fil export-weights`),
 //! uploads them (a blob and a manifest), asks the exchange for the latest generation of its
 //! sensor's guide — waiting up to `--wait` seconds for one built with this upload — checks the
@@ -79,6 +80,10 @@ pub struct RobotArgs {
     /// Rounds of local learning.
     #[arg(long, default_value_t = 1)]
     pub rounds: u64,
+    /// Number of the first round (the rounds are F..F+rounds-1): a pipeline runs a robot's rounds
+    /// one invocation each, `--from-round t --rounds 1`, with the cloud's pass between them.
+    #[arg(long, default_value_t = 1, conflicts_with = "model")]
+    pub from_round: u64,
     /// Update frequency q: upload after every q-th round (t % q == 0).
     #[arg(long, default_value_t = 1)]
     pub q: u64,
@@ -112,8 +117,8 @@ pub struct RobotArgs {
 /// Runs `fil robot`.
 pub fn run(a: &RobotArgs) -> Result<()> {
     fil_exchange::layout::check_name("robot id", &a.id).context("--id")?;
-    if a.q == 0 || a.rounds == 0 {
-        bail!("--rounds and --q must be at least 1");
+    if a.q == 0 || a.rounds == 0 || a.from_round == 0 {
+        bail!("--rounds, --from-round and --q must be at least 1");
     }
     if !(a.wait.is_finite() && a.wait >= 0.0) {
         bail!("--wait must be a number of seconds, not {}", a.wait);
@@ -126,7 +131,14 @@ pub fn run(a: &RobotArgs) -> Result<()> {
             bail!("--model-id {m}: a robot's models carry its id (`{}`)", a.id);
         }
     }
-    if !a.rounds.is_multiple_of(a.q) && a.model.is_none() {
+    if a.from_round.checked_add(a.rounds).is_none() {
+        bail!(
+            "--from-round {} with --rounds {}: too many rounds",
+            a.from_round,
+            a.rounds
+        );
+    }
+    if !(a.from_round + a.rounds - 1).is_multiple_of(a.q) && a.model.is_none() {
         progress::log(format!(
             "note: rounds after the last multiple of q = {} are trained but not uploaded",
             a.q
@@ -151,8 +163,8 @@ fn rounds(a: &RobotArgs, ex: &Exchange, ledger: &mut Ledger) -> Result<()> {
         ..Entry::default()
     };
     let rounds = if a.model.is_some() { 1 } else { a.rounds };
-    for t in 1..=rounds {
-        let idx = (t as usize).min(a.data.len()) - 1;
+    for t in a.from_round..a.from_round + rounds {
+        let idx = ((t - a.from_round + 1) as usize).min(a.data.len()) - 1;
         let data = &a.data[idx];
         let private = match &a.model {
             Some(m) => m.clone(),

@@ -76,13 +76,19 @@ impl Ledger {
     /// `folder/traffic.parquet`: a table already there is read first (so a damaged one stops the
     /// run before it works), and this run's rows get the next run number.
     pub fn open(folder: &Path, side: &'static str, ex: &Exchange) -> Result<Ledger> {
+        Ledger::open_from(folder, side, ex.traffic())
+    }
+
+    /// [`Ledger::open`], booking from the handle's count `mark` (`Traffic::default()`: everything
+    /// the handle has moved since it was opened).
+    pub fn open_from(folder: &Path, side: &'static str, mark: Traffic) -> Result<Ledger> {
         let path = folder.join(FILE);
         let run = existing(&path)?.iter().map(|r| r.run).max().unwrap_or(0) + 1;
         Ok(Ledger {
             path,
             side,
             run,
-            mark: ex.traffic(),
+            mark,
             rows: Vec::new(),
         })
     }

@@ -93,6 +93,9 @@ pub enum BenchWhat {
     /// Peak RSS and samples/s of one training epoch per sensor on a large frame dataset (built
     /// from long drives, default 10 GiB; measured once, `--repeat` does not apply).
     Memory(crate::cmd::bench_memory::MemoryArgs),
+    /// Online FIL's bookkeeping with 100 robots on a file:// exchange: uploads/s, the latency from
+    /// upload to ack, and what a generation's pass spends beyond fusion and guide training.
+    Exchange(crate::cmd::bench_exchange::ExchangeArgs),
 }
 
 /// A measurement of `fil bench train`.
@@ -170,6 +173,74 @@ pub fn run(a: &BenchArgs) -> Result<()> {
     Ok(())
 }
 
+/// Writes a frame dataset of `scenes` random images per sensor (depth in a plausible range,
+/// semantic from a few tags; labelled with random steering if `labelled`), seeded by `seed`.
+pub(crate) fn synthetic_frames(
+    path: &std::path::Path,
+    sensors: &[Sensor],
+    (h, w): (u32, u32),
+    scenes: usize,
+    labelled: bool,
+    seed: u64,
+) -> Result<()> {
+    let specs: Vec<ImageSpec> = sensors.iter().map(|s| ImageSpec::new(*s, h, w)).collect();
+    let mut wr = FrameWriter::create(
+        path,
+        specs.clone(),
+        labelled,
+        serde_json::json!({"bench": true}),
+    )?;
+    let mut x = seed | 1;
+    let mut next = move || {
+        x ^= x << 13;
+        x ^= x >> 7;
+        x ^= x << 17;
+        (x >> 56) as u8
+    };
+    for i in 0..scenes {
+        let mut images = BTreeMap::new();
+        for s in &specs {
+            let mut bytes = vec![0u8; s.byte_len()];
+            for b in bytes.iter_mut() {
+                *b = next();
+            }
+            if s.sensor == Sensor::Depth {
+                for c in bytes.chunks_mut(4) {
+                    c.copy_from_slice(&(5.0f32 + f32::from(c[0]) / 4.0).to_le_bytes());
+                }
+            }
+            if s.sensor == Sensor::Semantic {
+                for b in bytes.iter_mut() {
+                    *b = [1u8, 2, 3, 9, 10, 11, 14, 24][(*b % 8) as usize];
+                }
+            }
+            images.insert(s.sensor, bytes);
+        }
+        let meta = FrameMeta {
+            scene_id: format!("bench-{i:06}"),
+            episode_index: 0,
+            frame_index: i as u32,
+            timestamp_ns: i as u64 * 100_000_000,
+            style: "town".into(),
+            world_seed: 0,
+            weather: "clear".into(),
+        };
+        let labels = labelled.then(|| fil_formats::FrameLabels {
+            steering: f32::from(next()) / 127.5 - 1.0,
+            throttle: 0.5,
+            speed: 8.0,
+            challenge: None,
+        });
+        wr.push(&Frame {
+            meta,
+            labels,
+            images,
+        })?;
+    }
+    wr.finish()?;
+    Ok(())
+}
+
 fn once(a: &BenchArgs) -> Result<BTreeMap<&'static str, f64>> {
     let mut out = BTreeMap::new();
     match &a.what {
@@ -217,55 +288,14 @@ fn once(a: &BenchArgs) -> Result<BTreeMap<&'static str, f64>> {
             let dir = std::env::temp_dir().join(format!("fil-bench-fuse-{}", std::process::id()));
             std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
             let path = dir.join("cloud.parquet");
-            let specs: Vec<ImageSpec> = Sensor::ALL
-                .iter()
-                .map(|s| ImageSpec::new(*s, h, w))
-                .collect();
-            let mut wr = FrameWriter::create(
+            synthetic_frames(
                 &path,
-                specs.clone(),
+                Sensor::ALL.as_slice(),
+                (h, w),
+                *scenes,
                 false,
-                serde_json::json!({"bench": true}),
+                a.seed,
             )?;
-            let mut x = a.seed | 1;
-            for i in 0..*scenes {
-                let mut images = BTreeMap::new();
-                for s in &specs {
-                    let mut bytes = vec![0u8; s.byte_len()];
-                    for b in bytes.iter_mut() {
-                        x ^= x << 13;
-                        x ^= x >> 7;
-                        x ^= x << 17;
-                        *b = (x >> 56) as u8;
-                    }
-                    if s.sensor == Sensor::Depth {
-                        for c in bytes.chunks_mut(4) {
-                            c.copy_from_slice(&(5.0f32 + f32::from(c[0]) / 4.0).to_le_bytes());
-                        }
-                    }
-                    if s.sensor == Sensor::Semantic {
-                        for b in bytes.iter_mut() {
-                            *b = [1u8, 2, 3, 9, 10, 11, 14, 24][(*b % 8) as usize];
-                        }
-                    }
-                    images.insert(s.sensor, bytes);
-                }
-                let meta = FrameMeta {
-                    scene_id: format!("bench-{i:06}"),
-                    episode_index: 0,
-                    frame_index: i as u32,
-                    timestamp_ns: i as u64 * 100_000_000,
-                    style: "town".into(),
-                    world_seed: 0,
-                    weather: "clear".into(),
-                };
-                wr.push(&Frame {
-                    meta,
-                    labels: None,
-                    images,
-                })?;
-            }
-            wr.finish()?;
             let reader = FrameReader::open(&path)?;
             let policies: Vec<Policy> = Sensor::ALL
                 .iter()
@@ -375,6 +405,7 @@ fn once(a: &BenchArgs) -> Result<BTreeMap<&'static str, f64>> {
             );
             out.insert("cars", *cars as f64);
         }
+        BenchWhat::Exchange(e) => out = crate::cmd::bench_exchange::run(e, a.seed)?,
         BenchWhat::Memory(_) => anyhow::bail!("bench memory runs once, outside the repetitions"),
     }
     Ok(out)

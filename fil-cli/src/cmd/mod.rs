@@ -2,6 +2,7 @@
 //! directly): each holds its clap arguments and a `run` function.
 
 pub mod bench;
+pub mod bench_exchange;
 pub mod bench_memory;
 pub mod cloud;
 pub mod evaluate;

@@ -690,6 +690,71 @@ fn quality_tables(q: &[(PathBuf, serde_json::Value)]) -> String {
     s
 }
 
+/// The online section: every published generation a cloud service scored against its withheld
+/// labels, per run (the service's working folder), sensor and generation.
+fn generations_table(q: &[(PathBuf, serde_json::Value)]) -> Option<String> {
+    if q.is_empty() {
+        return None;
+    }
+    let mae_of = |v: &serde_json::Value, kind: &str, source: Option<&str>| {
+        v["sources"]
+            .as_array()
+            .into_iter()
+            .flatten()
+            .find(|r| r["kind"] == kind && source.is_none_or(|s| r["source"] == s))
+            .and_then(|r| r["mae"].as_f64())
+            .map_or("-".to_string(), |x| format!("{x:.4}"))
+    };
+    let mut rows: Vec<(String, String, u64, String)> = q
+        .iter()
+        .map(|(path, v)| {
+            // <run>/<work>/quality/<sensor>-g<N>.quality.json
+            let work = path.parent().and_then(Path::parent);
+            let run = work
+                .map(|w| {
+                    w.iter()
+                        .rev()
+                        .take(2)
+                        .collect::<Vec<_>>()
+                        .into_iter()
+                        .rev()
+                        .map(|c| c.to_string_lossy().into_owned())
+                        .collect::<Vec<_>>()
+                        .join("/")
+                })
+                .unwrap_or_default();
+            let line = format!(
+                "| {run} | {} | {} | {} | {} | {} | {} |\n",
+                v["sensor"].as_str().unwrap_or(""),
+                v["generation"],
+                v["uploads"],
+                mae_of(v, "fusion", Some("median")),
+                mae_of(v, "guide", None),
+                mae_of(v, "baseline", None)
+            );
+            (
+                run,
+                v["sensor"].as_str().unwrap_or("").to_string(),
+                v["generation"].as_u64().unwrap_or(0),
+                line,
+            )
+        })
+        .collect();
+    rows.sort();
+    let mut s = String::from(
+        "## Online FIL: guides per generation\n\nEach generation a cloud service published \
+(`fil cloud serve --truth`), scored on the cloud's scenes against their withheld labels: the \
+median-fused labels it was trained on, the guide's own steering, and predicting the mean label.\n\n\
+| Run | Sensor | Generation | Uploads fused | Fused labels MAE | Guide MAE | Predict-the-mean MAE |\n\
+|---|---|---|---|---|---|---|\n",
+    );
+    for (_, _, _, line) in rows {
+        s.push_str(&line);
+    }
+    s.push('\n');
+    Some(s)
+}
+
 /// Requests and bytes, summed.
 #[derive(Clone, Copy, Default)]
 struct Sum {
@@ -716,7 +781,6 @@ fn communication(tables: &[(PathBuf, Vec<TrafficRow>)]) -> Option<String> {
     if tables.is_empty() {
         return None;
     }
-    let rows: Vec<&TrafficRow> = tables.iter().flat_map(|(_, r)| r).collect();
     let runs: usize = tables
         .iter()
         .map(|(_, r)| {
@@ -734,25 +798,51 @@ uploads; a generation's cloud rows are its publication (guide and manifest), its
 robots' fetches of its guide.\n\n",
         tables.len()
     );
-    let mut robots: BTreeMap<(&str, &str), Sum> = BTreeMap::new();
-    let mut generations: BTreeMap<(&str, u64, &str), Sum> = BTreeMap::new();
+    // Tables from several runs (e.g. one exchange per update frequency q: `online-q1/rgb/`,
+    // `online-q2/cloud/`) are told apart by the folder above each table's own.
+    let folder = |p: &Path| {
+        p.parent()
+            .and_then(Path::parent)
+            .and_then(Path::file_name)
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default()
+    };
+    let folders: std::collections::BTreeSet<String> =
+        tables.iter().map(|(p, _)| folder(p)).collect();
+    let multi = folders.len() > 1;
+    let label = |p: &Path, x: String| {
+        if multi {
+            format!("{}: {x}", folder(p))
+        } else {
+            x
+        }
+    };
+    let mut robots: BTreeMap<(String, &str), Sum> = BTreeMap::new();
+    let mut generations: BTreeMap<(String, &str), Sum> = BTreeMap::new();
+    let mut per_folder: BTreeMap<(String, &str), Sum> = BTreeMap::new();
     let mut totals: BTreeMap<&str, Sum> = BTreeMap::new();
     let mut all = Sum::default();
-    for r in &rows {
-        if let Some(robot) = &r.robot {
-            robots
-                .entry((robot.as_str(), r.side.as_str()))
+    for (path, table) in tables {
+        for r in table {
+            if let Some(robot) = &r.robot {
+                robots
+                    .entry((label(path, robot.clone()), r.side.as_str()))
+                    .or_default()
+                    .add(r);
+            }
+            if let (Some(sensor), Some(g)) = (&r.sensor, r.generation) {
+                generations
+                    .entry((label(path, format!("{sensor}/{g:04}")), r.side.as_str()))
+                    .or_default()
+                    .add(r);
+            }
+            per_folder
+                .entry((folder(path), r.side.as_str()))
                 .or_default()
                 .add(r);
+            totals.entry(r.side.as_str()).or_default().add(r);
+            all.add(r);
         }
-        if let (Some(sensor), Some(g)) = (&r.sensor, r.generation) {
-            generations
-                .entry((sensor.as_str(), g, r.side.as_str()))
-                .or_default()
-                .add(r);
-        }
-        totals.entry(r.side.as_str()).or_default().add(r);
-        all.add(r);
     }
     if !robots.is_empty() {
         s.push_str("| Robot | Side | Requests | Bytes up | Bytes down |\n|---|---|---|---|---|\n");
@@ -765,8 +855,19 @@ robots' fetches of its guide.\n\n",
         s.push_str(
             "| Generation | Side | Requests | Bytes up | Bytes down |\n|---|---|---|---|---|\n",
         );
-        for ((sensor, g, side), sum) in &generations {
-            s.push_str(&format!("| {sensor}/{g} | {side} | {} |\n", sum.cells()));
+        for ((g, side), sum) in &generations {
+            // Sorted with padded numbers, shown without the padding.
+            let shown = g.rsplit_once('/').map_or(g.clone(), |(a, n)| {
+                format!("{a}/{}", n.trim_start_matches('0'))
+            });
+            s.push_str(&format!("| {shown} | {side} | {} |\n", sum.cells()));
+        }
+        s.push('\n');
+    }
+    if multi {
+        s.push_str("| Run | Side | Requests | Bytes up | Bytes down |\n|---|---|---|---|---|\n");
+        for ((f, side), sum) in &per_folder {
+            s.push_str(&format!("| {f} | {side} | {} |\n", sum.cells()));
         }
         s.push('\n');
     }
@@ -921,11 +1022,22 @@ the lowest and highest error rate of a single model in each cell.\n\n{t}\n"
             ));
         }
     }
-    if !acc.quality.is_empty() {
+    // A cloud service's scores of its published generations (`cloud serve --truth`) get a
+    // section of their own; those of `fuse-label --truth` are the fusion section.
+    let (online, offline): (Vec<_>, Vec<_>) = acc
+        .quality
+        .iter()
+        .cloned()
+        .partition(|(_, v)| v.get("generation").is_some());
+    if !offline.is_empty() {
         let block = format!(
             "## Knowledge fusion: quality of the cloud's pseudo-labels\n\n{}",
-            quality_tables(&acc.quality)
+            quality_tables(&offline)
         );
+        md.push_str(&block);
+        printed.push_str(&block);
+    }
+    if let Some(block) = generations_table(&online) {
         md.push_str(&block);
         printed.push_str(&block);
     }
