@@ -8,6 +8,7 @@
 mod common;
 
 use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
 use std::process::Output;
 
 use common::{inspect, mkdir, ok, read, scratch};
@@ -76,16 +77,23 @@ fn declared_outs(pipeline: &str) -> (Vec<String>, usize) {
     (outs, instances)
 }
 
+/// A scratch folder `root` with a copy of `pipelines/NAME` in `root/pipelines`: (root, that
+/// folder, the pipeline's text).
+fn copy_pipeline(scratch_name: &str, name: &str) -> (PathBuf, PathBuf, String) {
+    let root = scratch(scratch_name);
+    let pipelines = mkdir(&root, "pipelines");
+    let source = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../pipelines")
+        .join(name);
+    let text = std::fs::read_to_string(&source)
+        .unwrap_or_else(|e| panic!("reading {}: {e}", source.display()));
+    std::fs::write(pipelines.join(name), &text).unwrap_or_else(|e| panic!("copy {name}: {e}"));
+    (root, pipelines, text)
+}
+
 #[test]
 fn smoke_pipeline_runs_then_is_cached() {
-    let root = scratch("e2e-smoke");
-    let pipelines = mkdir(&root, "pipelines");
-    let text = std::fs::read_to_string(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../pipelines/smoke.toml"
-    ))
-    .expect("reading pipelines/smoke.toml");
-    std::fs::write(pipelines.join("smoke.toml"), &text).expect("copy smoke.toml");
+    let (root, pipelines, text) = copy_pipeline("e2e-smoke", "smoke.toml");
     let args = [
         "run",
         "pipelines/smoke.toml",
@@ -173,14 +181,7 @@ fn smoke_pipeline_runs_then_is_cached() {
 /// report has every generation's scores and the traffic of each q; a second run is all cached.
 #[test]
 fn online_pipeline_runs_every_round_for_each_q() {
-    let root = scratch("e2e-online");
-    let pipelines = mkdir(&root, "pipelines");
-    let text = std::fs::read_to_string(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../pipelines/online.toml"
-    ))
-    .expect("reading pipelines/online.toml");
-    std::fs::write(pipelines.join("online.toml"), &text).expect("copy online.toml");
+    let (root, pipelines, text) = copy_pipeline("e2e-online", "online.toml");
     let args = [
         "run",
         "pipelines/online.toml",

@@ -174,7 +174,7 @@ impl Exchange {
                     Some((feature, false)) => {
                         return Err(bad(format!(
                             "this fil was built without {scheme}:// support (rebuild with \
-                             `--features fil-exchange/{feature}`)"
+                             fil-cli's default features, or `--features fil-exchange/{feature}`)"
                         )))
                     }
                     Some((_, true)) => {}

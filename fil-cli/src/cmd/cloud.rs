@@ -18,7 +18,7 @@ pub struct CloudArgs {
 #[derive(Subcommand, Debug)]
 pub enum CloudCommand {
     /// Review and ack the robots' uploads, fuse them, train and publish a guide per sensor.
-    Serve(ServeArgs),
+    Serve(Box<ServeArgs>),
     /// Rebuild a published generation's guide from its manifest and check it is identical.
     Replay(ReplayArgs),
 }
