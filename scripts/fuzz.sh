@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Fuzzes every reader of fil-formats (fuzz/fuzz_targets: episode, frames, tables, model) for a set time
+# Fuzzes every reader of fil-formats (fuzz/fuzz_targets: episode, frames, tables, model) and the
+# pipeline runner's parsers (pipeline: pipeline files; lock: lock files) for a set time
 # each, with libFuzzer through the cargo-fuzz layout in fuzz/ (nightly toolchain; `cargo fuzz` is not
 # needed: this builds the targets with the same instrumentation flags).
 #
@@ -17,7 +18,7 @@ ROOT="$(cd "$(dirname "$0")/.." && pwd)"
 SECS="${1:-30}"
 shift || true
 TARGETS=("$@")
-[ ${#TARGETS[@]} -gt 0 ] || TARGETS=(episode frames tables model)
+[ ${#TARGETS[@]} -gt 0 ] || TARGETS=(episode frames tables model pipeline lock)
 FIL="${FIL:-$ROOT/target/debug/fil}"
 [ -x "$FIL" ] || { echo "fuzz.sh: no fil binary at $FIL (cargo build -p fil-cli, or set FIL)" >&2; exit 2; }
 TRIPLE="x86_64-unknown-linux-gnu"
@@ -48,6 +49,22 @@ if [ ! -f "$SEEDS/.seeded" ]; then
   cp "$tmp/eval.parquet" "$tmp/m.log.parquet" "$tmp/fused.parquet" "$SEEDS/tables/"
   cp "$tmp/m.safetensors" "$SEEDS/model/"
   touch "$SEEDS/.seeded"
+fi
+
+# The pipeline files and a lock file of this checkout (a lock: from a smoke run of fil's own).
+if [ ! -d "$SEEDS/pipeline" ]; then
+  mkdir -p "$SEEDS/pipeline"
+  cp "$ROOT"/pipelines/*.toml "$SEEDS/pipeline/"
+fi
+if [ ! -d "$SEEDS/lock" ]; then
+  mkdir -p "$SEEDS/lock"
+  tmp="$(mktemp -d)"
+  mkdir -p "$tmp/pipelines"
+  printf '[params]\nout = "out"\n\n[stages.a]\ncmd = ["${fil}", "record", "--style", "town", "--seed", "1", "--duration", "2", "-o", "${out}/a.mcap"]\nouts = ["${out}/a.mcap"]\n' \
+    >"$tmp/pipelines/tiny.toml"
+  (cd "$tmp" && "$FIL" run pipelines/tiny.toml >/dev/null 2>&1)
+  cp "$tmp"/pipelines/*.lock "$SEEDS/lock/"
+  rm -rf "$tmp"
 fi
 
 status=0
