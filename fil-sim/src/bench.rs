@@ -5,11 +5,11 @@ use crate::driving::expert::{expert_steer, measure_expert_times};
 use crate::driving::physics::CONTROL_DT;
 use crate::error::SimError;
 use crate::sensing::camera::CameraConfig;
-use crate::sensing::modality::Modality;
 use crate::sensing::render::Renderer;
 use crate::sensing::weather::{Degradation, Weather};
 use crate::world::style::Style;
 use crate::world::{World, WorldSpec};
+use fil_sensor::Sensor;
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
 
@@ -54,7 +54,7 @@ pub fn bench(seconds: f64) -> Result<SimBench, SimError> {
     // Rendering along the route.
     let mut r = Renderer::new(&world, CameraConfig::default());
     let mut sink = 0u64;
-    let mut rate = |modalities: &[Modality], secs: f64| {
+    let mut rate = |modalities: &[Sensor], secs: f64| {
         let start = Instant::now();
         let mut frames = 0u64;
         // At least one frame, however short the time.
@@ -75,12 +75,9 @@ pub fn bench(seconds: f64) -> Result<SimBench, SimError> {
         }
         frames as f64 / start.elapsed().as_secs_f64()
     };
-    let render_frames_per_s = rate(
-        &[Modality::Rgb, Modality::Depth, Modality::Semantic],
-        half / 2.0,
-    );
+    let render_frames_per_s = rate(&[Sensor::Rgb, Sensor::Depth, Sensor::Semantic], half / 2.0);
     let render_one_sensor_frames_per_s =
-        [Modality::Rgb, Modality::Depth, Modality::Semantic].map(|m| rate(&[m], half / 6.0));
+        [Sensor::Rgb, Sensor::Depth, Sensor::Semantic].map(|m| rate(&[m], half / 6.0));
     std::hint::black_box(sink);
     Ok(SimBench {
         physics_steps_per_s,

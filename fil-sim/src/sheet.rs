@@ -2,11 +2,11 @@
 
 use crate::error::SimError;
 use crate::sensing::camera::{CameraConfig, DEPTH_FAR_M};
-use crate::sensing::modality::Modality;
 use crate::sensing::palette::{depth_colour, semantic_palette};
 use crate::sensing::render::Renderer;
 use crate::sensing::weather::{Degradation, Weather};
 use crate::world::{World, WorldSpec};
+use fil_sensor::Sensor;
 
 const PAD: usize = 2;
 
@@ -29,7 +29,7 @@ pub fn contact_sheet(
     let width = PAD + 3 * (cw + PAD);
     let height = PAD + rows * (ch + PAD);
     let mut img = vec![255u8; width * height * 3];
-    let all = [Modality::Rgb, Modality::Depth, Modality::Semantic];
+    let all = [Sensor::Rgb, Sensor::Depth, Sensor::Semantic];
     let mut row = 0;
     for spec in specs {
         let world = World::generate(spec)?;

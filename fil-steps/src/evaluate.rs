@@ -19,7 +19,7 @@ pub struct Drive<'w> {
     pub world: &'w World,
     /// The expert's times through that world's challenges ([`fil_sim::measure_expert_times`]).
     pub expert: &'w ExpertTimes,
-    /// Seed, laps, weather, camera (the policy's input size) and modality (its sensor).
+    /// Seed, laps, weather, camera (the policy's input size) and sensor (its own).
     pub cfg: DriveConfig,
     /// What the drive is, for error messages.
     pub what: String,

@@ -9,7 +9,6 @@ use fil_sim::{
     CameraConfig, Degradation, DriveConfig, ExpertTimes, Style, Weather, World, WorldSpec,
 };
 use fil_steps::evaluate::{drive_all, Drive};
-use fil_steps::sensors::modality;
 use fil_train::{FusionRule, Measure, Normaliser, Policy, PolicySpec};
 use std::collections::BTreeMap;
 use std::time::Instant;
@@ -357,7 +356,7 @@ fn once(a: &BenchArgs) -> Result<BTreeMap<&'static str, f64>> {
                     weather: Weather::new(fil_sim::WeatherKind::ALL[car % 5]),
                     degradation: Degradation::SensorPlausible,
                     camera: CameraConfig::new(h, w)?,
-                    modality: modality(sensor),
+                    sensor,
                     control_hz: 10.0,
                 })
             };

@@ -9,7 +9,6 @@ use fil_sim::{
     CameraConfig, Degradation, DriveConfig, ExpertTimes, Style, Weather, World, WorldSpec,
 };
 use fil_steps::evaluate::{drive_all, summary_table, training_worlds, Drive};
-use fil_steps::sensors::modality;
 use fil_steps::stats::{summarise, DriveTotals};
 use fil_train::{FrameKind, Policy};
 use std::collections::BTreeMap;
@@ -121,7 +120,7 @@ pub fn run(a: &EvaluateArgs) -> Result<()> {
                     weather: weathers[w],
                     degradation: a.degradation,
                     camera: CameraConfig::new(spec.input_height, spec.input_width)?,
-                    modality: modality(policy.sensor()),
+                    sensor: policy.sensor(),
                     control_hz: a.control_hz,
                 },
                 what: format!(

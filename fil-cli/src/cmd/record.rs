@@ -18,7 +18,7 @@ use fil_sim::{
     WorldSpec,
 };
 use fil_steps::driver::PolicyDriver;
-use fil_steps::sensors::{frame_bytes, modality};
+use fil_steps::sensors::frame_bytes;
 use fil_train::Policy;
 use std::path::PathBuf;
 
@@ -141,7 +141,7 @@ pub fn run(a: &RecordArgs) -> Result<()> {
     let sim_learner = match (&learner, policy_driver.as_mut()) {
         (Some(l), Some(driver)) => Some(Learner {
             driver,
-            modality: modality(l.policy.sensor()),
+            sensor: l.policy.sensor(),
             camera: l.camera,
             weather: a.weather,
             degradation: a.degradation,
@@ -152,7 +152,7 @@ pub fn run(a: &RecordArgs) -> Result<()> {
     let mut writer = EpisodeWriter::create(&a.output, &header)
         .with_context(|| format!("creating {}", a.output.display()))?;
     let mut renderer = Renderer::new(&world, camera);
-    let modalities: Vec<_> = cameras.iter().map(|s| modality(*s)).collect();
+    let modalities: Vec<_> = cameras.clone();
     let total = a
         .duration
         .unwrap_or_else(|| world.route_length() / 6.0 * f64::from(a.laps.unwrap_or(1)));

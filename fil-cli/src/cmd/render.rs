@@ -8,7 +8,7 @@ use fil_formats::{
     read_episode, Frame, FrameLabels, FrameMeta, FrameWriter, ImageSpec, Sensor, VehicleState,
 };
 use fil_sim::{CameraConfig, Degradation, Pose, Renderer, Weather, World, WorldSpec};
-use fil_steps::sensors::{frame_bytes, modality};
+use fil_steps::sensors::frame_bytes;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
@@ -70,7 +70,7 @@ pub fn run(a: &RenderArgs) -> Result<()> {
     let weathers = parse_weather_mix(&a.weather)?;
     let camera = CameraConfig::new(h, w).context("camera size")?;
     let specs: Vec<ImageSpec> = sensors.iter().map(|s| ImageSpec::new(*s, h, w)).collect();
-    let modalities: Vec<_> = sensors.iter().map(|s| modality(*s)).collect();
+    let modalities: Vec<_> = sensors.clone();
     let mut provenance = serde_json::json!({
         "tool": concat!("fil ", env!("CARGO_PKG_VERSION")),
         "logs": a.logs.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),

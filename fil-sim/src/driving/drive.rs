@@ -6,10 +6,10 @@ use super::physics::{Car, CarState, Physics, CONTROL_DT, MAX_STEER_RAD, TARGET_S
 use crate::error::SimError;
 use crate::hash;
 use crate::sensing::camera::{CameraConfig, SensorFrame};
-use crate::sensing::modality::Modality;
 use crate::sensing::render::Renderer;
 use crate::sensing::weather::{Degradation, Weather};
 use crate::world::World;
+use fil_sensor::Sensor;
 use serde::{Deserialize, Serialize};
 
 /// Something that steers the car from what the camera sees.
@@ -58,8 +58,8 @@ pub struct DriveConfig {
     pub degradation: Degradation,
     /// Camera.
     pub camera: CameraConfig,
-    /// The modality the driver sees.
-    pub modality: Modality,
+    /// The sensor the driver sees.
+    pub sensor: Sensor,
     /// Control (and render) rate (Hz); physics runs at 1 / [`CONTROL_DT`] = 50 Hz.
     pub control_hz: f64,
 }
@@ -233,7 +233,7 @@ impl<'w> DriveState<'w> {
         self.renderer.set_parallel(parallel);
     }
 
-    /// What the car sees now: the frame of `cfg.modality` and the car's state, or `None` once the
+    /// What the car sees now: the frame of `cfg.sensor` and the car's state, or `None` once the
     /// drive is [`done`](Self::done). Call [`act`](Self::act) with the steering for it next.
     pub fn observe(&mut self) -> Option<(SensorFrame, CarState)> {
         if self.done() {
@@ -243,7 +243,7 @@ impl<'w> DriveState<'w> {
         let key = hash::hash3(self.cfg.seed, self.k, 0xD21E);
         let frame = self.renderer.render(
             &state.pose,
-            &[self.cfg.modality],
+            &[self.cfg.sensor],
             &self.cfg.weather,
             self.cfg.degradation,
             key,
@@ -294,7 +294,7 @@ impl<'w> DriveState<'w> {
     }
 }
 
-/// Drives `cfg.laps` laps of `world` with `driver`, rendering `cfg.modality` at every control step,
+/// Drives `cfg.laps` laps of `world` with `driver`, rendering `cfg.sensor` at every control step,
 /// and returns the judge's report; `expert` as for [`DriveState::new`]. (One car; [`DriveState`]
 /// steps many.)
 pub fn drive(
@@ -326,7 +326,7 @@ mod tests {
             weather,
             degradation: Degradation::SensorPlausible,
             camera: CameraConfig::new(32, 64).unwrap(),
-            modality: Modality::Rgb,
+            sensor: Sensor::Rgb,
             control_hz: 10.0,
         }
     }
@@ -464,18 +464,18 @@ mod tests {
         let world = World::generate(&WorldSpec::new(Style::Town, 6)).unwrap();
         let times = measure_expert_times(&world);
         let mut cfgs = Vec::new();
-        for (i, (kind, modality)) in [
-            (WeatherKind::Clear, Modality::Rgb),
-            (WeatherKind::Rain, Modality::Depth),
-            (WeatherKind::Snow, Modality::Semantic),
-            (WeatherKind::Fog, Modality::Rgb),
+        for (i, (kind, sensor)) in [
+            (WeatherKind::Clear, Sensor::Rgb),
+            (WeatherKind::Rain, Sensor::Depth),
+            (WeatherKind::Snow, Sensor::Semantic),
+            (WeatherKind::Fog, Sensor::Rgb),
         ]
         .into_iter()
         .enumerate()
         {
             let mut c = cfg(Weather::new(kind), 1);
             c.seed = 40 + i as u64;
-            c.modality = modality;
+            c.sensor = sensor;
             // Different control rates: the cars' ticks fall at different times.
             c.control_hz = [10.0, 12.5, 10.0, 25.0][i];
             cfgs.push(c);

@@ -20,10 +20,10 @@ use super::physics::{CarState, TARGET_SPEED};
 use crate::error::SimError;
 use crate::hash;
 use crate::sensing::camera::CameraConfig;
-use crate::sensing::modality::Modality;
 use crate::sensing::render::Renderer;
 use crate::sensing::weather::{Degradation, Weather};
 use crate::world::World;
+use fil_sensor::Sensor;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -139,10 +139,10 @@ pub struct RecordSummary {
 /// The learner of an on-policy recording (DAgger): who steers instead of the expert on a share
 /// `1 - beta` of the control ticks, and how its view is rendered.
 pub struct Learner<'d> {
-    /// The learner; it sees a frame of `modality` at `camera` size, rendered at the car's pose.
+    /// The learner; it sees a frame of `sensor` at `camera` size, rendered at the car's pose.
     pub driver: &'d mut dyn Driver,
-    /// The modality the learner sees.
-    pub modality: Modality,
+    /// The sensor the learner sees.
+    pub sensor: Sensor,
     /// The learner's camera (its input size).
     pub camera: CameraConfig,
     /// Weather of the learner's frames.
@@ -184,7 +184,7 @@ impl Mixer<'_, '_> {
         let l = &mut self.learner;
         let view = self
             .renderer
-            .render(&state.pose, &[l.modality], &l.weather, l.degradation, key);
+            .render(&state.pose, &[l.sensor], &l.weather, l.degradation, key);
         let s = l.driver.steer(&view, state)?;
         Ok(Some(if s.is_finite() {
             f64::from(s).clamp(-1.0, 1.0)
@@ -527,7 +527,7 @@ mod tests {
         }
     }
 
-    /// Steers a constant, checking that it is shown the learner's modality at the learner's size.
+    /// Steers a constant, checking that it is shown the learner's sensor at the learner's size.
     struct Constant {
         steer: f32,
         calls: u32,
@@ -545,7 +545,7 @@ mod tests {
     fn learner(driver: &mut Constant, beta: f64) -> Learner<'_> {
         Learner {
             driver,
-            modality: Modality::Rgb,
+            sensor: Sensor::Rgb,
             camera: CameraConfig::new(32, 64).unwrap(),
             weather: Weather::CLEAR,
             degradation: Degradation::SensorPlausible,

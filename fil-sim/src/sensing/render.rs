@@ -11,12 +11,12 @@
 //! fuses a multiply and an add), so every path gives the same bytes.
 
 use super::camera::{CameraConfig, SensorFrame};
-use super::modality::Modality;
 use super::weather::{Degradation, Weather, WeatherKind};
 use crate::hash;
 use crate::world::route::{SegKind, Segment};
 use crate::world::scene::{Finish, Shape};
 use crate::world::{tags, Pose, World};
+use fil_sensor::Sensor;
 use rayon::prelude::*;
 
 const NEAR: f32 = 0.05;
@@ -358,7 +358,7 @@ impl<'w> Renderer<'w> {
     pub fn render(
         &mut self,
         pose: &Pose,
-        modalities: &[Modality],
+        modalities: &[Sensor],
         weather: &Weather,
         degradation: Degradation,
         noise_key: u64,
@@ -400,9 +400,9 @@ impl<'w> Renderer<'w> {
             airlight,
             degrade: degradation == Degradation::SensorPlausible && kind != WeatherKind::Clear,
             key: noise_key,
-            want_rgb: modalities.contains(&Modality::Rgb),
-            want_depth: modalities.contains(&Modality::Depth),
-            want_semantic: modalities.contains(&Modality::Semantic),
+            want_rgb: modalities.contains(&Sensor::Rgb),
+            want_depth: modalities.contains(&Sensor::Depth),
+            want_semantic: modalities.contains(&Sensor::Semantic),
             far: self.cam.far_m,
         };
         let nprims = self.world.prims.len();
@@ -459,7 +459,7 @@ impl<'w> Renderer<'w> {
             self.c_sem = sem;
         }
         let mut frame = SensorFrame::default();
-        if modalities.contains(&Modality::Rgb) {
+        if modalities.contains(&Sensor::Rgb) {
             let mut out = vec![0u8; w * h * 3];
             for i in 0..w {
                 for j in 0..h {
@@ -470,7 +470,7 @@ impl<'w> Renderer<'w> {
             }
             frame.rgb = Some(out);
         }
-        if modalities.contains(&Modality::Depth) {
+        if modalities.contains(&Sensor::Depth) {
             let mut out = vec![0f32; w * h];
             for i in 0..w {
                 for j in 0..h {
@@ -479,7 +479,7 @@ impl<'w> Renderer<'w> {
             }
             frame.depth = Some(out);
         }
-        if modalities.contains(&Modality::Semantic) {
+        if modalities.contains(&Sensor::Semantic) {
             let mut out = vec![0u8; w * h];
             for i in 0..w {
                 for j in 0..h {
@@ -1212,7 +1212,7 @@ mod tests {
     use crate::world::style::Style;
     use crate::world::WorldSpec;
 
-    const ALL: [Modality; 3] = [Modality::Rgb, Modality::Depth, Modality::Semantic];
+    const ALL: [Sensor; 3] = [Sensor::Rgb, Sensor::Depth, Sensor::Semantic];
 
     fn scene() -> (World, Pose) {
         let w = World::generate(&WorldSpec::new(Style::Town, 5)).unwrap();
@@ -1392,9 +1392,9 @@ mod tests {
         );
         for m in ALL {
             let one = r.render(&p, &[m], &snow, Degradation::SensorPlausible, 2);
-            assert_eq!(one.rgb.is_some(), m == Modality::Rgb);
-            assert_eq!(one.depth.is_some(), m == Modality::Depth);
-            assert_eq!(one.semantic.is_some(), m == Modality::Semantic);
+            assert_eq!(one.rgb.is_some(), m == Sensor::Rgb);
+            assert_eq!(one.depth.is_some(), m == Sensor::Depth);
+            assert_eq!(one.semantic.is_some(), m == Sensor::Semantic);
             // One sensor's image is the same as in the three-sensor frame.
             assert!(one.rgb.is_none() || one.rgb == all.rgb);
             assert!(one.depth.is_none() || one.depth == all.depth);
