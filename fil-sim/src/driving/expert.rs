@@ -14,12 +14,18 @@ const K_CROSS: f64 = 2.2;
 const K_SOFT: f64 = 1.0;
 /// Yaw-rate damping (s).
 const K_DAMP: f64 = 0.08;
-/// Avoidance profile: lateral ramp length (m), hold before/after the obstacle centre (m).
-const RAMP: f64 = 12.0;
-const HOLD: f64 = 6.0;
+/// Avoidance profile before the obstacle: lateral ramp length (m) and hold before the obstacle
+/// centre (m). The swerve begins `RAMP_IN + HOLD_IN` = 12 m before the centre, late enough that
+/// a pedestrian or a cone is wide enough in the 66x200 camera to justify it.
+const RAMP_IN: f64 = 8.0;
+const HOLD_IN: f64 = 4.0;
+/// After the obstacle centre: hold (m), then the ramp back into the ego lane (m).
+const HOLD_OUT: f64 = 6.0;
+const RAMP_OUT: f64 = 12.0;
 
 /// Avoidance weight in [0, 1] at `s` and its derivative d(weight)/ds: 1 = fully in the opposite
-/// lane to pass an obstacle (cosine ramps of [`RAMP`] m, held [`HOLD`] m either side of it).
+/// lane to pass an obstacle (a cosine ramp of [`RAMP_IN`] m into it, held [`HOLD_IN`] m before
+/// and [`HOLD_OUT`] m after the obstacle, then a cosine ramp of [`RAMP_OUT`] m back).
 fn avoidance(world: &World, s: f64) -> (f64, f64) {
     let l = world.route.length;
     let mut w = 0.0;
@@ -29,21 +35,21 @@ fn avoidance(world: &World, s: f64) -> (f64, f64) {
         if u > l / 2.0 {
             u -= l;
         }
-        let (a, da) = if !(-HOLD - RAMP..=HOLD + RAMP).contains(&u) {
+        let (a, da) = if !(-HOLD_IN - RAMP_IN..=HOLD_OUT + RAMP_OUT).contains(&u) {
             (0.0, 0.0)
-        } else if u < -HOLD {
-            let x = (u + HOLD + RAMP) / RAMP;
+        } else if u < -HOLD_IN {
+            let x = (u + HOLD_IN + RAMP_IN) / RAMP_IN;
             (
                 (1.0 - (PI * x).cos()) / 2.0,
-                PI * (PI * x).sin() / (2.0 * RAMP),
+                PI * (PI * x).sin() / (2.0 * RAMP_IN),
             )
-        } else if u <= HOLD {
+        } else if u <= HOLD_OUT {
             (1.0, 0.0)
         } else {
-            let x = (u - HOLD) / RAMP;
+            let x = (u - HOLD_OUT) / RAMP_OUT;
             (
                 (1.0 + (PI * x).cos()) / 2.0,
-                -PI * (PI * x).sin() / (2.0 * RAMP),
+                -PI * (PI * x).sin() / (2.0 * RAMP_OUT),
             )
         };
         w += a;
@@ -166,6 +172,10 @@ mod tests {
             assert_eq!(avoidance(&w, o.s).0, 1.0);
             assert_eq!(avoidance(&w, o.s - OBSTACLE_WINDOW).0, 0.0);
             assert_eq!(avoidance(&w, o.s + OBSTACLE_WINDOW).0, 0.0);
+            // The swerve begins 12 m before the centre, and is full from 4 m before it.
+            assert_eq!(avoidance(&w, o.s - 12.01).0, 0.0);
+            assert!(avoidance(&w, o.s - 11.9).0 > 0.0);
+            assert_eq!(avoidance(&w, o.s - HOLD_IN).0, 1.0);
         }
     }
 }
