@@ -65,9 +65,11 @@ fn bench_train_reports_what_it_measured() {
     assert!(!bad.status.success());
 }
 
-/// `fil bench memory` builds a dataset of about the size asked for, trains one epoch per sensor
-/// in a child process and reports its peak RSS and samples/s; `--dir` keeps (and reuses) the
-/// dataset; bad sizes are refused.
+/// `fil bench memory` builds a dataset of about the size asked for, runs one epoch of
+/// train-local per sensor, fuse-label over the exported models, one epoch of train-guide and of
+/// transfer per sensor and the quickstart pipeline (here a shortened one), each in a child
+/// process, and reports peak RSS and throughput of each; `--dir` keeps (and reuses) the dataset
+/// and nothing else; bad sizes and stages without the stage they need are refused.
 #[test]
 fn bench_memory_reports_peak_rss_per_sensor() {
     let dir = scratch("bench-memory");
@@ -86,6 +88,18 @@ fn bench_memory_reports_peak_rss_per_sensor() {
         "--dir",
         "data",
         "--json",
+        "--pipeline-set",
+        "robot_s=15",
+        "--pipeline-set",
+        "cloud_s=8",
+        "--pipeline-set",
+        "new_s=10",
+        "--pipeline-set",
+        "epochs=1",
+        "--pipeline-set",
+        "guide_epochs=1",
+        "--pipeline-set",
+        "new_epochs=1",
     ];
     let out = ok(&dir, &args);
     let text = String::from_utf8_lossy(&out.stdout);
@@ -102,6 +116,23 @@ fn bench_memory_reports_peak_rss_per_sensor() {
             .as_f64()
             .unwrap_or(0.0);
         assert!(rate > 0.0, "{s}: {v}");
+        for step in ["guide", "transfer"] {
+            let rss = v[format!("{s}_{step}_peak_rss_mb")].as_f64().unwrap_or(0.0);
+            assert!(rss > 5.0 && rss < 8192.0, "{s} {step}: {v}");
+            let rate = v[format!("{s}_{step}_samples_per_s")]
+                .as_f64()
+                .unwrap_or(0.0);
+            assert!(rate > 0.0, "{s} {step}: {v}");
+        }
+    }
+    for key in [
+        "fuse_label_peak_rss_mb",
+        "fuse_label_scenes_per_s",
+        "quickstart_peak_rss_mb",
+        "quickstart_wall_s",
+    ] {
+        let x = v[key].as_f64().unwrap_or(0.0);
+        assert!(x > 0.0 && x < 1e6, "{key}: {v}");
     }
     assert!(
         v.get("depth_peak_rss_mb").is_none(),
@@ -115,9 +146,27 @@ fn bench_memory_reports_peak_rss_per_sensor() {
     assert_eq!(listing, vec!["frames.parquet".to_string()]);
     let again = ok(
         &dir,
-        &[&args[..6], &["--sensors", "rgb", "--dir", "data", "--json"]].concat(),
+        &[
+            &args[..6],
+            &["--sensors", "rgb", "--dir", "data", "--json"],
+            &["--stages", "train-local"],
+        ]
+        .concat(),
     );
     assert!(String::from_utf8_lossy(&again.stderr).contains("reusing"));
+    let v: Value = serde_json::from_slice(&again.stdout).expect("JSON");
+    assert!(v.get("rgb_peak_rss_mb").is_some(), "{v}");
+    assert!(v.get("fuse_label_peak_rss_mb").is_none(), "{v}");
+    assert!(v.get("quickstart_peak_rss_mb").is_none(), "{v}");
+    // A stage without the one whose output it works on is refused before anything runs.
+    let out = fil(
+        &dir,
+        &["bench", "memory", "--stages", "train-guide", "--dir", "y"],
+    );
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("train-guide needs fuse-label"), "{err}");
+    assert!(!dir.join("y").join("frames.parquet").exists());
     for bad in ["0", "-1", "nan"] {
         let out = fil(&dir, &["bench", "memory", "--gib", bad, "--dir", "x"]);
         assert!(!out.status.success(), "--gib {bad} accepted");

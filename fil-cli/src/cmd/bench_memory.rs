@@ -1,12 +1,18 @@
-//! `fil bench memory`: peak resident memory and samples/s of training on a large frame dataset.
+//! `fil bench memory`: peak resident memory and throughput of every FIL step on a large frame
+//! dataset, and of the whole quickstart.
 //!
 //! Builds (or reuses, in `--dir`) a frame dataset of about `--gib` GiB on disk from long recorded
-//! drives, all three sensors at 66x200 in the five weathers, then trains one epoch per sensor in
-//! a child `fil train-local` (the same binary) and reports the child's peak RSS (`VmHWM`, polled
-//! from `/proc`) and its training samples per wall second of the epoch (from the training log,
-//! the validation pass included). Each command runs as a user
-//! would run it, so the figures include the program, the loader, the shuffle buffer at its CLI
-//! default and the allocator.
+//! drives, all three sensors at 66x200 in the five weathers. On it, each step runs as a child
+//! `fil` (the same binary), as a user would run it: one epoch of `train-local` per sensor, then
+//! `fuse-label` over the exported models (the dataset standing in for the cloud's scenes), one
+//! epoch of `train-guide` per sensor on the fused labels, and one epoch of `transfer` per sensor
+//! from its guide. Last, the quickstart pipeline (embedded; `--pipeline` for another) runs with
+//! `fil run -j 2` in a fresh folder. Peak RSS is the kernel's high-water mark of the child and
+//! of everything it waited for (`wait4`'s `ru_maxrss`: for the pipeline, its largest stage or the
+//! runner), so the figures include the program, the loader, the shuffle buffer at its CLI
+//! default and the allocator. Training rates are samples per wall second of the epoch (from the
+//! training log, the validation pass included); fusion's is scenes per wall second of the
+//! command.
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
@@ -14,10 +20,28 @@ use fil_formats::FrameReader;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use crate::args::parse_sensors;
 use fil_steps::units::show_bytes;
+
+/// The quickstart pipeline, measured by the `quickstart` stage unless `--pipeline` names another.
+const QUICKSTART: &str = include_str!("../../../pipelines/quickstart.toml");
+
+/// What `fil bench memory` measures, in the order it runs them.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Stage {
+    /// One epoch of `fil train-local` per sensor.
+    TrainLocal,
+    /// `fil fuse-label` with the exported local models (needs train-local).
+    FuseLabel,
+    /// One epoch of `fil train-guide` per sensor on the fused labels (needs fuse-label).
+    TrainGuide,
+    /// One epoch of `fil transfer` per sensor from its guide (needs train-guide).
+    Transfer,
+    /// The whole quickstart pipeline (`fil run -j 2`), from nothing.
+    Quickstart,
+}
 
 /// Arguments of `fil bench memory`.
 #[derive(Args, Debug)]
@@ -38,6 +62,26 @@ pub struct MemoryArgs {
     /// Training threads (0 = all cores).
     #[arg(long, default_value_t = 0)]
     pub threads: usize,
+    /// What to measure (comma-separated; each needs the ones before it in this list, the
+    /// quickstart stands alone).
+    #[arg(
+        long,
+        value_enum,
+        value_delimiter = ',',
+        default_value = "train-local,fuse-label,train-guide,transfer,quickstart"
+    )]
+    pub stages: Vec<Stage>,
+    /// Pipeline file for the `quickstart` stage (default: the embedded pipelines/quickstart.toml).
+    /// It is copied into `pipelines/` of a fresh folder and run there, so its outputs must lie
+    /// under that folder.
+    #[arg(long)]
+    pub pipeline: Option<PathBuf>,
+    /// A param of the measured pipeline, as `fil run --set KEY=VALUE` (repeatable).
+    #[arg(long = "pipeline-set", value_name = "KEY=VALUE")]
+    pub pipeline_set: Vec<String>,
+    /// Stages the pipeline runs at once (`fil run -j`).
+    #[arg(long, default_value_t = 2)]
+    pub jobs: usize,
 }
 
 /// The five training styles the drives cycle through.
@@ -150,30 +194,106 @@ fn build(
     Ok(())
 }
 
-/// Peak resident set (`VmHWM`) of process `pid` in bytes, if `/proc` tells.
-fn peak_rss(pid: u32) -> Option<u64> {
-    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
-    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kb * 1024)
+/// What one child `fil` took: the peak resident set of it and everything it waited for, and its
+/// wall time.
+struct Measured {
+    peak_bytes: u64,
+    wall_s: f64,
 }
 
-/// One epoch of `fil train-local` on `data` for `sensor`: (peak RSS bytes, samples/s).
+/// Runs `exe ARGS` to completion with its stderr in `dir/NAME.stderr` (removed on success), and
+/// measures it; an error with the end of its stderr if it fails.
+fn measure(exe: &Path, dir: &Path, name: &str, args: &[String]) -> Result<Measured> {
+    let err_path = dir.join(format!("{name}.stderr"));
+    let err_file = std::fs::File::create(&err_path)
+        .with_context(|| format!("creating {}", err_path.display()))?;
+    let t0 = Instant::now();
+    let child = Command::new(exe)
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(err_file)
+        .spawn()
+        .with_context(|| format!("starting {}", exe.display()))?;
+    let (status, peak_bytes) =
+        wait_rusage(child.id()).with_context(|| format!("waiting for `fil {}`", args.join(" ")))?;
+    let wall_s = t0.elapsed().as_secs_f64();
+    if status != 0 {
+        let text = std::fs::read_to_string(&err_path).unwrap_or_default();
+        let tail: Vec<&str> = text.lines().rev().take(20).collect();
+        let tail: Vec<&str> = tail.into_iter().rev().collect();
+        bail!(
+            "`fil {}` failed ({status}): {}",
+            args.join(" "),
+            tail.join("\n").trim()
+        );
+    }
+    std::fs::remove_file(&err_path).with_context(|| format!("removing {}", err_path.display()))?;
+    if peak_bytes == 0 {
+        bail!(
+            "the kernel reported no peak RSS for `fil {}`",
+            args.join(" ")
+        );
+    }
+    Ok(Measured { peak_bytes, wall_s })
+}
+
+/// Waits for child `pid` with `wait4`: (exit code, or 128 + the signal that killed it; peak RSS
+/// in bytes of the child and of the descendants it waited for).
+fn wait_rusage(pid: u32) -> Result<(i32, u64)> {
+    let pid = libc::pid_t::try_from(pid).context("process id out of range")?;
+    let mut status: libc::c_int = 0;
+    // SAFETY: an all-zero rusage is a valid value of the plain C struct.
+    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+    loop {
+        // SAFETY: `status` and `usage` are valid for writes for the duration of the call; `pid`
+        // is our own child, not yet waited for (std's Child is never waited on).
+        let r = unsafe { libc::wait4(pid, &mut status, 0, &mut usage) };
+        if r == pid {
+            break;
+        }
+        let e = std::io::Error::last_os_error();
+        if e.kind() != std::io::ErrorKind::Interrupted {
+            return Err(e).context("wait4");
+        }
+    }
+    let code = if libc::WIFEXITED(status) {
+        libc::WEXITSTATUS(status)
+    } else if libc::WIFSIGNALED(status) {
+        128 + libc::WTERMSIG(status)
+    } else {
+        -1
+    };
+    // Linux reports ru_maxrss in KiB.
+    let peak = u64::try_from(usage.ru_maxrss).unwrap_or(0) * 1024;
+    Ok((code, peak))
+}
+
+/// Samples per wall second of the last epoch in training log `log`.
+fn log_rate(log: &Path) -> Result<f64> {
+    let (rows, _) =
+        fil_formats::read_train_log(log).with_context(|| format!("reading {}", log.display()))?;
+    let last = rows
+        .last()
+        .with_context(|| format!("{} holds no epoch", log.display()))?;
+    Ok(last.samples_seen as f64 / last.wall_s.max(1e-9))
+}
+
+/// One epoch of a training command (`train-local`, `train-guide` or `transfer`) with `extra`
+/// arguments, writing `dir/MODEL.safetensors` (kept) and its log (removed): (peak RSS, samples/s).
 fn train_once(
     exe: &Path,
     dir: &Path,
-    data: &Path,
-    sensor: &str,
+    command: &str,
+    model: &str,
+    extra: &[String],
     threads: usize,
 ) -> Result<(u64, f64)> {
-    let model = dir.join(format!("bench-{sensor}.safetensors"));
-    let log = dir.join(format!("bench-{sensor}.log.parquet"));
-    let args = s(&[
-        "train-local",
-        "--data",
-        &data.to_string_lossy(),
-        "--sensor",
-        sensor,
+    let out = dir.join(format!("{model}.safetensors"));
+    let log = dir.join(format!("{model}.log.parquet"));
+    let mut args = s(&[command]);
+    args.extend_from_slice(extra);
+    args.extend(s(&[
         "--epochs",
         "1",
         "--threads",
@@ -181,46 +301,73 @@ fn train_once(
         "--log",
         &log.to_string_lossy(),
         "-o",
-        &model.to_string_lossy(),
-    ]);
-    let mut child = Command::new(exe)
-        .args(&args)
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .with_context(|| format!("starting {}", exe.display()))?;
-    let pid = child.id();
-    let mut peak = 0u64;
-    let status = loop {
-        if let Some(p) = peak_rss(pid) {
-            peak = peak.max(p);
+        &out.to_string_lossy(),
+    ]));
+    let m = measure(exe, dir, model, &args)?;
+    let rate = log_rate(&log)?;
+    std::fs::remove_file(&log).with_context(|| format!("removing {}", log.display()))?;
+    Ok((m.peak_bytes, rate))
+}
+
+fn mb(bytes: u64) -> f64 {
+    bytes as f64 / (1u64 << 20) as f64
+}
+
+/// Checks that every stage asked for has the ones it needs.
+fn check_stages(stages: &[Stage]) -> Result<()> {
+    let needs = [
+        (Stage::FuseLabel, Stage::TrainLocal),
+        (Stage::TrainGuide, Stage::FuseLabel),
+        (Stage::Transfer, Stage::TrainGuide),
+    ];
+    for (stage, need) in needs {
+        if stages.contains(&stage) && !stages.contains(&need) {
+            let name = |s: Stage| {
+                clap::ValueEnum::to_possible_value(&s)
+                    .map(|v| v.get_name().to_string())
+                    .unwrap_or_default()
+            };
+            bail!(
+                "--stages {} needs {} (it works on that stage's output)",
+                name(stage),
+                name(need)
+            );
         }
-        if let Some(st) = child.try_wait().context("waiting for train-local")? {
-            break st;
+    }
+    Ok(())
+}
+
+/// The quickstart (or `--pipeline`) run from nothing in `dir/pipeline`: (peak RSS of the runner
+/// or its largest stage, wall seconds).
+fn quickstart(exe: &Path, dir: &Path, a: &MemoryArgs) -> Result<Measured> {
+    let text = match &a.pipeline {
+        Some(p) => {
+            std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?
         }
-        std::thread::sleep(Duration::from_millis(20));
+        None => QUICKSTART.to_string(),
     };
-    if !status.success() {
-        let mut err = String::new();
-        if let Some(mut e) = child.stderr.take() {
-            use std::io::Read;
-            let _ = e.read_to_string(&mut err);
-        }
-        bail!("`fil {}` failed ({status}): {}", args.join(" "), err.trim());
+    let root = dir.join("pipeline");
+    if root.exists() {
+        std::fs::remove_dir_all(&root).with_context(|| format!("clearing {}", root.display()))?;
     }
-    if peak == 0 {
-        bail!("no peak RSS for the child (needs Linux's /proc)");
+    let pipelines = root.join("pipelines");
+    std::fs::create_dir_all(&pipelines)
+        .with_context(|| format!("creating {}", pipelines.display()))?;
+    let file = pipelines.join("pipeline.toml");
+    std::fs::write(&file, text).with_context(|| format!("writing {}", file.display()))?;
+    let mut args = s(&[
+        "run",
+        &file.to_string_lossy(),
+        "-j",
+        &a.jobs.max(1).to_string(),
+    ]);
+    for kv in &a.pipeline_set {
+        args.push("--set".into());
+        args.push(kv.clone());
     }
-    let (rows, _) =
-        fil_formats::read_train_log(&log).with_context(|| format!("reading {}", log.display()))?;
-    let last = rows
-        .last()
-        .with_context(|| format!("{} holds no epoch", log.display()))?;
-    let rate = last.samples_seen as f64 / last.wall_s.max(1e-9);
-    for p in [&model, &log] {
-        std::fs::remove_file(p).with_context(|| format!("removing {}", p.display()))?;
-    }
-    Ok((peak, rate))
+    let m = measure(exe, dir, "pipeline", &args)?;
+    std::fs::remove_dir_all(&root).with_context(|| format!("removing {}", root.display()))?;
+    Ok(m)
 }
 
 /// Runs `fil bench memory` and returns its figures.
@@ -232,6 +379,12 @@ pub fn run(a: &MemoryArgs, seed: u64) -> Result<BTreeMap<String, f64>> {
         bail!("--drive-s must be at least 1");
     }
     let sensors = parse_sensors(&a.sensors)?;
+    check_stages(&a.stages)?;
+    if let Some(p) = &a.pipeline {
+        if !p.is_file() {
+            bail!("--pipeline {}: no such file", p.display());
+        }
+    }
     let exe = std::env::current_exe().context("locating the fil binary")?;
     let tmp;
     let dir = match &a.dir {
@@ -244,31 +397,129 @@ pub fn run(a: &MemoryArgs, seed: u64) -> Result<BTreeMap<String, f64>> {
             tmp.path().to_path_buf()
         }
     };
-    let target = (a.gib * (1u64 << 30) as f64) as u64;
-    let data = dir.join("frames.parquet");
-    let t0 = Instant::now();
-    if file_len(&data).map_or(true, |n| n < target) {
-        build(&exe, &dir, &data, target, a, seed)?;
-    } else {
-        eprintln!("bench memory: reusing {}", data.display());
-    }
     let mut out = BTreeMap::new();
-    let frames = FrameReader::open(&data)
-        .with_context(|| format!("opening {}", data.display()))?
-        .info()
-        .rows;
-    out.insert("dataset_bytes".into(), file_len(&data)? as f64);
-    out.insert("dataset_frames".into(), frames as f64);
-    out.insert("build_s".into(), t0.elapsed().as_secs_f64());
-    for sensor in sensors {
-        let name = sensor.to_string();
-        eprintln!("bench memory: one epoch of {name} on {frames} frames");
-        let (peak, rate) = train_once(&exe, &dir, &data, &name, a.threads)?;
-        out.insert(
-            format!("{name}_peak_rss_mb"),
-            peak as f64 / (1u64 << 20) as f64,
-        );
-        out.insert(format!("{name}_train_samples_per_s"), rate);
+    let has = |s: Stage| a.stages.contains(&s);
+    let steps = a.stages.iter().any(|&s| s != Stage::Quickstart);
+    // The models of the steps, removed at the end (only the dataset stays in `--dir`).
+    let mut made: Vec<PathBuf> = Vec::new();
+    if steps {
+        let target = (a.gib * (1u64 << 30) as f64) as u64;
+        let data = dir.join("frames.parquet");
+        let t0 = Instant::now();
+        if file_len(&data).map_or(true, |n| n < target) {
+            build(&exe, &dir, &data, target, a, seed)?;
+        } else {
+            eprintln!("bench memory: reusing {}", data.display());
+        }
+        let frames = FrameReader::open(&data)
+            .with_context(|| format!("opening {}", data.display()))?
+            .info()
+            .rows;
+        out.insert("dataset_bytes".into(), file_len(&data)? as f64);
+        out.insert("dataset_frames".into(), frames as f64);
+        out.insert("build_s".into(), t0.elapsed().as_secs_f64());
+        let d = data.to_string_lossy().into_owned();
+        let threads = a.threads;
+        let mut uploads = Vec::new();
+        for &sensor in &sensors {
+            if !has(Stage::TrainLocal) {
+                break;
+            }
+            let name = sensor.to_string();
+            eprintln!("bench memory: one epoch of train-local {name} on {frames} frames");
+            let model = format!("local-{name}");
+            made.push(dir.join(format!("{model}.safetensors")));
+            let extra = s(&["--data", &d, "--sensor", &name, "--seed", &seed.to_string()]);
+            let (peak, rate) = train_once(&exe, &dir, "train-local", &model, &extra, threads)?;
+            out.insert(format!("{name}_peak_rss_mb"), mb(peak));
+            out.insert(format!("{name}_train_samples_per_s"), rate);
+            if has(Stage::FuseLabel) {
+                let up = dir.join(format!("upload-{name}.safetensors"));
+                made.push(up.clone());
+                run_child(
+                    &exe,
+                    &s(&[
+                        "export-weights",
+                        &dir.join(format!("{model}.safetensors")).to_string_lossy(),
+                        "-o",
+                        &up.to_string_lossy(),
+                    ]),
+                )?;
+                uploads.push(up.to_string_lossy().into_owned());
+            }
+        }
+        let fused = dir.join("fused.parquet");
+        if has(Stage::FuseLabel) {
+            eprintln!(
+                "bench memory: fuse-label with {} models on {frames} scenes",
+                uploads.len()
+            );
+            made.push(fused.clone());
+            let mut args = s(&["fuse-label", "--data", &d, "--models"]);
+            args.extend(uploads.iter().cloned());
+            args.extend(s(&[
+                "--seed",
+                &seed.to_string(),
+                "-o",
+                &fused.to_string_lossy(),
+            ]));
+            let m = measure(&exe, &dir, "fuse-label", &args)?;
+            out.insert("fuse_label_peak_rss_mb".into(), mb(m.peak_bytes));
+            out.insert(
+                "fuse_label_scenes_per_s".into(),
+                frames as f64 / m.wall_s.max(1e-9),
+            );
+        }
+        for &sensor in &sensors {
+            if !has(Stage::TrainGuide) {
+                break;
+            }
+            let name = sensor.to_string();
+            eprintln!("bench memory: one epoch of train-guide {name} on {frames} scenes");
+            let guide = format!("guide-{name}");
+            made.push(dir.join(format!("{guide}.safetensors")));
+            let extra = s(&[
+                "--data",
+                &d,
+                "--labels",
+                &fused.to_string_lossy(),
+                "--sensor",
+                &name,
+                "--seed",
+                &seed.to_string(),
+            ]);
+            let (peak, rate) = train_once(&exe, &dir, "train-guide", &guide, &extra, threads)?;
+            out.insert(format!("{name}_guide_peak_rss_mb"), mb(peak));
+            out.insert(format!("{name}_guide_samples_per_s"), rate);
+            if !has(Stage::Transfer) {
+                continue;
+            }
+            eprintln!("bench memory: one epoch of transfer {name} on {frames} frames");
+            let model = format!("transfer-{name}");
+            made.push(dir.join(format!("{model}.safetensors")));
+            let extra = s(&[
+                "--guide",
+                &dir.join(format!("{guide}.safetensors")).to_string_lossy(),
+                "--data",
+                &d,
+                "--seed",
+                &seed.to_string(),
+            ]);
+            let (peak, rate) = train_once(&exe, &dir, "transfer", &model, &extra, threads)?;
+            out.insert(format!("{name}_transfer_peak_rss_mb"), mb(peak));
+            out.insert(format!("{name}_transfer_samples_per_s"), rate);
+        }
+    }
+    for p in &made {
+        if p.exists() {
+            std::fs::remove_file(p).with_context(|| format!("removing {}", p.display()))?;
+        }
+    }
+    if has(Stage::Quickstart) {
+        eprintln!("bench memory: the quickstart pipeline, from nothing");
+        let m = quickstart(&exe, &dir, a)?;
+        out.insert("quickstart_peak_rss_mb".into(), mb(m.peak_bytes));
+        out.insert("quickstart_wall_s".into(), m.wall_s);
     }
     Ok(out)
 }
