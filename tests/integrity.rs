@@ -702,13 +702,66 @@ fn temporaries_of_killed_writers_are_removed_by_the_next_write() {
     assert_eq!(listing(&d), BTreeSet::from(["f.parquet".to_string()]));
 }
 
-/// kill -9 at seeded instants of a `train-local` run that replaces a model and its log: afterwards
-/// (once the next writer into the folder has run) the old pair is intact or the new pair complete.
+/// kill -9 at seeded instants of `run(dir, seed)`, a command that replaces the set of files
+/// `names` in `dir`: `run(_, "1")` writes the old set, `run(_, "2")` the new one. After each kill
+/// (once the next writer into the folder has run) the old set is intact or the new set complete,
+/// and nothing else is there. The first `exact` names must equal a reference run's bytes; the
+/// others (holding wall times) must differ from the old set's.
+fn kill_leaves_old_set_or_new(
+    d: &Path,
+    names: &[&str],
+    exact: usize,
+    run: impl Fn(&Path, &str) -> Command,
+) {
+    let refdir = d.join("ref");
+    std::fs::create_dir(&refdir).expect("mkdir");
+    let t0 = Instant::now();
+    assert!(run(&refdir, "2").status().expect("run").success());
+    let full = t0.elapsed();
+    let new_set: Vec<Vec<u8>> = names.iter().map(|n| read(&refdir.join(n))).collect();
+    let work = d.join("work");
+    std::fs::create_dir(&work).expect("mkdir");
+    assert!(run(&work, "1").status().expect("run").success());
+    let old_set: Vec<Vec<u8>> = names.iter().map(|n| read(&work.join(n))).collect();
+    assert_ne!(old_set[0], new_set[0]);
+    let expected: BTreeSet<String> = names.iter().map(|n| n.to_string()).collect();
+    let mut rng = Lcg(99);
+    let upload = abs("upload.safetensors");
+    for _ in 0..6 {
+        let at = full.mul_f64(rng.below(1200) as f64 / 1000.0);
+        let mut child = run(&work, "2").spawn().expect("spawn");
+        std::thread::sleep(at);
+        let _ = child.kill();
+        let _ = child.wait();
+        // The next writer into the folder cleans up after the killed one.
+        ok(
+            &work,
+            &["export-weights", &upload, "-o", "probe.safetensors"],
+        );
+        std::fs::remove_file(work.join("probe.safetensors")).expect("rm");
+        assert_eq!(listing(&work), expected, "killed at {at:?}: leftovers");
+        let now: Vec<Vec<u8>> = names.iter().map(|n| read(&work.join(n))).collect();
+        let old = now == old_set;
+        let new = (0..names.len()).all(|i| {
+            if i < exact {
+                now[i] == new_set[i]
+            } else {
+                now[i] != old_set[i]
+            }
+        });
+        assert!(old || new, "killed at {at:?}: a mixed set");
+        for (n, bytes) in names.iter().zip(&old_set) {
+            write(&work.join(n), bytes);
+        }
+    }
+}
+
+/// kill -9 at seeded instants of a `train-local` run that replaces a model and its log.
 #[test]
 fn killed_training_leaves_the_old_pair_or_the_new_one() {
     let d = scratch("integrity-kill");
     let frames = abs("frames.parquet");
-    let train = |dir: &Path, seed: &str| -> Command {
+    kill_leaves_old_set_or_new(&d, &["m.safetensors", "m.log.parquet"], 1, |dir, seed| {
         let mut c = Command::new(env!("CARGO_BIN_EXE_fil"));
         c.args([
             "train-local",
@@ -733,47 +786,41 @@ fn killed_training_leaves_the_old_pair_or_the_new_one() {
         .stdout(Stdio::null())
         .stderr(Stdio::null());
         c
-    };
-    let refdir = d.join("ref");
-    std::fs::create_dir(&refdir).expect("mkdir");
-    let t0 = Instant::now();
-    assert!(train(&refdir, "2").status().expect("run").success());
-    let full = t0.elapsed();
-    let new_model = read(&refdir.join("m.safetensors"));
-    let work = d.join("work");
-    std::fs::create_dir(&work).expect("mkdir");
-    assert!(train(&work, "1").status().expect("run").success());
-    let (old_model, old_log) = (
-        read(&work.join("m.safetensors")),
-        read(&work.join("m.log.parquet")),
-    );
-    assert_ne!(old_model, new_model);
-    let pair = BTreeSet::from(["m.log.parquet".to_string(), "m.safetensors".to_string()]);
-    let mut rng = Lcg(99);
-    let upload = abs("upload.safetensors");
-    for _ in 0..6 {
-        let at = full.mul_f64(rng.below(1200) as f64 / 1000.0);
-        let mut child = train(&work, "2").spawn().expect("spawn");
-        std::thread::sleep(at);
-        let _ = child.kill();
-        let _ = child.wait();
-        // The next writer into the folder cleans up after the killed one.
-        ok(
-            &work,
-            &["export-weights", &upload, "-o", "probe.safetensors"],
-        );
-        std::fs::remove_file(work.join("probe.safetensors")).expect("rm");
-        assert_eq!(listing(&work), pair, "killed at {at:?}: leftovers");
-        let (model, log) = (
-            read(&work.join("m.safetensors")),
-            read(&work.join("m.log.parquet")),
-        );
-        let old = model == old_model && log == old_log;
-        let new = model == new_model && log != old_log;
-        assert!(old || new, "killed at {at:?}: a mixed pair");
-        write(&work.join("m.safetensors"), &old_model);
-        write(&work.join("m.log.parquet"), &old_log);
-    }
+    });
+}
+
+/// kill -9 at seeded instants of a `render` that replaces a cloud dataset, its withheld truth and
+/// its preview sheet: the three commit together.
+#[test]
+fn killed_render_leaves_the_old_set_or_the_new_one() {
+    let d = scratch("integrity-kill-render");
+    let mcap = abs("run.mcap");
+    kill_leaves_old_set_or_new(&d, &["c.parquet", "t.parquet", "p.png"], 3, |dir, seed| {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_fil"));
+        c.args([
+            "render",
+            &mcap,
+            "--sensors",
+            "rgb,depth,semantic",
+            "--size",
+            "66x200",
+            "--weather",
+            "rain,snow,fog",
+            "--unlabeled",
+            "--truth-out",
+            "t.parquet",
+            "--preview",
+            "p.png",
+            "--seed",
+            seed,
+            "-o",
+            "c.parquet",
+        ])
+        .current_dir(dir)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null());
+        c
+    });
 }
 
 // ---------------------------------------------------------------------------------------------------------

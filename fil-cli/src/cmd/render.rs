@@ -83,21 +83,42 @@ pub fn run(a: &RenderArgs) -> Result<()> {
     if a.every_kind != EveryKind::default() {
         provenance["every_kind"] = a.every_kind.to_string().into();
     }
-    // The extra outputs are checked before any rendering, so a bad path costs nothing and leaves
-    // no dataset behind.
+    // The dataset, its truth and its preview commit together (all of them or none, also after a
+    // kill): each is written whole to a staging file beside its destination first. Every path is
+    // checked before any rendering, so a bad one costs nothing and leaves no dataset behind.
     for (flag, path) in [("--truth-out", &a.truth_out), ("--preview", &a.preview)] {
         if let Some(p) = path {
             fil_formats::check_writable(p).with_context(|| format!("{flag} {}", p.display()))?;
         }
     }
-    let mut writer = FrameWriter::create(&a.output, specs, !a.unlabeled, provenance.clone())
-        .with_context(|| format!("creating {}", a.output.display()))?;
-    let mut truth = match &a.truth_out {
+    let mut outputs = fil_formats::OutputSet::new();
+    let staged_data = outputs
+        .stage(&a.output)
+        .with_context(|| format!("-o {}", a.output.display()))?;
+    let staged_truth = match &a.truth_out {
         Some(p) => Some(
-            FrameWriter::create(p, Vec::new(), true, provenance.clone())
-                .with_context(|| format!("creating {}", p.display()))?,
+            outputs
+                .stage(p)
+                .with_context(|| format!("--truth-out {}", p.display()))?,
         ),
         None => None,
+    };
+    let staged_preview = match &a.preview {
+        Some(p) => Some(
+            outputs
+                .stage(p)
+                .with_context(|| format!("--preview {}", p.display()))?,
+        ),
+        None => None,
+    };
+    let mut writer = FrameWriter::create(&staged_data, specs, !a.unlabeled, provenance.clone())
+        .with_context(|| format!("creating {}", a.output.display()))?;
+    let mut truth = match (&a.truth_out, &staged_truth) {
+        (Some(p), Some(staged)) => Some(
+            FrameWriter::create(staged, Vec::new(), true, provenance.clone())
+                .with_context(|| format!("creating {}", p.display()))?,
+        ),
+        _ => None,
     };
     let mut samples: Vec<BTreeMap<Sensor, Vec<u8>>> = Vec::new();
     for (episode_index, log) in a.logs.iter().enumerate() {
@@ -166,12 +187,13 @@ pub fn run(a: &RenderArgs) -> Result<()> {
             writer
                 .push(&frame)
                 .with_context(|| format!("writing {}", a.output.display()))?;
-            if let Some(t) = truth.as_mut() {
+            if let (Some(t), Some(p)) = (truth.as_mut(), &a.truth_out) {
                 t.push(&Frame {
                     meta,
                     labels: Some(labels),
                     images: BTreeMap::new(),
-                })?;
+                })
+                .with_context(|| format!("writing {}", p.display()))?;
             }
             pb.inc(1);
         }
@@ -184,7 +206,7 @@ pub fn run(a: &RenderArgs) -> Result<()> {
         t.finish()
             .with_context(|| format!("finishing {}", p.display()))?;
     }
-    if let Some(p) = &a.preview {
+    if let (Some(p), Some(staged)) = (&a.preview, &staged_preview) {
         let picks = preview::pick_evenly(&samples, 8);
         let rows: Vec<Vec<preview::Tile>> = picks
             .iter()
@@ -195,8 +217,14 @@ pub fn run(a: &RenderArgs) -> Result<()> {
                     .collect()
             })
             .collect();
-        preview::write_sheet(p, &rows)?;
+        preview::write_sheet(staged, &rows).with_context(|| format!("writing {}", p.display()))?;
     }
+    outputs.commit().with_context(|| {
+        let mut names = vec![a.output.display().to_string()];
+        names.extend(a.truth_out.iter().map(|p| p.display().to_string()));
+        names.extend(a.preview.iter().map(|p| p.display().to_string()));
+        format!("writing {}", names.join(" and "))
+    })?;
     progress::log(format!(
         "rendered {} frames ({}) at {}x{} in {} -> {}",
         info.rows,
