@@ -471,6 +471,76 @@ fn non_finite_and_flipped_models_are_refused_everywhere() {
     }
 }
 
+/// A model and a dataset whose contents no longer match their stored hashes (one weight and one
+/// steering label changed, both still valid values) are refused, naming the hash; `--no-verify`
+/// is the one way round it, says that it skips, and still refuses values no reader accepts.
+#[test]
+fn no_verify_is_the_one_way_past_a_hash_mismatch_and_says_so() {
+    let b = base();
+    let d = scratch("integrity-no-verify");
+    let mut model = read(&b.join("model.safetensors"));
+    let n = model.len();
+    // The last four bytes are the last weight (little-endian): its lowest mantissa bit.
+    model[n - 4] ^= 1;
+    write(&d.join("m.safetensors"), &model);
+    refuses_all(
+        &d,
+        &["export-weights", "m.safetensors", "-o", "up.safetensors"],
+        &["m.safetensors", "model_hash"],
+    );
+    let out = ok(
+        &d,
+        &[
+            "export-weights",
+            "m.safetensors",
+            "--no-verify",
+            "-o",
+            "up.safetensors",
+        ],
+    );
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("--no-verify: not checking"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // The upload carries fresh hashes over the weights as read: it verifies.
+    ok(&d, &["inspect", "up.safetensors"]);
+    rewrite(
+        &b.join("frames.parquet"),
+        &d.join("f.parquet"),
+        |x| set_f32(x, "action.steering", 3, 0.125),
+        str::to_string,
+    );
+    let mut args = vec![
+        "train-local",
+        "--data",
+        "f.parquet",
+        "--sensor",
+        "rgb",
+        "-o",
+        "t.safetensors",
+    ];
+    args.extend(TRAIN);
+    refuses_all(&d, &args, &["f.parquet", "content_hash"]);
+    let out = ok(&d, &[&["--no-verify"], &args[..]].concat());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--no-verify"));
+    assert!(d.join("t.safetensors").is_file());
+    // Values are still checked: NaN steering is refused with --no-verify as without.
+    rewrite(
+        &b.join("frames.parquet"),
+        &d.join("nan.parquet"),
+        |x| set_f32(x, "action.steering", 3, f32::NAN),
+        str::to_string,
+    );
+    args[2] = "nan.parquet";
+    args[6] = "n.safetensors";
+    refuses_all(
+        &d,
+        &[&["--no-verify"], &args[..]].concat(),
+        &["nan.parquet", "row 3"],
+    );
+}
+
 /// A dataset with flipped bytes is refused, or (when the flip hit bytes no reader uses) trains to
 /// exactly the model the intact dataset gives: never to another model.
 #[test]

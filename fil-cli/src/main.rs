@@ -21,6 +21,11 @@ use clap::{Parser, Subcommand};
 struct Cli {
     #[command(subcommand)]
     command: Command,
+    /// Do not compare the stored hashes of the models and datasets this command reads with their
+    /// contents (model_hash, metadata_hash, content_hash), and say so; structure, sizes and values
+    /// are still checked. Also lets export-weights export a model that stores no hashes.
+    #[arg(long, global = true)]
+    no_verify: bool,
 }
 
 #[derive(Subcommand, Debug)]
@@ -92,11 +97,21 @@ fn main() -> std::process::ExitCode {
     }
     let cli = Cli::parse();
     progress::install();
+    if cli.no_verify {
+        fil_formats::hash::skip_hash_checks();
+        fil_steps::progress::log(
+            "--no-verify: not checking the stored hashes of the models and datasets read \
+(their structure, sizes and values still are)",
+        );
+    }
     let result = match &cli.command {
         Command::Record(a) => cmd::record::run(a),
         Command::Render(a) => cmd::render::run(a),
         Command::TrainLocal(a) => step(fil_steps::train::train_local(a)),
-        Command::ExportWeights(a) => step(fil_steps::export::run(a)),
+        Command::ExportWeights(a) => step(fil_steps::export::run(&fil_steps::export::ExportArgs {
+            no_verify: cli.no_verify,
+            ..a.clone()
+        })),
         Command::FuseLabel(a) => step(fil_steps::fuse::run(a)),
         Command::TrainGuide(a) => step(fil_steps::train::train_guide(a)),
         Command::Transfer(a) => step(fil_steps::train::transfer(a)),

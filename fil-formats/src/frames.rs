@@ -259,15 +259,7 @@ fn check_info_text(path: &Path, json: &str, info: &DatasetInfo) -> Result<()> {
         ));
     }
     let computed = crate::hash::sha256_hex(json.replacen(text.as_str(), "", 1).as_bytes());
-    if &computed != stored {
-        return Err(FormatError::hash_mismatch(
-            path,
-            "metadata_hash",
-            stored,
-            &computed,
-        ));
-    }
-    Ok(())
+    crate::hash::check_stored(path, "metadata_hash", stored, &computed)
 }
 
 impl DatasetInfo {
@@ -1131,14 +1123,12 @@ impl FrameReader {
             }
         }
         let computed = crate::hash::hex(&hasher.finalize());
-        if computed != self.info.content_hash {
-            return Err(FormatError::hash_mismatch(
-                &self.path,
-                "content_hash",
-                &self.info.content_hash,
-                &computed,
-            ));
-        }
+        crate::hash::check_stored(
+            &self.path,
+            "content_hash",
+            &self.info.content_hash,
+            &computed,
+        )?;
         if rows != self.info.rows {
             return Err(FormatError::corrupt(
                 &self.path,

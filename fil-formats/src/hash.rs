@@ -2,10 +2,35 @@
 
 use std::io::Read;
 use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use sha2::{Digest, Sha256};
 
 use crate::error::{FormatError, Result};
+
+static HASH_CHECKS_SKIPPED: AtomicBool = AtomicBool::new(false);
+
+/// Stops, for the rest of the process, the comparison of stored hashes with the contents they
+/// describe (a model's `model_hash` and `metadata_hash`, a dataset's `metadata_hash` and
+/// `content_hash`): the CLI's `--no-verify`, which says so. Everything else a reader checks
+/// (structure, declared sizes, finite and in-range values) is still checked.
+pub fn skip_hash_checks() {
+    HASH_CHECKS_SKIPPED.store(true, Ordering::Relaxed);
+}
+
+/// Whether [`skip_hash_checks`] was called.
+pub fn hash_checks_skipped() -> bool {
+    HASH_CHECKS_SKIPPED.load(Ordering::Relaxed)
+}
+
+/// Refuses `computed` when it differs from the `stored` hash named `what` of `path`, unless hash
+/// checks are skipped.
+pub(crate) fn check_stored(path: &Path, what: &str, stored: &str, computed: &str) -> Result<()> {
+    if stored == computed || hash_checks_skipped() {
+        return Ok(());
+    }
+    Err(FormatError::hash_mismatch(path, what, stored, computed))
+}
 
 /// Lower-case hex SHA-256 of `bytes`.
 pub fn sha256_hex(bytes: &[u8]) -> String {

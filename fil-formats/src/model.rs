@@ -528,15 +528,12 @@ pub(crate) fn read_model_bytes(
         }
     }
     if let Some(stored) = &integrity {
-        let computed = model_hash(&tensors);
-        if computed != stored.model_hash {
-            return Err(FormatError::hash_mismatch(
-                path,
-                "model_hash",
-                &stored.model_hash,
-                &computed,
-            ));
-        }
+        crate::hash::check_stored(
+            path,
+            "model_hash",
+            &stored.model_hash,
+            &model_hash(&tensors),
+        )?;
     }
     Ok((meta, tensors, integrity))
 }
@@ -576,14 +573,7 @@ fn check_metadata_text(path: &Path, json: &str) -> Result<Option<Integrity>> {
         FormatError::bad_metadata(path, format!("{INTEGRITY_KEY} is not in canonical form"))
     })?;
     let computed = crate::hash::sha256_hex(bare.as_bytes());
-    if computed != integrity.metadata_hash {
-        return Err(FormatError::hash_mismatch(
-            path,
-            "metadata_hash",
-            &integrity.metadata_hash,
-            &computed,
-        ));
-    }
+    crate::hash::check_stored(path, "metadata_hash", &integrity.metadata_hash, &computed)?;
     Ok(Some(integrity))
 }
 

@@ -17,7 +17,7 @@ pub enum Dtype {
 }
 
 /// Arguments of `fil export-weights`.
-#[derive(Args, Debug)]
+#[derive(Args, Debug, Clone)]
 pub struct ExportArgs {
     /// The robot's private model.
     pub model: PathBuf,
@@ -31,8 +31,9 @@ pub struct ExportArgs {
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Export a model that carries no stored hashes (written by an older fil), whose weights
-    /// therefore cannot be verified. Files whose stored hashes disagree are refused regardless.
-    #[arg(long)]
+    /// therefore cannot be verified (the CLI's global `--no-verify`, which also stops the hash
+    /// checks of every read: see `fil_formats::hash::skip_hash_checks`).
+    #[arg(skip)]
     pub no_verify: bool,
     /// Output upload (.safetensors).
     #[arg(short, long)]
