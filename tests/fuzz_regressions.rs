@@ -6,6 +6,8 @@
 //!   more bytes than follow it (the mcap crate reserved both); a metadata index whose offset plus
 //!   length overflowed (the mcap crate sliced with it).
 //! - frames, tables: a column chunk at a negative offset (the parquet crate asserted on it).
+//! - tables (`slow-unit-*`): a training log whose page header declares more bytes than its column
+//!   chunk holds (the parquet crate allocated the declared 3.1 GB before refusing it, for seconds).
 
 mod common;
 
@@ -102,6 +104,33 @@ fn parquet_crashes_are_refused_cleanly() {
                 ],
                 &["report", "{}", "-o", "report"],
             ],
+        );
+    }
+}
+
+/// The slow input is refused by fil-formats' own page check, before the parquet crate sizes a
+/// buffer from its header: the error names the page, and no reader gets as far as the crate's.
+#[test]
+fn a_page_larger_than_its_column_chunk_is_refused_before_reading() {
+    let dir = scratch("fuzz-regressions-pages");
+    let src = inputs("tables")
+        .into_iter()
+        .find(|p| {
+            p.file_name()
+                .is_some_and(|n| n.to_string_lossy().starts_with("slow-unit"))
+        })
+        .expect("the slow-unit input");
+    std::fs::copy(&src, dir.join("log.parquet")).expect("copy");
+    for cmd in [
+        &["inspect", "log.parquet"][..],
+        &["report", "log.parquet", "-o", "report"][..],
+    ] {
+        let out = fil(&dir, cmd);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{cmd:?} accepted it");
+        assert!(
+            stderr.contains("log.parquet") && stderr.contains("page at offset"),
+            "{cmd:?}: {stderr}"
         );
     }
 }

@@ -22,6 +22,7 @@ pub mod hash;
 pub mod inspect;
 pub mod json;
 pub mod model;
+mod pages;
 mod pq;
 pub mod sensor;
 pub mod tables;

@@ -53,6 +53,7 @@ pub(crate) fn open(path: &Path) -> Result<(File, ArrowReaderMetadata)> {
         .map_err(|e| FormatError::corrupt(path, format!("unreadable Parquet footer: {e}")))?;
     let len = file.metadata().map_err(|e| FormatError::io(path, e))?.len();
     check_layout(path, &meta, len)?;
+    crate::pages::check_pages(path, &file, &meta)?;
     Ok((file, meta))
 }
 
