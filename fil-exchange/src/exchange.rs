@@ -201,6 +201,8 @@ impl Exchange {
             return Exchange::with_store(url, Arc::new(store), "");
         }
         let parsed = url::Url::parse(url).map_err(|e| bad(e.to_string()))?;
+        #[cfg(feature = "cloud-tls")]
+        install_tls_provider();
         let (store, prefix) = object_store::parse_url_opts(&parsed, std::env::vars())
             .map_err(|e| bad(e.to_string()))?;
         Exchange::with_store(url, Arc::from(store), prefix.as_ref())
@@ -687,4 +689,14 @@ fn transient(e: &object_store::Error) -> bool {
             | object_store::Error::PermissionDenied { .. }
             | object_store::Error::Unauthenticated { .. }
     )
+}
+
+/// Makes rustls's ring provider the process default (once; later calls find it installed), as the
+/// cloud stores' HTTP client expects (see the `cloud-tls` feature). rustls marks it deprecated
+/// because ring has no post-quantum key exchange: the TLS 1.2/1.3 suites it offers are the
+/// classical ones every object store serves.
+#[cfg(feature = "cloud-tls")]
+#[allow(deprecated)]
+fn install_tls_provider() {
+    let _ = rustls::crypto::ring::default_provider().install_default();
 }
