@@ -100,7 +100,7 @@ outs = ["${out}/cloud/fused.parquet", "${out}/cloud/fused.quality.json"]
 [stages.train_guide]
 desc = "one guide policy per sensor on the fused labels, L2-regularised (formula 5)"
 matrix = { sensor = ["rgb", "depth", "semantic"] }
-cmd = ["${fil}", "train-guide", "--data", "${out}/cloud/scenes.parquet", "--labels", "${out}/cloud/fused.parquet", "--sensor", "${sensor}", "--epochs", "${guide_epochs}", "--batch-size", "${batch}", "--lr", "${lr}", "--l2", "${l2}", "--balance", "${balance}", "--seed", "${seed}", "--model-id", "cloud_${sensor}", "-o", "${out}/models/guide_${sensor}.safetensors"]
+cmd = ["${fil}", "train-guide", "--data", "${out}/cloud/scenes.parquet", "--labels", "${out}/cloud/fused.parquet", "--sensor", "${sensor}", "--epochs", "${guide_epochs}", "--batch-size", "${batch}", "--lr", "${lr}", "--l2", "${l2}", "--balance", "${balance}", "--seed", "${seed}", "--lr-schedule", "${guide_lr_schedule}", "--select", "${guide_select}", "--model-id", "cloud_${sensor}", "-o", "${out}/models/guide_${sensor}.safetensors"]
 deps = ["${out}/cloud/scenes.parquet", "${out}/cloud/fused.parquet"]
 outs = ["${out}/models/guide_${sensor}.safetensors", "${out}/models/guide_${sensor}.log.parquet"]
 """)
@@ -192,7 +192,7 @@ def params(out, n_robot_worlds=3, n_cloud_worlds=2, n_new_worlds=2, dagger_round
                 noise_peak="0.3,0.5", weathers="clear,rain,snow,fog,dust", balance="kind-steer", epochs=8,
                 guide_epochs=6, new_epochs=8, batch=32, lr=0.001, l2=0.0001, laps=1, table1_seeds="100",
                 table2_seeds="100", robot_every_kind="", robot_lr_schedule="constant", robot_select="best-val",
-                out=out)
+                guide_lr_schedule="constant", guide_select="best-val", out=out)
     # Robot worlds: rgb town 1.., semantic suburb 21.., depth industrial 41.. (paper: 1001.., 2001.., 3001..);
     # cloud 61..; new robots 81..; evaluation 100..
     for (sensor, _, _), first in zip(ROBOTS, robot_first):
@@ -213,7 +213,11 @@ def params(out, n_robot_worlds=3, n_cloud_worlds=2, n_new_worlds=2, dagger_round
 # Robots: 36 worlds of their style each, one minute per world (about one lap: some 80 distinct obstacles per robot,
 # where six long drives showed each of a dozen obstacles again and again, and the controllers learnt those), the
 # common straight and turn frames thinned by two (`robot_every_kind`), every obstacle frame kept; a cosine learning
-# rate, the last epoch kept (the loss on held-out worlds rises while closed-loop driving still improves).
+# rate, the last epoch kept (the loss on held-out worlds rises while closed-loop driving still improves). The guides
+# are trained the same way: on tuning seeds 200-205 of every style (never used in the tables) the depth guide with a
+# constant rate kept epoch 5 of 8 by validation loss and hit 26 of 81 obstacles; with the cosine rate and the last
+# epoch, 12 of 81, none of them outside the countryside style (where two of the three private models, and so the
+# median, steer wrongly).
 PAPER_ROBOT_WORLDS = 36
 # Cloud: nine worlds of each training style, 50 s each (about 110 distinct obstacles in 22,500 scenes; with three
 # worlds a style, some 35, the guides learnt to steer but not to avoid).
@@ -225,7 +229,7 @@ PAPER_DAGGER_ROUNDS = 1
 PAPER = dict(size="66x200", robot_s=60, cloud_s=50, new_s=40, epochs=10, guide_epochs=8, new_epochs=10,
              dagger_s=30, table1_seeds=seeds(100, 18), table2_seeds=seeds(100, 6),
              robot_every_kind="straight=2,turn=2,none=2", robot_lr_schedule="cosine", robot_select="last",
-             robot_first=(1001, 2001, 3001))
+             guide_lr_schedule="cosine", guide_select="last", robot_first=(1001, 2001, 3001))
 
 FILES = {
     "smoke": ("Smoke pipeline (CI): the whole FIL flow at the smallest size that still exercises every stage.",
