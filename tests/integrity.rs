@@ -522,6 +522,23 @@ fn no_verify_is_the_one_way_past_a_hash_mismatch_and_says_so() {
     ];
     args.extend(TRAIN);
     refuses_all(&d, &args, &["f.parquet", "content_hash"]);
+    // `inspect` reads the metadata only; `inspect --verify` reads every row, as training does.
+    ok(&d, &["inspect", "f.parquet"]);
+    refuses_all(
+        &d,
+        &["inspect", "--verify", "f.parquet"],
+        &["f.parquet", "content_hash"],
+    );
+    let out = ok(
+        &d,
+        &["inspect", "--verify", "--json", &abs("frames.parquet")],
+    );
+    assert!(
+        String::from_utf8_lossy(&out.stdout)
+            .contains("\"verified\":\"content hash and every row checked\""),
+        "{}",
+        String::from_utf8_lossy(&out.stdout)
+    );
     let out = ok(&d, &[&["--no-verify"], &args[..]].concat());
     assert!(String::from_utf8_lossy(&out.stderr).contains("--no-verify"));
     assert!(d.join("t.safetensors").is_file());

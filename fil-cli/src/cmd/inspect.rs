@@ -13,16 +13,38 @@ pub struct InspectArgs {
     /// Print JSON (one document per artifact, one per line) instead of text.
     #[arg(long)]
     pub json: bool,
+    /// Also read every row of a frame dataset and check its stored content hash and every value
+    /// (what training does before it starts). Episode logs (their CRCs), tables and models are
+    /// read whole, and models' hashes checked, in any case.
+    #[arg(long)]
+    pub verify: bool,
 }
 
 /// Runs `fil inspect`.
 pub fn run(a: &InspectArgs) -> Result<()> {
     for p in &a.paths {
         let ins = fil_formats::inspect(p).with_context(|| format!("inspecting {}", p.display()))?;
+        let verified = if a.verify && ins.kind == "dataset" {
+            fil_formats::FrameReader::open(p)
+                .and_then(|r| r.verify())
+                .with_context(|| format!("verifying {}", p.display()))?;
+            Some("content hash and every row checked")
+        } else if a.verify {
+            Some("read whole")
+        } else {
+            None
+        };
         if a.json {
-            println!("{}", serde_json::to_string(&ins)?);
+            let mut v = serde_json::to_value(&ins)?;
+            if let (Some(what), Some(obj)) = (verified, v.as_object_mut()) {
+                obj.insert("verified".into(), what.into());
+            }
+            println!("{}", serde_json::to_string(&v)?);
         } else {
             println!("{}", ins.to_text());
+            if let Some(what) = verified {
+                println!("verified: {what}");
+            }
         }
     }
     Ok(())
