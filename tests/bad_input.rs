@@ -314,3 +314,35 @@ fn a_shuffle_buffer_over_max_memory_is_refused_before_training() {
     ok(&dir, &refs);
     assert!(dir.join("m.safetensors").exists());
 }
+
+/// A reader of stdout that goes away (`fil inspect ... | head -1`) ends `fil` by SIGPIPE, as it ends
+/// the standard Unix tools: no panic, no "failed printing to stdout" message.
+#[test]
+fn a_closed_stdout_ends_fil_quietly() {
+    use std::io::{BufRead, BufReader};
+    use std::os::unix::process::ExitStatusExt;
+    use std::process::{Command, Stdio};
+    let d = flow();
+    let model = d.join("models/private_rgb.safetensors");
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_fil"));
+    cmd.arg("inspect");
+    // Far more text than a pipe buffers.
+    for _ in 0..400 {
+        cmd.arg(&model);
+    }
+    let mut child = cmd
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawn fil");
+    let mut first = String::new();
+    BufReader::new(child.stdout.take().expect("stdout"))
+        .read_line(&mut first)
+        .expect("read a line");
+    // The reader is dropped here: the pipe's read end closes.
+    let out = child.wait_with_output().expect("wait");
+    assert!(first.starts_with("path:"), "{first}");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.signal(), Some(13), "{:?}: {stderr}", out.status);
+    assert!(!stderr.contains("panicked"), "{stderr}");
+}

@@ -88,7 +88,22 @@ fn step(r: fil_steps::Result<()>) -> anyhow::Result<()> {
     Ok(r?)
 }
 
+/// Dies quietly of SIGPIPE when the reader of stdout goes away (`fil inspect ... | head`), as the
+/// standard Unix tools do; Rust ignores the signal by default, which turns every later `println!`
+/// into a panic.
+#[cfg(unix)]
+fn default_sigpipe() {
+    // SAFETY: restores the default disposition of one signal, before any thread is started.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
+}
+
+#[cfg(not(unix))]
+fn default_sigpipe() {}
+
 fn main() -> std::process::ExitCode {
+    default_sigpipe();
     keep_large_blocks();
     // candle's elementwise thread pool spins while rayon (gemm, the conv kernels) works; on small
     // machines one elementwise thread is markedly faster. An explicit setting wins.
