@@ -1,0 +1,58 @@
+#!/usr/bin/env python3
+"""Table 1 split by world style: each cloud controller against the local one of its sensor, over the challenges
+both drove (paired by style, seed, weather, lap and challenge), in the styles other than EXCLUDED and in EXCLUDED
+alone, per challenge kind; McNemar's exact test on the discordant pairs.
+
+A post-hoc cut, for reading the full Table 1 (`fil report`'s per-style diagnostics show where the failures are).
+
+usage: python3 scripts/table1_by_style.py RESULTS_DIR [EXCLUDED]    (default: countryside)
+       RESULTS_DIR holds the table1-<style>.parquet files of pipelines/paper-table1.toml (runs/paper/results)
+"""
+import collections
+import glob
+import math
+import os
+import sys
+
+import pyarrow.parquet as pq
+
+
+def mcnemar_exact(b, c):
+    n, k = b + c, min(b, c)
+    if n == 0:
+        return 1.0
+    return min(1.0, 2 * sum(math.comb(n, i) for i in range(k + 1)) / 2 ** n)
+
+
+def main():
+    if len(sys.argv) < 2:
+        sys.exit(__doc__)
+    results, excluded = sys.argv[1], (sys.argv[2] if len(sys.argv) > 2 else "countryside")
+    files = sorted(glob.glob(os.path.join(results, "table1-*.parquet")))
+    if not files:
+        sys.exit(f"{results}: no table1-*.parquet")
+    by = collections.defaultdict(dict)
+    for f in files:
+        for r in pq.read_table(f).to_pylist():
+            by[r["model_id"]][(r["style"], r["seed"], r["weather"], r["lap"], r["challenge_id"])] = r
+    print("| Sensor | Styles | Challenges | Pairs | Local fails | Cloud fails | b / c | McNemar exact p |")
+    print("|---|---|---|---|---|---|---|---|")
+    for sensor, name in [("rgb", "RGB"), ("depth", "depth"), ("semantic", "segmentation")]:
+        local, cloud = by.get(f"local_{sensor}", {}), by.get(f"cloud_{sensor}", {})
+        for inside, label in [(False, f"all but {excluded}"), (True, excluded)]:
+            for kind in ["obstacle", "turn", "straight", "all"]:
+                keys = [k for k in local if k in cloud and (k[0] == excluded) == inside
+                        and (kind == "all" or local[k]["challenge_kind"] == kind)]
+                if not keys:
+                    continue
+                lf = sum(not local[k]["passed"] for k in keys)
+                cf = sum(not cloud[k]["passed"] for k in keys)
+                b = sum((not cloud[k]["passed"]) and local[k]["passed"] for k in keys)
+                c = sum((not local[k]["passed"]) and cloud[k]["passed"] for k in keys)
+                n = len(keys)
+                print(f"| {name} | {label} | {kind} | {n} | {100 * lf / n:.1f}% ({lf}) | {100 * cf / n:.1f}% ({cf}) "
+                      f"| {b} / {c} | {mcnemar_exact(b, c):.2g} |")
+
+
+if __name__ == "__main__":
+    main()
