@@ -756,6 +756,11 @@ impl FrameReader {
     /// is sized from a shape the data contradicts. Reads the footer and one page per image column.
     pub fn open(path: &Path) -> Result<Self> {
         let (file, meta) = pq::open(path)?;
+        Self::from_opened(path, file, meta)
+    }
+
+    /// [`FrameReader::open`] on a file [`pq::open`] has already opened and checked.
+    pub(crate) fn from_opened(path: &Path, file: File, meta: ArrowReaderMetadata) -> Result<Self> {
         let json =
             pq::kv_value(&meta, DATASET_METADATA_KEY).ok_or_else(|| FormatError::NoMetadata {
                 path: path.to_path_buf(),

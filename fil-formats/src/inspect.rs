@@ -88,9 +88,9 @@ pub fn inspect(path: &Path) -> Result<Inspection> {
             ("episode", EPISODE_SCHEMA_VERSION, md)
         }
         Sniffed::Parquet => {
-            let (_, meta) = pq::open(path)?;
+            let (file, meta) = pq::open(path)?;
             if pq::kv_value(&meta, DATASET_METADATA_KEY).is_some() {
-                let r = FrameReader::open(path)?;
+                let r = FrameReader::from_opened(path, file, meta)?;
                 let info = r.info();
                 counts.insert("rows".into(), info.rows);
                 counts.insert("row_groups".into(), r.num_row_groups() as u64);

@@ -87,22 +87,9 @@ pub struct MemoryArgs {
 /// The five training styles the drives cycle through.
 const STYLES: [&str; 5] = ["town", "suburb", "industrial", "countryside", "downtown"];
 
-/// Runs `exe ARGS` to completion; an error with its stderr if it fails.
-fn run_child(exe: &Path, args: &[String]) -> Result<()> {
-    let out = Command::new(exe)
-        .args(args)
-        .stdout(Stdio::null())
-        .output()
-        .with_context(|| format!("starting {}", exe.display()))?;
-    if !out.status.success() {
-        bail!(
-            "`fil {}` failed ({}): {}",
-            args.join(" "),
-            out.status,
-            String::from_utf8_lossy(&out.stderr).trim()
-        );
-    }
-    Ok(())
+/// Runs `exe ARGS` to completion, unmeasured (see [`measure`]).
+fn run_child(exe: &Path, dir: &Path, name: &str, args: &[String]) -> Result<()> {
+    measure(exe, dir, name, args).map(drop)
 }
 
 fn s(v: &[&str]) -> Vec<String> {
@@ -118,6 +105,8 @@ fn record(exe: &Path, dir: &Path, i: usize, drive_s: u32, seed: u64) -> Result<P
     let style = STYLES[i % STYLES.len()];
     run_child(
         exe,
+        dir,
+        "record",
         &s(&[
             "record",
             "--style",
@@ -136,7 +125,7 @@ fn record(exe: &Path, dir: &Path, i: usize, drive_s: u32, seed: u64) -> Result<P
 }
 
 /// Renders `logs` with all three sensors into `out`.
-fn render(exe: &Path, logs: &[PathBuf], out: &Path, seed: u64) -> Result<()> {
+fn render(exe: &Path, dir: &Path, logs: &[PathBuf], out: &Path, seed: u64) -> Result<()> {
     let mut args: Vec<String> = vec!["render".into()];
     args.extend(logs.iter().map(|p| p.to_string_lossy().into_owned()));
     args.extend(s(&[
@@ -151,7 +140,7 @@ fn render(exe: &Path, logs: &[PathBuf], out: &Path, seed: u64) -> Result<()> {
         "-o",
         &out.to_string_lossy(),
     ]));
-    run_child(exe, &args)
+    run_child(exe, dir, "render", &args)
 }
 
 fn file_len(p: &Path) -> Result<u64> {
@@ -172,7 +161,7 @@ fn build(
 ) -> Result<()> {
     let probe_log = record(exe, dir, 0, a.drive_s, seed)?;
     let probe = dir.join("probe.parquet");
-    render(exe, std::slice::from_ref(&probe_log), &probe, seed)?;
+    render(exe, dir, std::slice::from_ref(&probe_log), &probe, seed)?;
     let per_drive = file_len(&probe)?.max(1);
     std::fs::remove_file(&probe).with_context(|| format!("removing {}", probe.display()))?;
     let drives = target.div_ceil(per_drive).max(1) as usize;
@@ -187,7 +176,7 @@ fn build(
     for i in 1..drives {
         logs.push(record(exe, dir, i, a.drive_s, seed)?);
     }
-    render(exe, &logs, data, seed)?;
+    render(exe, dir, &logs, data, seed)?;
     for l in &logs {
         std::fs::remove_file(l).with_context(|| format!("removing {}", l.display()))?;
     }
@@ -421,10 +410,7 @@ pub fn run(a: &MemoryArgs, seed: u64) -> Result<BTreeMap<String, f64>> {
         let d = data.to_string_lossy().into_owned();
         let threads = a.threads;
         let mut uploads = Vec::new();
-        for &sensor in &sensors {
-            if !has(Stage::TrainLocal) {
-                break;
-            }
+        for &sensor in sensors.iter().filter(|_| has(Stage::TrainLocal)) {
             let name = sensor.to_string();
             eprintln!("bench memory: one epoch of train-local {name} on {frames} frames");
             let model = format!("local-{name}");
@@ -438,6 +424,8 @@ pub fn run(a: &MemoryArgs, seed: u64) -> Result<BTreeMap<String, f64>> {
                 made.push(up.clone());
                 run_child(
                     &exe,
+                    &dir,
+                    "export-weights",
                     &s(&[
                         "export-weights",
                         &dir.join(format!("{model}.safetensors")).to_string_lossy(),
@@ -470,10 +458,7 @@ pub fn run(a: &MemoryArgs, seed: u64) -> Result<BTreeMap<String, f64>> {
                 frames as f64 / m.wall_s.max(1e-9),
             );
         }
-        for &sensor in &sensors {
-            if !has(Stage::TrainGuide) {
-                break;
-            }
+        for &sensor in sensors.iter().filter(|_| has(Stage::TrainGuide)) {
             let name = sensor.to_string();
             eprintln!("bench memory: one epoch of train-guide {name} on {frames} scenes");
             let guide = format!("guide-{name}");
@@ -491,23 +476,22 @@ pub fn run(a: &MemoryArgs, seed: u64) -> Result<BTreeMap<String, f64>> {
             let (peak, rate) = train_once(&exe, &dir, "train-guide", &guide, &extra, threads)?;
             out.insert(format!("{name}_guide_peak_rss_mb"), mb(peak));
             out.insert(format!("{name}_guide_samples_per_s"), rate);
-            if !has(Stage::Transfer) {
-                continue;
+            if has(Stage::Transfer) {
+                eprintln!("bench memory: one epoch of transfer {name} on {frames} frames");
+                let model = format!("transfer-{name}");
+                made.push(dir.join(format!("{model}.safetensors")));
+                let extra = s(&[
+                    "--guide",
+                    &dir.join(format!("{guide}.safetensors")).to_string_lossy(),
+                    "--data",
+                    &d,
+                    "--seed",
+                    &seed.to_string(),
+                ]);
+                let (peak, rate) = train_once(&exe, &dir, "transfer", &model, &extra, threads)?;
+                out.insert(format!("{name}_transfer_peak_rss_mb"), mb(peak));
+                out.insert(format!("{name}_transfer_samples_per_s"), rate);
             }
-            eprintln!("bench memory: one epoch of transfer {name} on {frames} frames");
-            let model = format!("transfer-{name}");
-            made.push(dir.join(format!("{model}.safetensors")));
-            let extra = s(&[
-                "--guide",
-                &dir.join(format!("{guide}.safetensors")).to_string_lossy(),
-                "--data",
-                &d,
-                "--seed",
-                &seed.to_string(),
-            ]);
-            let (peak, rate) = train_once(&exe, &dir, "transfer", &model, &extra, threads)?;
-            out.insert(format!("{name}_transfer_peak_rss_mb"), mb(peak));
-            out.insert(format!("{name}_transfer_samples_per_s"), rate);
         }
     }
     for p in &made {
