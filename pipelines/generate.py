@@ -49,8 +49,13 @@ outs = ["${{out}}/robots/{sensor}-w${{w}}.mcap"]""")
         for r in range(rounds + 1):
             final = r == rounds
             data = f"${{out}}/robots/{sensor}.parquet" if final else f"${{out}}/robots/{sensor}-r{r}.parquet"
-            model = f"${{out}}/models/private_{sensor}" + ("" if final else f"_r{r}")
+            # The final round is trained once per training seed (`train_seeds`), each the start of its own
+            # federated chain (upload, fusion, guides, Table 2's controllers); DAgger's rounds run once.
+            model = f"${{out}}/models/private_{sensor}" + ("_s${ts}" if final else f"_r{r}")
             sfx = "" if final else f"_r{r}"
+            mid = f"local_{sensor}" + ("_s${ts}" if final else sfx)
+            matrix = 'matrix = { ts = "${train_seeds}" }\n' if final else ""
+            seed = "${ts}" if final else "${seed}"
             o.append(f"""
 [stages.render_robot_{sensor}{sfx}]
 cmd = ["${{fil}}", "render", {", ".join(logs)}, "--sensors", "{sensor}", "--size", "${{size}}", "--weather", "${{weathers}}", "--every-kind", "${{robot_every_kind}}", "--seed", "${{seed}}", "-o", "{data}"]
@@ -58,8 +63,8 @@ deps = [{", ".join(logs)}]
 outs = ["{data}"]
 
 [stages.train_local_{sensor}{sfx}]
-desc = "behavioural cloning on the robot's private data (formulas 1-2){'' if final else f', DAgger round {r}'}"
-cmd = ["${{fil}}", "train-local", "--data", "{data}", "--sensor", "{sensor}", {tr}, "--lr-schedule", "${{robot_lr_schedule}}", "--select", "${{robot_select}}", "--model-id", "local_{sensor}{sfx}", "-o", "{model}.safetensors"]
+desc = "behavioural cloning on the robot's private data (formulas 1-2){', one model per training seed' if final else f', DAgger round {r}'}"
+{matrix}cmd = ["${{fil}}", "train-local", "--data", "{data}", "--sensor", "{sensor}", {tr.replace('"${seed}"', f'"{seed}"')}, "--lr-schedule", "${{robot_lr_schedule}}", "--select", "${{robot_select}}", "--model-id", "{mid}", "-o", "{model}.safetensors"]
 deps = ["{data}"]
 outs = ["{model}.safetensors", "{model}.log.parquet"]""")
             if not final:
@@ -75,9 +80,10 @@ outs = ["${{out}}/robots/{sensor}-dagger{n}-w${{w}}.mcap"]""")
         o.append(f"""
 [stages.export_{sensor}]
 desc = "parameters transmitting: only the model leaves the robot"
-cmd = ["${{fil}}", "export-weights", "${{out}}/models/private_{sensor}.safetensors", "--data", "${{out}}/robots/{sensor}.parquet", "-o", "${{out}}/uploads/upload_{sensor}.safetensors"]
-deps = ["${{out}}/models/private_{sensor}.safetensors", "${{out}}/robots/{sensor}.parquet"]
-outs = ["${{out}}/uploads/upload_{sensor}.safetensors"]""")
+matrix = {{ ts = "${{train_seeds}}" }}
+cmd = ["${{fil}}", "export-weights", "${{out}}/models/private_{sensor}_s${{ts}}.safetensors", "--data", "${{out}}/robots/{sensor}.parquet", "-o", "${{out}}/uploads/upload_{sensor}_s${{ts}}.safetensors"]
+deps = ["${{out}}/models/private_{sensor}_s${{ts}}.safetensors", "${{out}}/robots/{sensor}.parquet"]
+outs = ["${{out}}/uploads/upload_{sensor}_s${{ts}}.safetensors"]""")
     o.append("""
 # ---- Step 3: the cloud's own multi-sensor, unlabeled scenes from many environments ----
 [stages.record_cloud]
@@ -92,42 +98,43 @@ deps = ["${out}/cloud/town-w${cloud_worlds}.mcap", "${out}/cloud/suburb-w${cloud
 outs = ["${out}/cloud/scenes.parquet", "${out}/cloud/truth.parquet"]
 
 [stages.fuse]
-desc = "knowledge fusion: every upload labels the scenes on its sensor; the label is the median (formulas 3-4)"
-cmd = ["${fil}", "fuse-label", "--data", "${out}/cloud/scenes.parquet", "--models", "${out}/uploads/upload_rgb.safetensors", "${out}/uploads/upload_semantic.safetensors", "${out}/uploads/upload_depth.safetensors", "--method", "median", "--truth", "${out}/cloud/truth.parquet", "--seed", "${seed}", "-o", "${out}/cloud/fused.parquet"]
-deps = ["${out}/cloud/scenes.parquet", "${out}/cloud/truth.parquet", "${out}/uploads/upload_rgb.safetensors", "${out}/uploads/upload_semantic.safetensors", "${out}/uploads/upload_depth.safetensors"]
-outs = ["${out}/cloud/fused.parquet", "${out}/cloud/fused.quality.json"]
+desc = "knowledge fusion: every upload of one training seed labels the scenes on its sensor; the label is the median (formulas 3-4)"
+matrix = { ts = "${train_seeds}" }
+cmd = ["${fil}", "fuse-label", "--data", "${out}/cloud/scenes.parquet", "--models", "${out}/uploads/upload_rgb_s${ts}.safetensors", "${out}/uploads/upload_semantic_s${ts}.safetensors", "${out}/uploads/upload_depth_s${ts}.safetensors", "--method", "median", "--truth", "${out}/cloud/truth.parquet", "--seed", "${seed}", "-o", "${out}/cloud/fused_s${ts}.parquet"]
+deps = ["${out}/cloud/scenes.parquet", "${out}/cloud/truth.parquet", "${out}/uploads/upload_rgb_s${ts}.safetensors", "${out}/uploads/upload_semantic_s${ts}.safetensors", "${out}/uploads/upload_depth_s${ts}.safetensors"]
+outs = ["${out}/cloud/fused_s${ts}.parquet", "${out}/cloud/fused_s${ts}.quality.json"]
 
 [stages.train_guide]
-desc = "one guide policy per sensor on the fused labels, L2-regularised (formula 5)"
-matrix = { sensor = ["rgb", "depth", "semantic"] }
-cmd = ["${fil}", "train-guide", "--data", "${out}/cloud/scenes.parquet", "--labels", "${out}/cloud/fused.parquet", "--sensor", "${sensor}", "--epochs", "${guide_epochs}", "--batch-size", "${batch}", "--lr", "${lr}", "--l2", "${l2}", "--balance", "${balance}", "--seed", "${seed}", "--lr-schedule", "${guide_lr_schedule}", "--select", "${guide_select}", "--model-id", "cloud_${sensor}", "-o", "${out}/models/guide_${sensor}.safetensors"]
-deps = ["${out}/cloud/scenes.parquet", "${out}/cloud/fused.parquet"]
-outs = ["${out}/models/guide_${sensor}.safetensors", "${out}/models/guide_${sensor}.log.parquet"]
+desc = "one guide policy per sensor and training seed on that seed's fused labels, L2-regularised (formula 5)"
+matrix = { sensor = ["rgb", "depth", "semantic"], ts = "${train_seeds}" }
+cmd = ["${fil}", "train-guide", "--data", "${out}/cloud/scenes.parquet", "--labels", "${out}/cloud/fused_s${ts}.parquet", "--sensor", "${sensor}", "--epochs", "${guide_epochs}", "--batch-size", "${batch}", "--lr", "${lr}", "--l2", "${l2}", "--balance", "${balance}", "--seed", "${ts}", "--lr-schedule", "${guide_lr_schedule}", "--select", "${guide_select}", "--model-id", "cloud_${sensor}_s${ts}", "-o", "${out}/models/guide_${sensor}_s${ts}.safetensors"]
+deps = ["${out}/cloud/scenes.parquet", "${out}/cloud/fused_s${ts}.parquet"]
+outs = ["${out}/models/guide_${sensor}_s${ts}.safetensors", "${out}/models/guide_${sensor}_s${ts}.log.parquet"]
 """)
     if table1:
         o.append("""# ---- Table 1: local vs cloud controllers, closed loop on held-out seeds of every training style ----
 [stages.eval_table1]
 matrix = { style = ["town", "suburb", "industrial", "countryside", "downtown"] }
-cmd = ["${fil}", "evaluate", "--model", "${out}/models/private_rgb.safetensors", "${out}/models/private_depth.safetensors", "${out}/models/private_semantic.safetensors", "${out}/models/guide_rgb.safetensors", "${out}/models/guide_depth.safetensors", "${out}/models/guide_semantic.safetensors", "--style", "${style}", "--seed", "${table1_seeds}", "--laps", "${laps}", "--weather", "clear", "-o", "${out}/results/table1-${style}.parquet"]
-deps = ["${out}/models/private_rgb.safetensors", "${out}/models/private_depth.safetensors", "${out}/models/private_semantic.safetensors", "${out}/models/guide_rgb.safetensors", "${out}/models/guide_depth.safetensors", "${out}/models/guide_semantic.safetensors"]
+cmd = ["${fil}", "evaluate", "--model", "${out}/models/private_rgb_s${train_seeds}.safetensors", "${out}/models/private_depth_s${train_seeds}.safetensors", "${out}/models/private_semantic_s${train_seeds}.safetensors", "${out}/models/guide_rgb_s${train_seeds}.safetensors", "${out}/models/guide_depth_s${train_seeds}.safetensors", "${out}/models/guide_semantic_s${train_seeds}.safetensors", "--style", "${style}", "--seed", "${table1_seeds}", "--laps", "${laps}", "--weather", "clear", "-o", "${out}/results/table1-${style}.parquet"]
+deps = ["${out}/models/private_rgb_s${train_seeds}.safetensors", "${out}/models/private_depth_s${train_seeds}.safetensors", "${out}/models/private_semantic_s${train_seeds}.safetensors", "${out}/models/guide_rgb_s${train_seeds}.safetensors", "${out}/models/guide_depth_s${train_seeds}.safetensors", "${out}/models/guide_semantic_s${train_seeds}.safetensors"]
 outs = ["${out}/results/table1-${style}.parquet"]
 
 [stages.eval_train_worlds_rgb]
-desc = "memorisation check: the private rgb controller on the worlds it was trained in"
-cmd = ["${fil}", "evaluate", "--model", "${out}/models/private_rgb.safetensors", "--style", "town", "--seed", "${rgb_worlds}", "--laps", "${laps}", "--weather", "clear", "-o", "${out}/results/train-worlds-rgb.parquet"]
-deps = ["${out}/models/private_rgb.safetensors"]
+desc = "memorisation check: the private rgb controllers (every training seed) on the worlds they were trained in"
+cmd = ["${fil}", "evaluate", "--model", "${out}/models/private_rgb_s${train_seeds}.safetensors", "--style", "town", "--seed", "${rgb_worlds}", "--laps", "${laps}", "--weather", "clear", "-o", "${out}/results/train-worlds-rgb.parquet"]
+deps = ["${out}/models/private_rgb_s${train_seeds}.safetensors"]
 outs = ["${out}/results/train-worlds-rgb.parquet"]
 
 [stages.eval_train_worlds_semantic]
-desc = "memorisation check: the private semantic controller on the worlds it was trained in"
-cmd = ["${fil}", "evaluate", "--model", "${out}/models/private_semantic.safetensors", "--style", "suburb", "--seed", "${semantic_worlds}", "--laps", "${laps}", "--weather", "clear", "-o", "${out}/results/train-worlds-semantic.parquet"]
-deps = ["${out}/models/private_semantic.safetensors"]
+desc = "memorisation check: the private semantic controllers (every training seed) on the worlds they were trained in"
+cmd = ["${fil}", "evaluate", "--model", "${out}/models/private_semantic_s${train_seeds}.safetensors", "--style", "suburb", "--seed", "${semantic_worlds}", "--laps", "${laps}", "--weather", "clear", "-o", "${out}/results/train-worlds-semantic.parquet"]
+deps = ["${out}/models/private_semantic_s${train_seeds}.safetensors"]
 outs = ["${out}/results/train-worlds-semantic.parquet"]
 
 [stages.eval_train_worlds_depth]
-desc = "memorisation check: the private depth controller on the worlds it was trained in"
-cmd = ["${fil}", "evaluate", "--model", "${out}/models/private_depth.safetensors", "--style", "industrial", "--seed", "${depth_worlds}", "--laps", "${laps}", "--weather", "clear", "-o", "${out}/results/train-worlds-depth.parquet"]
-deps = ["${out}/models/private_depth.safetensors"]
+desc = "memorisation check: the private depth controllers (every training seed) on the worlds they were trained in"
+cmd = ["${fil}", "evaluate", "--model", "${out}/models/private_depth_s${train_seeds}.safetensors", "--style", "industrial", "--seed", "${depth_worlds}", "--laps", "${laps}", "--weather", "clear", "-o", "${out}/results/train-worlds-depth.parquet"]
+deps = ["${out}/models/private_depth_s${train_seeds}.safetensors"]
 outs = ["${out}/results/train-worlds-depth.parquet"]
 """)
     if table2:
@@ -146,15 +153,15 @@ outs = ["${out}/new/${sensor}.parquet"]
 [stages.transfer]
 desc = "layer transfer: the guide's conv layers frozen, the FC layers trained on the local data"
 matrix = { sensor = ["rgb", "depth", "semantic"], ts = "${train_seeds}" }
-cmd = ["${fil}", "transfer", "--guide", "${out}/models/guide_${sensor}.safetensors", "--data", "${out}/new/${sensor}.parquet", "--freeze", "conv", "--epochs", "${new_epochs}", "--batch-size", "${batch}", "--lr", "${lr}", "--l2", "${l2}", "--balance", "${balance}", "--seed", "${ts}", "--model-id", "transferred_${sensor}_s${ts}", "-o", "${out}/models/transferred_${sensor}_s${ts}.safetensors"]
-deps = ["${out}/models/guide_${sensor}.safetensors", "${out}/new/${sensor}.parquet"]
+cmd = ["${fil}", "transfer", "--guide", "${out}/models/guide_${sensor}_s${ts}.safetensors", "--data", "${out}/new/${sensor}.parquet", "--freeze", "conv", "--epochs", "${new_epochs}", "--batch-size", "${batch}", "--lr", "${lr}", "--l2", "${l2}", "--balance", "${balance}", "--seed", "${ts}", "--model-id", "transferred_${sensor}_s${ts}", "-o", "${out}/models/transferred_${sensor}_s${ts}.safetensors"]
+deps = ["${out}/models/guide_${sensor}_s${ts}.safetensors", "${out}/new/${sensor}.parquet"]
 outs = ["${out}/models/transferred_${sensor}_s${ts}.safetensors", "${out}/models/transferred_${sensor}_s${ts}.log.parquet"]
 
 [stages.standard]
 desc = "baseline: the same architecture, data and budget, trained from scratch"
 matrix = { sensor = ["rgb", "depth", "semantic"], ts = "${train_seeds}" }
-cmd = ["${fil}", "transfer", "--from-scratch", "--guide", "${out}/models/guide_${sensor}.safetensors", "--data", "${out}/new/${sensor}.parquet", "--epochs", "${new_epochs}", "--batch-size", "${batch}", "--lr", "${lr}", "--l2", "${l2}", "--balance", "${balance}", "--seed", "${ts}", "--model-id", "standard_${sensor}_s${ts}", "-o", "${out}/models/standard_${sensor}_s${ts}.safetensors"]
-deps = ["${out}/models/guide_${sensor}.safetensors", "${out}/new/${sensor}.parquet"]
+cmd = ["${fil}", "transfer", "--from-scratch", "--guide", "${out}/models/guide_${sensor}_s${ts}.safetensors", "--data", "${out}/new/${sensor}.parquet", "--epochs", "${new_epochs}", "--batch-size", "${batch}", "--lr", "${lr}", "--l2", "${l2}", "--balance", "${balance}", "--seed", "${ts}", "--model-id", "standard_${sensor}_s${ts}", "-o", "${out}/models/standard_${sensor}_s${ts}.safetensors"]
+deps = ["${out}/models/guide_${sensor}_s${ts}.safetensors", "${out}/new/${sensor}.parquet"]
 outs = ["${out}/models/standard_${sensor}_s${ts}.safetensors", "${out}/models/standard_${sensor}_s${ts}.log.parquet"]
 
 [stages.eval_table2]
@@ -163,7 +170,7 @@ cmd = ["${fil}", "evaluate", "--model", "${out}/models/standard_rgb_s${train_see
 deps = ["${out}/models/standard_rgb_s${train_seeds}.safetensors", "${out}/models/transferred_rgb_s${train_seeds}.safetensors", "${out}/models/standard_depth_s${train_seeds}.safetensors", "${out}/models/transferred_depth_s${train_seeds}.safetensors", "${out}/models/standard_semantic_s${train_seeds}.safetensors", "${out}/models/transferred_semantic_s${train_seeds}.safetensors"]
 outs = ["${out}/results/table2.parquet"]
 """)
-    deps = ['"${out}/cloud/fused.quality.json"']
+    deps = ['"${out}/cloud/fused_s${train_seeds}.quality.json"']
     if table1:
         deps += [f'"${{out}}/results/table1-{s}.parquet"' for s in ["town", "suburb", "industrial", "countryside", "downtown"]]
         deps += [f'"${{out}}/results/train-worlds-{s}.parquet"' for s, _, _ in ROBOTS]
@@ -199,7 +206,8 @@ def params(out, n_robot_worlds=3, n_cloud_worlds=2, n_new_worlds=2, dagger_round
         base[f"{sensor}_worlds"] = worlds(first, n_robot_worlds)
     base["cloud_worlds"] = worlds(61, n_cloud_worlds)
     base["new_worlds"] = worlds(81, n_new_worlds)
-    # Training seeds of the new robots' controllers (Table 2): the tables pool them and show their spread.
+    # Training seeds per controller: each seed trains its own chain (the private models, their uploads, the fusion,
+    # the guides, Table 2's new controllers); both tables pool them and show their spread.
     base["train_seeds"] = [str(i) for i in range(n_train_seeds)]
     if dagger_rounds:
         # Not a `--set` param: the number of rounds shapes the stage graph (set it in this generator).

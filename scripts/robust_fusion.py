@@ -5,14 +5,23 @@ Runs `fil fuse-label` on a cloud dataset with its withheld truth, clean and then
 corrupted in turn (`--corrupt MODEL_ID:constant|flip|noise`), and prints a Markdown table of the
 median's and the mean's MAE against the truth, each as a multiple of the same rule's clean MAE.
 
-usage: scripts/robust_fusion.py FIL RUN_DIR   (RUN_DIR holds cloud/scenes.parquet, cloud/truth.parquet
-       and uploads/upload_{rgb,semantic,depth}.safetensors, e.g. runs/quickstart or runs/paper)
+It also checks the median's guarantee scene by scene: with one of three uploads adversarial, the median
+lies between the two honest predictions, so its error is at most the worse honest upload's error on
+that scene, whatever the adversary sends. The column "within honest" counts the scenes where that
+holds (it must be all of them), and "worse honest" is the MAE of that bound.
+
+usage: scripts/robust_fusion.py FIL RUN_DIR [TRAIN_SEED]   (RUN_DIR holds cloud/scenes.parquet,
+       cloud/truth.parquet and uploads/upload_{rgb,semantic,depth}_s<TRAIN_SEED>.safetensors, e.g.
+       runs/quickstart or runs/paper; TRAIN_SEED, default 0, picks one training seed's uploads)
+       Needs pyarrow.
 """
 import json
 import os
 import subprocess
 import sys
 import tempfile
+
+import pyarrow.parquet as pq
 
 KINDS = ["constant", "flip", "noise"]
 RULES = ["median", "mean"]
@@ -27,34 +36,58 @@ def fuse(fil, run, models, corrupt, out_dir):
     subprocess.run(cmd, check=True, capture_output=True)
     with open(os.path.join(out_dir, "fused.quality.json")) as f:
         q = json.load(f)
-    return {s["source"]: s["mae"] for s in q["sources"]}, q["scenes_scored"]
+    return {s["source"]: s["mae"] for s in q["sources"]}, q["scenes_scored"], pq.read_table(out).to_pylist()
+
+
+def honest_bound(rows, truth, corrupted):
+    """(scenes where the median's error is at most the worse honest upload's, scenes, MAE of that bound)."""
+    within, n, bound = 0, 0, 0.0
+    for r in rows:
+        y = truth.get(r["scene_id"])
+        honest = [v for k, v in r.items() if k.startswith("pred.") and k != f"pred.{corrupted}"]
+        if y is None or r["label"] is None or len(honest) != 2 or None in honest:
+            continue
+        worst = max(abs(h - y) for h in honest)
+        within += abs(r["label"] - y) <= worst + 1e-6
+        n += 1
+        bound += worst
+    return within, n, bound / max(n, 1)
 
 
 def main():
-    if len(sys.argv) != 3:
+    if len(sys.argv) not in (3, 4):
         sys.exit(__doc__)
     fil, run = sys.argv[1], sys.argv[2]
+    ts = sys.argv[3] if len(sys.argv) == 4 else "0"
     sensors = ["rgb", "semantic", "depth"]
-    models = [f"{run}/uploads/upload_{s}.safetensors" for s in sensors]
+    models = [f"{run}/uploads/upload_{s}_s{ts}.safetensors" for s in sensors]
+    truth = {r["scene_id"]: r["action.steering"]
+             for r in pq.read_table(f"{run}/cloud/truth.parquet", columns=["scene_id", "action.steering"]).to_pylist()}
     with tempfile.TemporaryDirectory() as tmp:
-        clean, scenes = fuse(fil, run, models, [], tmp)
+        clean, scenes, _ = fuse(fil, run, models, [], tmp)
         ids = [k for k in clean if k.startswith("local_")]
         print(f"{scenes} scenes of {run}; MAE of the pseudo-labels against the withheld truth "
               f"(× the rule's clean MAE)\n")
-        print("| corrupted upload | median | mean |")
-        print("|---|---|---|")
-        print(f"| none | {clean['median']:.4f} (1.00×) | {clean['mean']:.4f} (1.00×) |")
+        print("| corrupted upload | median | mean | median within honest | worse honest |")
+        print("|---|---|---|---|---|")
+        print(f"| none | {clean['median']:.4f} (1.00×) | {clean['mean']:.4f} (1.00×) | – | – |")
         worst = {r: 1.0 for r in RULES}
+        held = True
         for mid in ids:
             for kind in KINDS:
-                got, _ = fuse(fil, run, models, [f"{mid}:{kind}"], tmp)
+                got, _, rows = fuse(fil, run, models, [f"{mid}:{kind}"], tmp)
                 cells = []
                 for r in RULES:
                     ratio = got[r] / clean[r]
                     worst[r] = max(worst[r], ratio)
                     cells.append(f"{got[r]:.4f} ({ratio:.2f}×)")
-                print(f"| {mid} {kind} | {cells[0]} | {cells[1]} |")
-        print(f"\nworst: median {worst['median']:.2f}× clean, mean {worst['mean']:.2f}× clean")
+                within, n, bound = honest_bound(rows, truth, mid)
+                held &= within == n
+                print(f"| {mid} {kind} | {cells[0]} | {cells[1]} | {within}/{n} | {bound:.4f} |")
+        print(f"\nworst: median {worst['median']:.2f}× clean, mean {worst['mean']:.2f}× clean; "
+              f"median within the honest uploads on every scene: {'yes' if held else 'NO'}")
+        if not held:
+            sys.exit(1)
 
 
 if __name__ == "__main__":

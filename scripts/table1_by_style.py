@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """Table 1 split by world style: each cloud controller against the local one of its sensor, over the challenges
-both drove (paired by style, seed, weather, lap and challenge), in the styles other than EXCLUDED and in EXCLUDED
-alone, per challenge kind; McNemar's exact test on the discordant pairs.
+both drove (paired by training seed, style, world seed, weather, lap and challenge: `local_rgb_s1` with `cloud_rgb_s1`,
+the training seeds pooled), in the styles other than EXCLUDED and in EXCLUDED alone, per challenge kind; McNemar's
+exact test on the discordant pairs.
 
 A post-hoc cut, for reading the full Table 1 (`fil report`'s per-style diagnostics show where the failures are).
 
@@ -12,6 +13,7 @@ import collections
 import glob
 import math
 import os
+import re
 import sys
 
 import pyarrow.parquet as pq
@@ -31,17 +33,22 @@ def main():
     files = sorted(glob.glob(os.path.join(results, "table1-*.parquet")))
     if not files:
         sys.exit(f"{results}: no table1-*.parquet")
+    # (role, sensor) -> challenge key (training seed first) -> row
     by = collections.defaultdict(dict)
     for f in files:
         for r in pq.read_table(f).to_pylist():
-            by[r["model_id"]][(r["style"], r["seed"], r["weather"], r["lap"], r["challenge_id"])] = r
+            m = re.fullmatch(r"(local|cloud)_([a-z]+?)(?:_s(\d+))?", r["model_id"])
+            if not m:
+                continue
+            key = (m.group(3), r["style"], r["seed"], r["weather"], r["lap"], r["challenge_id"])
+            by[(m.group(1), m.group(2))][key] = r
     print("| Sensor | Styles | Challenges | Pairs | Local fails | Cloud fails | b / c | McNemar exact p |")
     print("|---|---|---|---|---|---|---|---|")
     for sensor, name in [("rgb", "RGB"), ("depth", "depth"), ("semantic", "segmentation")]:
-        local, cloud = by.get(f"local_{sensor}", {}), by.get(f"cloud_{sensor}", {})
+        local, cloud = by.get(("local", sensor), {}), by.get(("cloud", sensor), {})
         for inside, label in [(False, f"all but {excluded}"), (True, excluded)]:
             for kind in ["obstacle", "turn", "straight", "all"]:
-                keys = [k for k in local if k in cloud and (k[0] == excluded) == inside
+                keys = [k for k in local if k in cloud and (k[1] == excluded) == inside
                         and (kind == "all" or local[k]["challenge_kind"] == kind)]
                 if not keys:
                     continue

@@ -9,9 +9,6 @@ pub fn frame_bytes(frame: &fil_sim::SensorFrame, sensor: Sensor) -> Option<Vec<u
     match sensor {
         Sensor::Rgb => frame.rgb.clone(),
         Sensor::Semantic => frame.semantic.clone(),
-        Sensor::Depth => frame
-            .depth
-            .as_ref()
-            .map(|d| d.iter().flat_map(|v| v.to_le_bytes()).collect()),
+        Sensor::Depth => frame.depth_le_bytes(),
     }
 }

@@ -218,6 +218,28 @@ mod tests {
         }
     }
 
+    /// The guarantee behind robust fusion: with one of three uploads adversarial, the median lies
+    /// between the two honest predictions (so its error is at most the worse honest one's), in
+    /// whichever position the adversary's value comes and whatever it is; the mean does not.
+    #[test]
+    fn median_of_three_stays_between_the_honest_pair() {
+        let grid: Vec<f32> = (-10..=10).map(|i| i as f32 / 10.0).collect();
+        let adversary = [-1e6, -1.0, -0.55, 0.0, 0.33, 1.0, 1e6];
+        for &a in &grid {
+            for &b in &grid {
+                let (lo, hi) = (a.min(b), a.max(b));
+                for &x in &adversary {
+                    for v in [[x, a, b], [a, x, b], [a, b, x]] {
+                        let m = fuse(&v, &FusionRule::Median).unwrap();
+                        assert!(lo <= m && m <= hi, "median {m} of {v:?}");
+                    }
+                }
+            }
+        }
+        let mean = fuse(&[0.1, 0.2, 1e6], &FusionRule::Mean).unwrap();
+        assert!(mean > 0.2);
+    }
+
     #[test]
     fn spread_is_range() {
         assert!((spread(&PAPER).unwrap() - 0.8).abs() < 1e-6);

@@ -333,8 +333,12 @@ fn expand_stage(base: &str, raw: &RawStage, params: &Params, fil: &str) -> Resul
                 let value = params
                     .get(name)
                     .ok_or_else(|| anyhow!("matrix `{var}`: unknown param `{name}`"))?;
-                array_items(name, value)?
-                    .ok_or_else(|| anyhow!("matrix `{var}`: param `{name}` is not an array"))?
+                array_items(name, value)?.ok_or_else(|| {
+                    anyhow!(
+                        "matrix `{var}`: param `{name}` is not an array (it is {value}; on the command \
+                         line an array is --set '{name}=[0, 1, 2]')"
+                    )
+                })?
             }
             _ => bail!("matrix `{var}`: expected an array of values"),
         };
@@ -744,6 +748,22 @@ mod tests {
             .iter()
             .any(|s| s.name == "eval@sensor=semantic,weather=rain"
                 && s.cmd == ["echo", "semantic", "rain"]));
+        // A list given as a plain string (as `--set seeds=0,1` makes it) says how to write an array.
+        let e = parse_str(
+            r#"
+            [params]
+            seeds = "0,1"
+            [stages.eval]
+            cmd = ["echo", "${s}"]
+            matrix = { s = "${seeds}" }
+            "#,
+        )
+        .unwrap_err();
+        let e = format!("{e:#}");
+        assert!(
+            e.contains("param `seeds` is not an array") && e.contains("--set 'seeds=[0, 1, 2]'"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -82,9 +82,42 @@ pub struct SensorFrame {
     pub semantic: Option<Vec<u8>>,
 }
 
+impl SensorFrame {
+    /// The depth image as stored in datasets and fed to the networks: each value's 4 little-endian
+    /// bytes, row-major (`None` when depth was not rendered). Here, in an optimised crate, because
+    /// the thin crates that call it are built without optimisation and every evaluated depth frame
+    /// goes through it.
+    pub fn depth_le_bytes(&self) -> Option<Vec<u8>> {
+        self.depth.as_ref().map(|d| {
+            let mut out = Vec::with_capacity(d.len() * 4);
+            for v in d {
+                out.extend_from_slice(&v.to_le_bytes());
+            }
+            out
+        })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn depth_bytes_are_little_endian_row_major() {
+        let f = SensorFrame {
+            rgb: None,
+            depth: Some(vec![1.0, -2.5, DEPTH_FAR_M]),
+            semantic: None,
+        };
+        let b = f.depth_le_bytes().unwrap();
+        assert_eq!(b.len(), 12);
+        let back: Vec<f32> = b
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect();
+        assert_eq!(back, vec![1.0, -2.5, DEPTH_FAR_M]);
+        assert!(SensorFrame { depth: None, ..f }.depth_le_bytes().is_none());
+    }
 
     #[test]
     fn sizes_are_checked() {
