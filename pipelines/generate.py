@@ -246,7 +246,8 @@ FILES = {
                      dagger_s=8),
               True, True),
     "quickstart": ("Quickstart (the README's main job): both experiments of the paper, end to end, at a small scale.",
-                   params("../runs/quickstart", dagger_rounds=1, dagger_s=30), True, True),
+                   # Two training seeds: the pooled tables and their spread at two thirds of three chains' time.
+                   params("../runs/quickstart", dagger_rounds=1, dagger_s=30, n_train_seeds=2), True, True),
     "paper-table1": ("The paper's first experiment (Table 1): three local robots, the cloud's fusion, local vs cloud controllers.",
                      params("../runs/paper", n_robot_worlds=PAPER_ROBOT_WORLDS, n_cloud_worlds=PAPER_CLOUD_WORLDS,
                             dagger_rounds=PAPER_DAGGER_ROUNDS, **PAPER), True, False, "paper.lock"),

@@ -8,11 +8,17 @@
 //! - frames, tables: a column chunk at a negative offset (the parquet crate asserted on it).
 //! - tables (`slow-unit-*`): a training log whose page header declares more bytes than its column
 //!   chunk holds (the parquet crate allocated the declared 3.1 GB before refusing it, for seconds).
+//! - tables (`timeout-*`): a page header holding a map of booleans that declares 2^62 entries
+//!   (fil-formats' own page check skipped such entries without consuming a byte, so it looped for
+//!   as long as the count said: `fil inspect` hung). The fuzzer's artifact was lost with its
+//!   machine; this input rebuilds it from the `slow-unit` one, the same bytes at its first page.
 
 mod common;
 
 use common::{fil, scratch};
 use std::path::PathBuf;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
 
 /// Every regression input of `target`, with the extension its readers expect.
 fn inputs(target: &str) -> Vec<PathBuf> {
@@ -130,6 +136,52 @@ fn a_page_larger_than_its_column_chunk_is_refused_before_reading() {
         assert!(!out.status.success(), "{cmd:?} accepted it");
         assert!(
             stderr.contains("log.parquet") && stderr.contains("page at offset"),
+            "{cmd:?}: {stderr}"
+        );
+    }
+}
+
+/// The input that hung the page check is refused promptly: within a minute (a hang fails the test
+/// instead of stalling the suite), non-zero, naming the file and the page.
+#[test]
+fn a_page_header_declaring_more_entries_than_bytes_is_refused_promptly() {
+    let dir = scratch("fuzz-regressions-hang");
+    let src = inputs("tables")
+        .into_iter()
+        .find(|p| {
+            p.file_name()
+                .is_some_and(|n| n.to_string_lossy().starts_with("timeout"))
+        })
+        .expect("the timeout input");
+    std::fs::copy(&src, dir.join("log.parquet")).expect("copy");
+    for cmd in [
+        &["inspect", "log.parquet"][..],
+        &["report", "log.parquet", "-o", "report"][..],
+    ] {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_fil"))
+            .args(cmd)
+            .current_dir(&dir)
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("spawn fil");
+        let deadline = Instant::now() + Duration::from_secs(60);
+        let status = loop {
+            if let Some(status) = child.try_wait().expect("wait") {
+                break status;
+            }
+            if Instant::now() > deadline {
+                let _ = child.kill();
+                panic!("{cmd:?} still running after 60 s: the page check loops");
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        };
+        let mut stderr = String::new();
+        std::io::Read::read_to_string(&mut child.stderr.take().expect("stderr"), &mut stderr)
+            .expect("read stderr");
+        assert!(!status.success(), "{cmd:?} accepted it");
+        assert!(
+            stderr.contains("log.parquet") && stderr.contains("page at offset 4"),
             "{cmd:?}: {stderr}"
         );
     }

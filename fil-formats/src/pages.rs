@@ -67,6 +67,22 @@ impl Compact<'_> {
         Some(())
     }
 
+    /// Refuses a list, set or map declaring more elements than bytes are left: every element
+    /// takes at least one byte, so such a count is corrupt (and would loop for as long as it says).
+    fn check_count(&self, n: u64) -> Option<()> {
+        (n <= (self.buf.len() - self.pos) as u64).then_some(())
+    }
+
+    /// Skips one element of a list, set or map of compact type `t`: there, unlike in a struct's
+    /// field header, a boolean is a byte of its own.
+    fn skip_element(&mut self, t: u8, depth: u32) -> Option<()> {
+        if t == 1 || t == 2 {
+            self.byte().map(|_| ())
+        } else {
+            self.skip(t, depth)
+        }
+    }
+
     /// Skips one value of compact type `t`.
     fn skip(&mut self, t: u8, depth: u32) -> Option<()> {
         if depth > MAX_DEPTH {
@@ -88,13 +104,10 @@ impl Compact<'_> {
                     15 => self.varint()?,
                     n => u64::from(n),
                 };
+                self.check_count(n)?;
                 let et = h & 0x0f;
                 for _ in 0..n {
-                    if et == 1 || et == 2 {
-                        self.byte()?;
-                    } else {
-                        self.skip(et, depth + 1)?;
-                    }
+                    self.skip_element(et, depth + 1)?;
                 }
                 Some(())
             }
@@ -103,10 +116,11 @@ impl Compact<'_> {
                 if n == 0 {
                     return Some(());
                 }
+                self.check_count(n)?;
                 let kv = self.byte()?;
                 for _ in 0..n {
-                    self.skip(kv >> 4, depth + 1)?;
-                    self.skip(kv & 0x0f, depth + 1)?;
+                    self.skip_element(kv >> 4, depth + 1)?;
+                    self.skip_element(kv & 0x0f, depth + 1)?;
                 }
                 Some(())
             }
@@ -342,6 +356,15 @@ mod tests {
         // Deep nesting of structs is refused, not recursed into without bound.
         let deep = vec![0x1c; 10_000];
         assert_eq!(parse_page_header(&deep), None);
+        // A map of bool -> bool declaring 2^62 entries (the fuzzer's hang: booleans in a map took
+        // no bytes, so the skip looped for as long as the count said), and a list of i32 declaring
+        // more elements than bytes follow: refused at once.
+        let mut map = vec![0x1b];
+        map.extend([0x80, 0x80, 0x80, 0x80, 0x80, 0x80, 0x80, 0x80, 0x40]);
+        map.extend([0x11, 0x01, 0x01]);
+        assert_eq!(parse_page_header(&map), None);
+        let list = [0x19, 0xf5, 0xff, 0xff, 0xff, 0x0f, 0x02, 0x02];
+        assert_eq!(parse_page_header(&list), None);
         // Every byte string of length 3 over a few interesting bytes: no panic.
         let bytes = [0x00, 0x01, 0x0c, 0x15, 0x19, 0x1b, 0xf9, 0xff];
         for a in bytes {
