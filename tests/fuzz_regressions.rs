@@ -114,53 +114,32 @@ fn parquet_crashes_are_refused_cleanly() {
     }
 }
 
-/// The slow input is refused by fil-formats' own page check, before the parquet crate sizes a
-/// buffer from its header: the error names the page, and no reader gets as far as the crate's.
-#[test]
-fn a_page_larger_than_its_column_chunk_is_refused_before_reading() {
-    let dir = scratch("fuzz-regressions-pages");
+/// A scratch folder `scratch_name` holding the `tables` regression input whose name starts with
+/// `prefix`, copied as `log.parquet` (the name the commands' errors must repeat).
+fn tables_input_as_log(prefix: &str, scratch_name: &str) -> PathBuf {
+    let dir = scratch(scratch_name);
     let src = inputs("tables")
         .into_iter()
         .find(|p| {
             p.file_name()
-                .is_some_and(|n| n.to_string_lossy().starts_with("slow-unit"))
+                .is_some_and(|n| n.to_string_lossy().starts_with(prefix))
         })
-        .expect("the slow-unit input");
+        .unwrap_or_else(|| panic!("no tables regression input named {prefix}*"));
     std::fs::copy(&src, dir.join("log.parquet")).expect("copy");
-    for cmd in [
-        &["inspect", "log.parquet"][..],
-        &["report", "log.parquet", "-o", "report"][..],
-    ] {
-        let out = fil(&dir, cmd);
-        let stderr = String::from_utf8_lossy(&out.stderr);
-        assert!(!out.status.success(), "{cmd:?} accepted it");
-        assert!(
-            stderr.contains("log.parquet") && stderr.contains("page at offset"),
-            "{cmd:?}: {stderr}"
-        );
-    }
+    dir
 }
 
-/// The input that hung the page check is refused promptly: within a minute (a hang fails the test
-/// instead of stalling the suite), non-zero, naming the file and the page.
-#[test]
-fn a_page_header_declaring_more_entries_than_bytes_is_refused_promptly() {
-    let dir = scratch("fuzz-regressions-hang");
-    let src = inputs("tables")
-        .into_iter()
-        .find(|p| {
-            p.file_name()
-                .is_some_and(|n| n.to_string_lossy().starts_with("timeout"))
-        })
-        .expect("the timeout input");
-    std::fs::copy(&src, dir.join("log.parquet")).expect("copy");
+/// Runs `fil inspect` and `fil report` on `dir/log.parquet`, each killed if it runs over a minute (a
+/// hang fails the test instead of stalling the suite), and checks both refuse it, naming the file
+/// and `page` (the page check's words).
+fn inspect_and_report_refuse_naming(dir: &std::path::Path, page: &str) {
     for cmd in [
         &["inspect", "log.parquet"][..],
         &["report", "log.parquet", "-o", "report"][..],
     ] {
         let mut child = Command::new(env!("CARGO_BIN_EXE_fil"))
             .args(cmd)
-            .current_dir(&dir)
+            .current_dir(dir)
             .stdout(Stdio::null())
             .stderr(Stdio::piped())
             .spawn()
@@ -181,8 +160,24 @@ fn a_page_header_declaring_more_entries_than_bytes_is_refused_promptly() {
             .expect("read stderr");
         assert!(!status.success(), "{cmd:?} accepted it");
         assert!(
-            stderr.contains("log.parquet") && stderr.contains("page at offset 4"),
+            stderr.contains("log.parquet") && stderr.contains(page),
             "{cmd:?}: {stderr}"
         );
     }
+}
+
+/// The slow input is refused by fil-formats' own page check, before the parquet crate sizes a
+/// buffer from its header: the error names the page, and no reader gets as far as the crate's.
+#[test]
+fn a_page_larger_than_its_column_chunk_is_refused_before_reading() {
+    let dir = tables_input_as_log("slow-unit", "fuzz-regressions-pages");
+    inspect_and_report_refuse_naming(&dir, "page at offset");
+}
+
+/// The input that hung the page check is refused promptly (within the helper's minute), non-zero,
+/// naming the file and the page.
+#[test]
+fn a_page_header_declaring_more_entries_than_bytes_is_refused_promptly() {
+    let dir = tables_input_as_log("timeout", "fuzz-regressions-hang");
+    inspect_and_report_refuse_naming(&dir, "page at offset 4");
 }
