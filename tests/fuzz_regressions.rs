@@ -15,10 +15,9 @@
 
 mod common;
 
-use common::{fil, scratch};
+use common::{fil, fil_within, scratch};
 use std::path::PathBuf;
-use std::process::{Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 /// Every regression input of `target`, with the extension its readers expect.
 fn inputs(target: &str) -> Vec<PathBuf> {
@@ -129,36 +128,16 @@ fn tables_input_as_log(prefix: &str, scratch_name: &str) -> PathBuf {
     dir
 }
 
-/// Runs `fil inspect` and `fil report` on `dir/log.parquet`, each killed if it runs over a minute (a
-/// hang fails the test instead of stalling the suite), and checks both refuse it, naming the file
-/// and `page` (the page check's words).
+/// Runs `fil inspect` and `fil report` on `dir/log.parquet`, each failing the test if it runs over
+/// a minute, and checks both refuse it, naming the file and `page` (the page check's words).
 fn inspect_and_report_refuse_naming(dir: &std::path::Path, page: &str) {
     for cmd in [
         &["inspect", "log.parquet"][..],
         &["report", "log.parquet", "-o", "report"][..],
     ] {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_fil"))
-            .args(cmd)
-            .current_dir(dir)
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped())
-            .spawn()
-            .expect("spawn fil");
-        let deadline = Instant::now() + Duration::from_secs(60);
-        let status = loop {
-            if let Some(status) = child.try_wait().expect("wait") {
-                break status;
-            }
-            if Instant::now() > deadline {
-                let _ = child.kill();
-                panic!("{cmd:?} still running after 60 s: the page check loops");
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        };
-        let mut stderr = String::new();
-        std::io::Read::read_to_string(&mut child.stderr.take().expect("stderr"), &mut stderr)
-            .expect("read stderr");
-        assert!(!status.success(), "{cmd:?} accepted it");
+        let out = fil_within(dir, cmd, Duration::from_secs(60));
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{cmd:?} accepted it");
         assert!(
             stderr.contains("log.parquet") && stderr.contains(page),
             "{cmd:?}: {stderr}"
