@@ -231,11 +231,12 @@ PAPER_ROBOT_WORLDS = 36
 # worlds a style, some 35, the guides learnt to steer but not to avoid).
 PAPER_CLOUD_WORLDS = 9
 PAPER_DAGGER_ROUNDS = 1
-# Evaluation: eighteen held-out seeds of every style for Table 1 (about 220 obstacles, 480 turns and 480 straights
-# per controller), six of the held-out style in five weathers for Table 2 (with the three training seeds pooled,
-# about 230 challenges per weather cell and controller).
+# Evaluation: nine held-out seeds of every style for Table 1 (per trained model about 110 obstacles, 240 turns and
+# 240 straights; with the three training seeds pooled, about 330, 720 and 720 per controller), six of the held-out
+# style in five weathers for Table 2 (with the three training seeds pooled, about 230 challenges per weather cell and
+# controller).
 PAPER = dict(size="66x200", robot_s=60, cloud_s=50, new_s=40, epochs=10, guide_epochs=8, new_epochs=10,
-             dagger_s=30, table1_seeds=seeds(100, 18), table2_seeds=seeds(100, 6),
+             dagger_s=30, table1_seeds=seeds(100, 9), table2_seeds=seeds(100, 6),
              robot_every_kind="straight=2,turn=2,none=2", robot_lr_schedule="cosine", robot_select="last",
              guide_lr_schedule="cosine", guide_select="last", robot_first=(1001, 2001, 3001))
 

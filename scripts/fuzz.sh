@@ -7,6 +7,8 @@
 # usage: scripts/fuzz.sh [SECONDS_PER_TARGET] [TARGET...]      (default: 30 s, every target)
 #        RUNS=N scripts/fuzz.sh ...   also stops each target after N executions
 #        FUZZ_SEED=S scripts/fuzz.sh ... fixes libFuzzer's seed (with RUNS: the same inputs every time, as in CI)
+#        FUZZ_PROFILE=smoke scripts/fuzz.sh ... builds the targets with fuzz/Cargo.toml's smoke profile (opt-level 1,
+#                                 no debug info: a shorter cold build for CI's few thousand executions; default release)
 #
 # Seeds come from the `fil` binary (FIL, default target/debug/fil: `cargo build -p fil-cli` first):
 # a short episode log, a small three-sensor frame dataset, an evaluation table, a training log,
@@ -25,8 +27,9 @@ TRIPLE="x86_64-unknown-linux-gnu"
 export RUSTFLAGS="-Cpasses=sancov-module -Cllvm-args=-sanitizer-coverage-level=4 \
 -Cllvm-args=-sanitizer-coverage-inline-8bit-counters -Cllvm-args=-sanitizer-coverage-pc-table \
 -Cllvm-args=-sanitizer-coverage-trace-compares --cfg fuzzing -Cdebug-assertions -Coverflow-checks"
-(cd "$ROOT/fuzz" && cargo +nightly build --release --target "$TRIPLE" --bins --quiet)
-BIN="$ROOT/fuzz/target/$TRIPLE/release"
+PROFILE="${FUZZ_PROFILE:-release}"
+(cd "$ROOT/fuzz" && cargo +nightly build --profile "$PROFILE" --target "$TRIPLE" --bins --quiet)
+BIN="$ROOT/fuzz/target/$TRIPLE/$PROFILE"
 
 # Seeds, once per checkout (fuzz/corpus is ignored by git).
 SEEDS="$ROOT/fuzz/corpus"

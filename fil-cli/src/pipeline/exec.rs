@@ -6,6 +6,7 @@
 //! with 128 + the signal, recording nothing for them; on Linux a stage is also killed when the
 //! runner dies without a chance to do so (kill -9), through `PR_SET_PDEATHSIG`.
 
+use std::cmp::Reverse;
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::fmt;
 use std::io::{BufRead, BufReader};
@@ -342,7 +343,9 @@ struct Failure {
 
 type StageResult = std::result::Result<BTreeMap<String, String>, Failure>;
 
-/// Runs the stale stages of `pipeline` in dependency order, at most `opts.jobs` at once.
+/// Runs the stale stages of `pipeline` in dependency order, at most `opts.jobs` at once. Of the
+/// stages ready to start, the one heading the longest chain of stages ([`Graph::height`]) goes
+/// first (ties: the smaller index), so that with few workers the long chains are not starved.
 ///
 /// After each successful stage the lock (and hash cache) is rewritten atomically. A failed stage
 /// blocks its descendants; independent stages go on. Stage failures are reported in the
@@ -366,7 +369,10 @@ pub fn execute(
 
     let mut waiting: Vec<usize> = graph.upstream.iter().map(Vec::len).collect();
     let mut outcome: Vec<Option<Outcome>> = vec![None; n];
-    let mut ready: BTreeSet<usize> = (0..n).filter(|&i| waiting[i] == 0).collect();
+    // Ready stages, greatest height first, then smallest index.
+    let key = |i: usize| (Reverse(graph.height[i]), i);
+    let mut ready: BTreeSet<(Reverse<usize>, usize)> =
+        (0..n).filter(|&i| waiting[i] == 0).map(key).collect();
     let mut started_at: Vec<Option<Instant>> = vec![None; n];
     let mut summary = Summary::default();
     let mut fatal: Option<anyhow::Error> = None;
@@ -377,12 +383,12 @@ pub fn execute(
 
     let finish = |i: usize,
                   waiting: &mut Vec<usize>,
-                  ready: &mut BTreeSet<usize>,
+                  ready: &mut BTreeSet<(Reverse<usize>, usize)>,
                   outcome: &[Option<Outcome>]| {
         for &d in &graph.downstream[i] {
             waiting[d] -= 1;
             if waiting[d] == 0 && outcome[d].is_none() {
-                ready.insert(d);
+                ready.insert(key(d));
             }
         }
     };
@@ -400,7 +406,9 @@ pub fn execute(
 
     loop {
         while fatal.is_none() && running < jobs {
-            let Some(i) = ready.pop_first() else { break };
+            let Some((_, i)) = ready.pop_first() else {
+                break;
+            };
             let stage = &stages[i];
             let checked = check(
                 stage,

@@ -18,6 +18,10 @@ pub struct Graph {
     pub downstream: Vec<Vec<usize>>,
     /// A topological order; among stages ready at the same time, the smaller index (name) first.
     pub order: Vec<usize>,
+    /// `height[i]`: the number of stages on the longest chain from stage `i` down to a stage
+    /// nothing reads (1 for such a stage). The runner starts the ready stage of greatest height
+    /// first, so a long chain is not left waiting behind stages that finish nothing downstream.
+    pub height: Vec<usize>,
 }
 
 /// True when `path` lies strictly inside folder `dir` (both normalized).
@@ -117,10 +121,15 @@ impl Graph {
             let names: Vec<&str> = cycle.iter().map(|&i| stages[i].name.as_str()).collect();
             bail!("{file}: dependency cycle: {}", names.join(" -> "));
         }
+        let mut height = vec![1usize; stages.len()];
+        for &i in order.iter().rev() {
+            height[i] = 1 + downstream[i].iter().map(|&d| height[d]).max().unwrap_or(0);
+        }
         Ok(Graph {
             upstream,
             downstream,
             order,
+            height,
         })
     }
 

@@ -115,11 +115,16 @@ outs = ["b.txt"]
 "#;
 
 #[test]
-fn stages_run_in_topological_order() {
+fn stages_run_in_topological_order_longest_chain_first() {
     let fx = Fixture::new(CHAIN, &[("input.txt", "hello\n")]);
+    let (_, g) = fx.load(&[]);
+    // Stages sorted by name: a_end, b_side, m_mid, z_src.
+    assert_eq!(g.height, [1, 1, 2, 3]);
     let s = fx.run(&[]);
-    assert_eq!(s.started, ["b_side", "z_src", "m_mid", "a_end"]);
-    assert_eq!(fx.read("runs.log"), "b_side\nz_src\nm_mid\na_end\n");
+    // b_side is ready first by name, but heads no chain: the three-stage chain goes first, and
+    // b_side, of a_end's height, follows it by index.
+    assert_eq!(s.started, ["z_src", "m_mid", "a_end", "b_side"]);
+    assert_eq!(fx.read("runs.log"), "z_src\nm_mid\na_end\nb_side\n");
     assert_eq!(fx.read("m.txt"), "1\nhello\n1\nhello\n");
     assert_eq!(fx.read("a.txt").trim(), "16");
     assert_eq!(s.with(Outcome::Ran).len(), 4);
@@ -409,8 +414,9 @@ fn missing_or_modified_outs_rerun_their_stage() {
     assert_eq!(plan[0].1, Some(Reason::OutMissing("b.txt".into())));
     assert_eq!(plan[2].1, Some(Reason::OutModified("m.txt".into())));
     let s = fx.run(&[]);
-    // m_mid restores the same m.txt as before, so a_end is cut off.
-    assert_eq!(s.started, ["b_side", "m_mid"]);
+    // m_mid (heading a longer chain) starts before b_side; it restores the same m.txt as before,
+    // so a_end is cut off.
+    assert_eq!(s.started, ["m_mid", "b_side"]);
     assert_eq!(fx.read("m.txt"), "1\nhello\n1\nhello\n");
 }
 
