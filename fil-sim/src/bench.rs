@@ -23,10 +23,14 @@ pub struct SimBench {
     /// Frames per second of one sensor at 66x200 (RGB, depth, semantic: what a model of that
     /// sensor needs in closed loop), also on every core.
     pub render_one_sensor_frames_per_s: [f64; 3],
+    /// Frames per second with all three sensors at 66x200, several frames at once, each on one
+    /// thread of rayon's pool (as `fil evaluate` renders its cars and `fil render` its frames).
+    pub render_frames_per_s_frame_parallel: f64,
 }
 
-/// Spends about `seconds` (half physics, a quarter rendering all three sensors, a quarter one
-/// sensor at a time) on a town world and reports throughput.
+/// Spends about `seconds` (half physics; a quarter rendering all three sensors, one frame at a
+/// time on every core; an eighth one sensor at a time; an eighth all three sensors, a frame per
+/// thread) on a town world and reports throughput.
 pub fn bench(seconds: f64) -> Result<SimBench, SimError> {
     if !(seconds.is_finite() && seconds > 0.0) {
         return Err(SimError::Config(format!(
@@ -77,13 +81,53 @@ pub fn bench(seconds: f64) -> Result<SimBench, SimError> {
     };
     let render_frames_per_s = rate(&[Sensor::Rgb, Sensor::Depth, Sensor::Semantic], half / 2.0);
     let render_one_sensor_frames_per_s =
-        [Sensor::Rgb, Sensor::Depth, Sensor::Semantic].map(|m| rate(&[m], half / 6.0));
+        [Sensor::Rgb, Sensor::Depth, Sensor::Semantic].map(|m| rate(&[m], half / 12.0));
     std::hint::black_box(sink);
+    let render_frames_per_s_frame_parallel = frame_parallel_rate(&world, half / 4.0);
     Ok(SimBench {
         physics_steps_per_s,
         render_frames_per_s,
         render_one_sensor_frames_per_s,
+        render_frames_per_s_frame_parallel,
     })
+}
+
+/// Three-sensor frames per second along `world`'s route with one renderer per rayon thread, each
+/// rendering whole frames on its own thread, over about `secs` (at least one round).
+fn frame_parallel_rate(world: &World, secs: f64) -> f64 {
+    use rayon::prelude::*;
+    let sensors = [Sensor::Rgb, Sensor::Depth, Sensor::Semantic];
+    // Frames per round: enough per thread that the round's join is a small share.
+    let per_round = 16 * rayon::current_num_threads().max(1) as u64;
+    let start = Instant::now();
+    let mut frames = 0u64;
+    while frames == 0 || start.elapsed().as_secs_f64() < secs {
+        let sink: u64 = (frames..frames + per_round)
+            .into_par_iter()
+            .map_init(
+                || {
+                    let mut r = Renderer::new(world, CameraConfig::default());
+                    r.set_parallel(false);
+                    r
+                },
+                |r, k| {
+                    let s = (k as f64 * 0.6) % world.route_length();
+                    let pose = world.pose_at(s, world.ego_lane_offset());
+                    let f = r.render(
+                        &pose,
+                        &sensors,
+                        &Weather::CLEAR,
+                        Degradation::SensorPlausible,
+                        k,
+                    );
+                    f.rgb.map(|v| v[v.len() / 2] as u64).unwrap_or(0)
+                },
+            )
+            .sum();
+        std::hint::black_box(sink);
+        frames += per_round;
+    }
+    frames as f64 / start.elapsed().as_secs_f64()
 }
 
 #[cfg(test)]
@@ -94,6 +138,7 @@ mod tests {
         assert!(b.physics_steps_per_s > 0.0);
         assert!(b.render_frames_per_s > 0.0);
         assert!(b.render_one_sensor_frames_per_s.iter().all(|r| *r > 0.0));
+        assert!(b.render_frames_per_s_frame_parallel > 0.0);
         assert!(super::bench(0.0).is_err());
     }
 }

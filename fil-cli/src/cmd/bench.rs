@@ -32,7 +32,8 @@ pub struct BenchArgs {
 /// What to benchmark.
 #[derive(Subcommand, Debug)]
 pub enum BenchWhat {
-    /// Physics+expert steps/s, three-sensor rendered frames/s at 66x200, and one sensor's.
+    /// Physics+expert steps/s, three-sensor rendered frames/s at 66x200 (one frame at a time on
+    /// every core, and a frame per thread: `render_frames_per_s_frame_parallel`), and one sensor's.
     Sim {
         /// Seconds per measurement.
         #[arg(long, default_value_t = 2.0)]
@@ -247,6 +248,10 @@ fn once(a: &BenchArgs) -> Result<BTreeMap<&'static str, f64>> {
             let b = fil_sim::bench(*seconds)?;
             out.insert("physics_steps_per_s", b.physics_steps_per_s);
             out.insert("render_frames_per_s", b.render_frames_per_s);
+            out.insert(
+                "render_frames_per_s_frame_parallel",
+                b.render_frames_per_s_frame_parallel,
+            );
             let [rgb, depth, semantic] = b.render_one_sensor_frames_per_s;
             out.insert("render_rgb_frames_per_s", rgb);
             out.insert("render_depth_frames_per_s", depth);

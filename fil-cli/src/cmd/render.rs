@@ -7,10 +7,14 @@ use clap::Args;
 use fil_formats::{
     read_episode, Frame, FrameLabels, FrameMeta, FrameWriter, ImageSpec, Sensor, VehicleState,
 };
-use fil_sim::{CameraConfig, Degradation, Pose, Renderer, Weather, World, WorldSpec};
+use fil_sim::{CameraConfig, Degradation, Pose, Renderer, SensorFrame, Weather, World, WorldSpec};
 use fil_steps::sensors::frame_bytes;
+use rayon::prelude::*;
 use std::collections::BTreeMap;
 use std::path::PathBuf;
+
+/// Frames rendered in parallel (a frame per thread) before they are written in order.
+const RENDER_CHUNK: usize = 64;
 
 /// Arguments of `fil render`.
 #[derive(Args, Debug)]
@@ -132,7 +136,6 @@ pub fn run(a: &RenderArgs) -> Result<()> {
             })?;
         let world = World::generate(&spec)
             .with_context(|| format!("regenerating the world of {}", log.display()))?;
-        let mut renderer = Renderer::new(&world, camera);
         let states: Vec<&VehicleState> = episode
             .states
             .iter()
@@ -142,7 +145,10 @@ pub fn run(a: &RenderArgs) -> Result<()> {
         let rec_seed = episode.header.recording["config"]["seed"]
             .as_u64()
             .unwrap_or(0);
-        for s in states {
+        // Frames are rendered a chunk at a time, each whole frame on one thread (a renderer per
+        // thread), then written in order: a frame depends only on its pose, weather and noise
+        // key, so the bytes are those of rendering one frame after the other.
+        let render_one = |r: &mut Renderer, s: &VehicleState| {
             let pose = Pose {
                 x: s.x,
                 y: s.y,
@@ -151,51 +157,86 @@ pub fn run(a: &RenderArgs) -> Result<()> {
             };
             let noise_key = fil_sim::noise_key(a.seed, episode_index as u64, s.frame_index);
             let weather = pick_weather(&weathers, a.seed, episode_index, s.frame_index);
-            let rendered = renderer.render(&pose, &modalities, weather, a.degradation, noise_key);
-            let mut images = BTreeMap::new();
-            for sensor in &sensors {
-                let bytes = frame_bytes(&rendered, *sensor)
-                    .with_context(|| format!("renderer returned no {sensor} image"))?;
-                images.insert(*sensor, bytes);
+            r.render(&pose, &modalities, weather, a.degradation, noise_key)
+        };
+        let render_chunk = |chunk: &[&VehicleState]| -> Vec<SensorFrame> {
+            chunk
+                .par_iter()
+                .map_init(
+                    || {
+                        let mut r = Renderer::new(&world, camera);
+                        r.set_parallel(false);
+                        r
+                    },
+                    |r, s| render_one(r, s),
+                )
+                .collect()
+        };
+        // Writes a rendered chunk in order (on the calling thread, while the next chunk renders).
+        let mut write_chunk = |chunk: &[&VehicleState], frames: Vec<SensorFrame>| -> Result<()> {
+            for (s, rendered) in chunk.iter().zip(frames) {
+                let weather = pick_weather(&weathers, a.seed, episode_index, s.frame_index);
+                let mut images = BTreeMap::new();
+                for sensor in &sensors {
+                    let bytes = frame_bytes(&rendered, *sensor)
+                        .with_context(|| format!("renderer returned no {sensor} image"))?;
+                    images.insert(*sensor, bytes);
+                }
+                let meta = FrameMeta {
+                    scene_id: format!(
+                        "{}-w{}-r{}-f{:06}-{}",
+                        spec.style, spec.seed, rec_seed, s.frame_index, weather
+                    ),
+                    episode_index: episode_index as u32,
+                    frame_index: s.frame_index,
+                    timestamp_ns: s.t_ns,
+                    style: spec.style.to_string(),
+                    world_seed: spec.seed,
+                    weather: weather.to_string(),
+                };
+                let labels = FrameLabels {
+                    steering: s.expert_steer,
+                    throttle: s.throttle,
+                    speed: s.speed,
+                    challenge: s.challenge.clone(),
+                };
+                if a.preview.is_some() && samples.len() < 4096 {
+                    samples.push(images.clone());
+                }
+                let frame = Frame {
+                    meta: meta.clone(),
+                    labels: (!a.unlabeled).then(|| labels.clone()),
+                    images,
+                };
+                writer
+                    .push(&frame)
+                    .with_context(|| format!("writing {}", a.output.display()))?;
+                if let (Some(t), Some(p)) = (truth.as_mut(), &a.truth_out) {
+                    t.push(&Frame {
+                        meta,
+                        labels: Some(labels),
+                        images: BTreeMap::new(),
+                    })
+                    .with_context(|| format!("writing {}", p.display()))?;
+                }
+                pb.inc(1);
             }
-            let meta = FrameMeta {
-                scene_id: format!(
-                    "{}-w{}-r{}-f{:06}-{}",
-                    spec.style, spec.seed, rec_seed, s.frame_index, weather
-                ),
-                episode_index: episode_index as u32,
-                frame_index: s.frame_index,
-                timestamp_ns: s.t_ns,
-                style: spec.style.to_string(),
-                world_seed: spec.seed,
-                weather: weather.to_string(),
-            };
-            let labels = FrameLabels {
-                steering: s.expert_steer,
-                throttle: s.throttle,
-                speed: s.speed,
-                challenge: s.challenge.clone(),
-            };
-            if a.preview.is_some() && samples.len() < 4096 {
-                samples.push(images.clone());
-            }
-            let frame = Frame {
-                meta: meta.clone(),
-                labels: (!a.unlabeled).then(|| labels.clone()),
-                images,
-            };
-            writer
-                .push(&frame)
-                .with_context(|| format!("writing {}", a.output.display()))?;
-            if let (Some(t), Some(p)) = (truth.as_mut(), &a.truth_out) {
-                t.push(&Frame {
-                    meta,
-                    labels: Some(labels),
-                    images: BTreeMap::new(),
-                })
-                .with_context(|| format!("writing {}", p.display()))?;
-            }
-            pb.inc(1);
+            Ok(())
+        };
+        let mut pending: Option<(&[&VehicleState], Vec<SensorFrame>)> = None;
+        for chunk in states.chunks(RENDER_CHUNK) {
+            let (frames, written) = rayon::join(
+                || render_chunk(chunk),
+                || match pending.take() {
+                    Some((c, f)) => write_chunk(c, f),
+                    None => Ok(()),
+                },
+            );
+            written?;
+            pending = Some((chunk, frames));
+        }
+        if let Some((c, f)) = pending {
+            write_chunk(c, f)?;
         }
         pb.finish_and_clear();
     }

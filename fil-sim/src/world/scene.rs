@@ -274,53 +274,69 @@ impl Grid {
     }
 }
 
-/// Coarse grid listing, per cell, the route segments that may be within `reach` metres.
+/// Coarse grid listing, per cell, the route segments that may be within `reach` metres. The
+/// lists are packed one after the other (`start[k]..start[k + 1]` in `items` for cell `k`), so a
+/// lookup reads two adjacent offsets and a few bytes, not a separate allocation per cell.
 pub(crate) struct SegGrid {
-    pub x0: f64,
-    pub y0: f64,
-    pub cell: f64,
-    pub nx: usize,
-    pub ny: usize,
-    pub cells: Vec<Vec<u16>>,
+    x0: f64,
+    y0: f64,
+    /// `1 / cell`; the cell size is a power of two, so `(x - x0) * inv_cell` is exactly
+    /// `(x - x0) / cell` (both round the same real number) without the division.
+    inv_cell: f64,
+    nx: usize,
+    ny: usize,
+    start: Vec<u32>,
+    items: Vec<u16>,
 }
 
 impl SegGrid {
+    /// Lists, for each cell of `cell` metres (a power of two) over `bounds`, the segments whose
+    /// distance from the cell's centre is at most `reach` plus half its diagonal.
     pub fn build(route: &Route, bounds: [f64; 4], cell: f64, reach: f64) -> SegGrid {
+        assert!(
+            cell > 0.0 && cell.log2().fract() == 0.0,
+            "segment grid cell {cell} m is not a power of two"
+        );
         let [x0, y0, x1, y1] = bounds;
         let nx = (((x1 - x0) / cell).ceil() as usize).max(1);
         let ny = (((y1 - y0) / cell).ceil() as usize).max(1);
         let half_diag = cell * std::f64::consts::FRAC_1_SQRT_2;
-        let mut cells = vec![Vec::new(); nx * ny];
+        let mut start = Vec::with_capacity(nx * ny + 1);
+        let mut items = Vec::new();
+        start.push(0);
         for j in 0..ny {
             for i in 0..nx {
                 let cx = x0 + (i as f64 + 0.5) * cell;
                 let cy = y0 + (j as f64 + 0.5) * cell;
                 for k in 0..route.segs.len() {
                     if route.project_on(k, cx, cy).dist <= reach + half_diag {
-                        cells[j * nx + i].push(k as u16);
+                        items.push(k as u16);
                     }
                 }
+                start.push(items.len() as u32);
             }
         }
         SegGrid {
             x0,
             y0,
-            cell,
+            inv_cell: 1.0 / cell,
             nx,
             ny,
-            cells,
+            start,
+            items,
         }
     }
 
     /// Candidate segments near (x, y).
     #[inline]
     pub fn at(&self, x: f64, y: f64) -> &[u16] {
-        let fi = ((x - self.x0) / self.cell).floor();
-        let fj = ((y - self.y0) / self.cell).floor();
+        let fi = ((x - self.x0) * self.inv_cell).floor();
+        let fj = ((y - self.y0) * self.inv_cell).floor();
         if fi < 0.0 || fj < 0.0 || fi >= self.nx as f64 || fj >= self.ny as f64 {
             return &[];
         }
-        &self.cells[fj as usize * self.nx + fi as usize]
+        let k = fj as usize * self.nx + fi as usize;
+        &self.items[self.start[k] as usize..self.start[k + 1] as usize]
     }
 }
 
