@@ -8,7 +8,7 @@ use crate::sensing::camera::CameraConfig;
 use crate::sensing::render::Renderer;
 use crate::sensing::weather::{Degradation, Weather};
 use crate::world::style::Style;
-use crate::world::{World, WorldSpec};
+use crate::world::{Pose, World, WorldSpec};
 use fil_sensor::Sensor;
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
@@ -63,10 +63,8 @@ pub fn bench(seconds: f64) -> Result<SimBench, SimError> {
         let mut frames = 0u64;
         // At least one frame, however short the time.
         while frames == 0 || start.elapsed().as_secs_f64() < secs {
-            let s = (frames as f64 * 0.6) % world.route_length();
-            let pose = world.pose_at(s, world.ego_lane_offset());
             let f = r.render(
-                &pose,
+                &route_pose(&world, frames),
                 modalities,
                 &Weather::CLEAR,
                 Degradation::SensorPlausible,
@@ -92,6 +90,12 @@ pub fn bench(seconds: f64) -> Result<SimBench, SimError> {
     })
 }
 
+/// The pose of bench frame `k`: 0.6 m apart along the route, in the ego lane.
+fn route_pose(world: &World, k: u64) -> Pose {
+    let s = (k as f64 * 0.6) % world.route_length();
+    world.pose_at(s, world.ego_lane_offset())
+}
+
 /// Three-sensor frames per second along `world`'s route with one renderer per rayon thread, each
 /// rendering whole frames on its own thread, over about `secs` (at least one round).
 fn frame_parallel_rate(world: &World, secs: f64) -> f64 {
@@ -111,10 +115,8 @@ fn frame_parallel_rate(world: &World, secs: f64) -> f64 {
                     r
                 },
                 |r, k| {
-                    let s = (k as f64 * 0.6) % world.route_length();
-                    let pose = world.pose_at(s, world.ego_lane_offset());
                     let f = r.render(
-                        &pose,
+                        &route_pose(world, k),
                         &sensors,
                         &Weather::CLEAR,
                         Degradation::SensorPlausible,

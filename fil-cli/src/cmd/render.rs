@@ -16,6 +16,9 @@ use std::path::PathBuf;
 /// Frames rendered in parallel (a frame per thread) before they are written in order.
 const RENDER_CHUNK: usize = 64;
 
+/// A chunk's rendered frames in order, each with the weather it was rendered in.
+type Rendered<'w> = Vec<(&'w Weather, SensorFrame)>;
+
 /// Arguments of `fil render`.
 #[derive(Args, Debug)]
 pub struct RenderArgs {
@@ -157,9 +160,10 @@ pub fn run(a: &RenderArgs) -> Result<()> {
             };
             let noise_key = fil_sim::noise_key(a.seed, episode_index as u64, s.frame_index);
             let weather = pick_weather(&weathers, a.seed, episode_index, s.frame_index);
-            r.render(&pose, &modalities, weather, a.degradation, noise_key)
+            let frame = r.render(&pose, &modalities, weather, a.degradation, noise_key);
+            (weather, frame)
         };
-        let render_chunk = |chunk: &[&VehicleState]| -> Vec<SensorFrame> {
+        let render_chunk = |chunk: &[&VehicleState]| -> Rendered<'_> {
             chunk
                 .par_iter()
                 .map_init(
@@ -173,9 +177,8 @@ pub fn run(a: &RenderArgs) -> Result<()> {
                 .collect()
         };
         // Writes a rendered chunk in order (on the calling thread, while the next chunk renders).
-        let mut write_chunk = |chunk: &[&VehicleState], frames: Vec<SensorFrame>| -> Result<()> {
-            for (s, rendered) in chunk.iter().zip(frames) {
-                let weather = pick_weather(&weathers, a.seed, episode_index, s.frame_index);
+        let mut write_chunk = |chunk: &[&VehicleState], frames: Rendered<'_>| -> Result<()> {
+            for (s, (weather, rendered)) in chunk.iter().zip(frames) {
                 let mut images = BTreeMap::new();
                 for sensor in &sensors {
                     let bytes = frame_bytes(&rendered, *sensor)
@@ -223,7 +226,7 @@ pub fn run(a: &RenderArgs) -> Result<()> {
             }
             Ok(())
         };
-        let mut pending: Option<(&[&VehicleState], Vec<SensorFrame>)> = None;
+        let mut pending: Option<(&[&VehicleState], Rendered<'_>)> = None;
         for chunk in states.chunks(RENDER_CHUNK) {
             let (frames, written) = rayon::join(
                 || render_chunk(chunk),

@@ -126,15 +126,42 @@ impl Prim {
     }
 }
 
-/// Uniform 2D grid of primitive indices (compressed rows).
+/// Lists, one per cell, packed one after the other: cell `k`'s items are
+/// `items[start[k]..start[k + 1]]`, so a lookup reads two adjacent offsets and the items, not a
+/// separate allocation per cell.
+pub(crate) struct Packed<T> {
+    start: Vec<u32>,
+    items: Vec<T>,
+}
+
+impl<T: Copy> Packed<T> {
+    /// Packs `lists` in their order.
+    pub fn new(lists: &[Vec<T>]) -> Packed<T> {
+        let mut start = Vec::with_capacity(lists.len() + 1);
+        let mut items = Vec::with_capacity(lists.iter().map(Vec::len).sum());
+        start.push(0);
+        for l in lists {
+            items.extend_from_slice(l);
+            start.push(items.len() as u32);
+        }
+        Packed { start, items }
+    }
+
+    /// The items of cell `k`.
+    #[inline]
+    pub fn cell(&self, k: usize) -> &[T] {
+        &self.items[self.start[k] as usize..self.start[k + 1] as usize]
+    }
+}
+
+/// Uniform 2D grid of primitive indices.
 pub(crate) struct Grid {
     pub x0: f32,
     pub y0: f32,
     pub cell: f32,
     pub nx: usize,
     pub ny: usize,
-    pub start: Vec<u32>,
-    pub items: Vec<u32>,
+    lists: Packed<u32>,
 }
 
 impl Grid {
@@ -172,29 +199,20 @@ impl Grid {
                 }
             }
         }
-        let mut start = Vec::with_capacity(nx * ny + 1);
-        let mut items = Vec::new();
-        start.push(0);
-        for l in &lists {
-            items.extend_from_slice(l);
-            start.push(items.len() as u32);
-        }
         Grid {
             x0,
             y0,
             cell,
             nx,
             ny,
-            start,
-            items,
+            lists: Packed::new(&lists),
         }
     }
 
     /// Items of cell (i, j).
     #[inline]
     pub fn cell_items(&self, i: usize, j: usize) -> &[u32] {
-        let k = j * self.nx + i;
-        &self.items[self.start[k] as usize..self.start[k + 1] as usize]
+        self.lists.cell(j * self.nx + i)
     }
 
     /// Items of the cell holding (x, y); none outside the grid.
@@ -274,9 +292,7 @@ impl Grid {
     }
 }
 
-/// Coarse grid listing, per cell, the route segments that may be within `reach` metres. The
-/// lists are packed one after the other (`start[k]..start[k + 1]` in `items` for cell `k`), so a
-/// lookup reads two adjacent offsets and a few bytes, not a separate allocation per cell.
+/// Coarse grid listing, per cell, the route segments that may be within `reach` metres.
 pub(crate) struct SegGrid {
     x0: f64,
     y0: f64,
@@ -285,8 +301,7 @@ pub(crate) struct SegGrid {
     inv_cell: f64,
     nx: usize,
     ny: usize,
-    start: Vec<u32>,
-    items: Vec<u16>,
+    lists: Packed<u16>,
 }
 
 impl SegGrid {
@@ -301,19 +316,16 @@ impl SegGrid {
         let nx = (((x1 - x0) / cell).ceil() as usize).max(1);
         let ny = (((y1 - y0) / cell).ceil() as usize).max(1);
         let half_diag = cell * std::f64::consts::FRAC_1_SQRT_2;
-        let mut start = Vec::with_capacity(nx * ny + 1);
-        let mut items = Vec::new();
-        start.push(0);
+        let mut lists = vec![Vec::new(); nx * ny];
         for j in 0..ny {
             for i in 0..nx {
                 let cx = x0 + (i as f64 + 0.5) * cell;
                 let cy = y0 + (j as f64 + 0.5) * cell;
                 for k in 0..route.segs.len() {
                     if route.project_on(k, cx, cy).dist <= reach + half_diag {
-                        items.push(k as u16);
+                        lists[j * nx + i].push(k as u16);
                     }
                 }
-                start.push(items.len() as u32);
             }
         }
         SegGrid {
@@ -322,8 +334,7 @@ impl SegGrid {
             inv_cell: 1.0 / cell,
             nx,
             ny,
-            start,
-            items,
+            lists: Packed::new(&lists),
         }
     }
 
@@ -335,8 +346,7 @@ impl SegGrid {
         if fi < 0.0 || fj < 0.0 || fi >= self.nx as f64 || fj >= self.ny as f64 {
             return &[];
         }
-        let k = fj as usize * self.nx + fi as usize;
-        &self.items[self.start[k] as usize..self.start[k + 1] as usize]
+        self.lists.cell(fj as usize * self.nx + fi as usize)
     }
 }
 
