@@ -39,6 +39,33 @@ fn bench_train_reports_what_it_measured() {
     ] {
         assert!(all[k].as_f64().is_some_and(|v| v > 0.0), "{k}: {all}");
     }
+    // The work per sample and the rates in FLOP/s, set against the machine's FMA peak.
+    let f = |k: &str| all[k].as_f64().unwrap_or_else(|| panic!("{k}: {all}"));
+    assert!(f("forward_mflop_per_sample") > 0.0, "{all}");
+    assert!(
+        f("train_mflop_per_sample") > 2.0 * f("forward_mflop_per_sample"),
+        "{all}"
+    );
+    assert!(
+        f("train_mflop_per_sample") < 3.0 * f("forward_mflop_per_sample"),
+        "{all}"
+    );
+    let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * b.abs().max(1.0);
+    for (rate, mflop, what) in [
+        ("train_samples_per_s", "train_mflop_per_sample", "train"),
+        ("infer_samples_per_s", "forward_mflop_per_sample", "infer"),
+        ("infer1_frames_per_s", "forward_mflop_per_sample", "infer1"),
+    ] {
+        let gflop = f(&format!("{what}_gflop_per_s"));
+        assert!(close(gflop, f(rate) * f(mflop) / 1e3), "{what}: {all}");
+        if let Some(peak) = all["fma_peak_gflop_per_s"].as_f64() {
+            assert!(peak > 0.0, "{all}");
+            assert!(
+                close(f(&format!("{what}_share_of_fma_peak")), gflop / peak),
+                "{all}"
+            );
+        }
+    }
     // The crop the network sees, so a reference implementation can run the same convolutions.
     assert_eq!(
         (

@@ -287,6 +287,21 @@ fn bench_eval_reports_batched_and_one_car_figures() {
         assert!(v[k].as_f64().is_some_and(|x| x > 0.0), "{k}: {v}");
     }
     assert_eq!(v["cars"].as_f64(), Some(2.0), "{v}");
+    // The ceilings: rendering alone, inference at the machine's FMA peak, the two in turn.
+    let render = v["render_only_sim_seconds_per_wall_s"]
+        .as_f64()
+        .unwrap_or(0.0);
+    assert!(render > 0.0, "{v}");
+    if let Some(infer) = v["inference_at_fma_peak_sim_seconds_per_wall_s"].as_f64() {
+        let ceiling = v["ceiling_sim_seconds_per_wall_s"].as_f64().unwrap_or(0.0);
+        let want = 1.0 / (1.0 / render + 1.0 / infer);
+        assert!((ceiling - want).abs() <= 1e-9 * want, "{v}");
+        assert!(ceiling < render.min(infer), "{v}");
+        assert!(
+            v["fma_peak_gflop_per_s"].as_f64().is_some_and(|p| p > 0.0),
+            "{v}"
+        );
+    }
 }
 
 #[test]

@@ -16,7 +16,8 @@
 //!
 //! [`team`] runs short, frequent parallel regions on threads that spin between them.
 //!
-//! [`bench`] holds a PilotNet-shaped training and inference benchmark.
+//! [`bench`] holds a PilotNet-shaped training and inference benchmark; [`peak`] measures the
+//! machine's fused multiply-add peak, which no kernel can beat.
 
 pub mod bench;
 mod conv;
@@ -28,6 +29,7 @@ pub mod geometry;
 pub mod kernel;
 mod lowering;
 mod matmul;
+pub mod peak;
 pub mod simd;
 pub mod team;
 

@@ -96,41 +96,68 @@ fn route_pose(world: &World, k: u64) -> Pose {
     world.pose_at(s, world.ego_lane_offset())
 }
 
-/// Three-sensor frames per second along `world`'s route with one renderer per rayon thread, each
-/// rendering whole frames on its own thread, over about `secs` (at least one round).
+/// Three-sensor frames per second along `world`'s route in clear weather at 66x200, a frame per
+/// thread (see [`render_rate_frame_parallel`]).
 fn frame_parallel_rate(world: &World, secs: f64) -> f64 {
-    use rayon::prelude::*;
     let sensors = [Sensor::Rgb, Sensor::Depth, Sensor::Semantic];
-    // Frames per round: enough per thread that the round's join is a small share.
-    let per_round = 16 * rayon::current_num_threads().max(1) as u64;
+    render_rate_frame_parallel(
+        &[(world, Weather::CLEAR)],
+        &sensors,
+        CameraConfig::default(),
+        secs,
+    )
+}
+
+/// Frames (of `sensors`, seen by `camera`) per second rendered along the routes of `scenes`
+/// (each a world and its weather), whole frames on their own threads of rayon's pool, as
+/// `fil evaluate` renders its cars and `fil render` its frames: rounds of tasks of
+/// [`FRAMES_PER_TASK`] consecutive frames, task `t` in scene `t % scenes.len()` with a renderer of
+/// its own, for about `secs` (at least one round). Nothing else is timed: no physics, no driver.
+/// Zero for no scenes or sensors.
+pub fn render_rate_frame_parallel(
+    scenes: &[(&World, Weather)],
+    sensors: &[Sensor],
+    camera: CameraConfig,
+    secs: f64,
+) -> f64 {
+    use rayon::prelude::*;
+    if scenes.is_empty() || sensors.is_empty() {
+        return 0.0;
+    }
+    // Tasks per round: two per thread (so the round's join is a small share), and every scene.
+    let tasks = (2 * rayon::current_num_threads().max(1)).max(scenes.len()) as u64;
     let start = Instant::now();
-    let mut frames = 0u64;
-    while frames == 0 || start.elapsed().as_secs_f64() < secs {
-        let sink: u64 = (frames..frames + per_round)
+    let mut rounds = 0u64;
+    while rounds == 0 || start.elapsed().as_secs_f64() < secs {
+        let first = rounds * tasks;
+        let sink: u64 = (first..first + tasks)
             .into_par_iter()
-            .map_init(
-                || {
-                    let mut r = Renderer::new(world, CameraConfig::default());
-                    r.set_parallel(false);
-                    r
-                },
-                |r, k| {
+            .map(|t| {
+                let (world, weather) = &scenes[(t % scenes.len() as u64) as usize];
+                let mut r = Renderer::new(world, camera);
+                r.set_parallel(false);
+                let mut sink = 0u64;
+                for k in t * FRAMES_PER_TASK..(t + 1) * FRAMES_PER_TASK {
                     let f = r.render(
                         &route_pose(world, k),
-                        &sensors,
-                        &Weather::CLEAR,
+                        sensors,
+                        weather,
                         Degradation::SensorPlausible,
                         k,
                     );
-                    f.rgb.map(|v| v[v.len() / 2] as u64).unwrap_or(0)
-                },
-            )
+                    sink = sink.wrapping_add(f.rgb.map_or(0, |v| v[v.len() / 2] as u64));
+                }
+                sink
+            })
             .sum();
         std::hint::black_box(sink);
-        frames += per_round;
+        rounds += 1;
     }
-    frames as f64 / start.elapsed().as_secs_f64()
+    (rounds * tasks * FRAMES_PER_TASK) as f64 / start.elapsed().as_secs_f64()
 }
+
+/// Consecutive frames a task of [`render_rate_frame_parallel`] renders with one renderer.
+pub const FRAMES_PER_TASK: u64 = 8;
 
 #[cfg(test)]
 mod tests {
@@ -142,5 +169,21 @@ mod tests {
         assert!(b.render_one_sensor_frames_per_s.iter().all(|r| *r > 0.0));
         assert!(b.render_frames_per_s_frame_parallel > 0.0);
         assert!(super::bench(0.0).is_err());
+    }
+
+    #[test]
+    fn the_frame_parallel_rate_is_measured_and_zero_for_nothing_to_render() {
+        use super::*;
+        let a = World::generate(&WorldSpec::new(Style::Town, 1)).unwrap();
+        let b = World::generate(&WorldSpec::new(Style::Neighborhood, 2)).unwrap();
+        let fog = Weather::new(crate::WeatherKind::Fog);
+        let scenes = [(&a, Weather::CLEAR), (&b, fog)];
+        let cam = CameraConfig::new(32, 64).unwrap();
+        assert!(render_rate_frame_parallel(&scenes, &[Sensor::Rgb], cam, 0.0) > 0.0);
+        assert_eq!(
+            render_rate_frame_parallel(&[], &[Sensor::Rgb], cam, 0.0),
+            0.0
+        );
+        assert_eq!(render_rate_frame_parallel(&scenes, &[], cam, 0.0), 0.0);
     }
 }

@@ -35,7 +35,7 @@ mod driving;
 mod bench;
 mod sheet;
 
-pub use bench::{bench, SimBench};
+pub use bench::{bench, render_rate_frame_parallel, SimBench};
 pub use driving::drive::{drive, DriveConfig, DriveReport, DriveState, Driver, ExpertDriver};
 pub use driving::expert::measure_expert_times;
 pub use driving::judge::{ChallengeOutcome, ExpertTimes};

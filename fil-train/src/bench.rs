@@ -1,6 +1,9 @@
 //! Throughput benchmark behind `fil bench train`: training steps, batch inference and batch-1
 //! inference of a network on synthetic inputs (seeded random raw images), single process.
 
+/// The machine's FMA peak in FLOP/s (re-exported from `fil_kernels::peak`), to set the rates
+/// against.
+pub use fil_kernels::peak::fma_peak_flops;
 use std::collections::BTreeSet;
 use std::time::Instant;
 

@@ -30,7 +30,7 @@ pub mod train;
 mod view;
 
 pub use balance::{Balance, FrameKind};
-pub use bench::{bench, Measure, TrainBench};
+pub use bench::{bench, fma_peak_flops, Measure, TrainBench};
 pub use error::TrainError;
 pub use fusion::{fuse, spread, FusionRule};
 pub use loader::CHANNEL_DEPTH;

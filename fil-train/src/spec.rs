@@ -311,6 +311,47 @@ impl PolicySpec {
         self.conv.last().map_or(0, |l| l.out_channels) * h as usize * w as usize
     }
 
+    /// Multiply-adds of one forward pass per layer, in forward order (the conv layers, then the
+    /// FC layers); empty where some conv layer does not fit. A first conv fed class indices
+    /// ([`PolicySpec::feeds_class_indices`]) picks one weight per tap instead of multiplying by
+    /// the one-hot input, and counts as one input channel.
+    pub fn layer_macs(&self) -> Vec<u64> {
+        let Some(sizes) = self.feature_map_sizes() else {
+            return Vec::new();
+        };
+        let mut cin = if self.feeds_class_indices() {
+            1
+        } else {
+            u64::from(self.in_channels)
+        };
+        let mut out = Vec::with_capacity(self.conv.len() + self.fc.len());
+        for (l, &(h, w)) in self.conv.iter().zip(&sizes) {
+            let taps = (l.kernel * l.kernel) as u64;
+            out.push(u64::from(h) * u64::from(w) * l.out_channels as u64 * cin * taps);
+            cin = l.out_channels as u64;
+        }
+        let mut fin = self.flat_features() as u64;
+        for &fout in &self.fc {
+            out.push(fin * fout as u64);
+            fin = fout as u64;
+        }
+        out
+    }
+
+    /// Floating-point operations of one forward pass: 2 per multiply-add of
+    /// [`PolicySpec::layer_macs`] (biases and activations not counted).
+    pub fn forward_flops(&self) -> f64 {
+        2.0 * self.layer_macs().iter().sum::<u64>() as f64
+    }
+
+    /// Floating-point operations of one training sample: the forward pass, every layer's weight
+    /// gradient (as many as its forward) and every input gradient but the network input's, which
+    /// the passes skip: 3 x forward - the first layer's forward.
+    pub fn train_flops(&self) -> f64 {
+        let first = self.layer_macs().first().map_or(0.0, |&m| 2.0 * m as f64);
+        3.0 * self.forward_flops() - first
+    }
+
     /// Layer names in forward order: `conv0`, `conv1`, .., `fc0`, `fc1`, ..
     pub fn layer_names(&self) -> Vec<String> {
         (0..self.conv.len())
@@ -381,6 +422,27 @@ fn largest_fit(conv: &[ConvLayer], size: u32) -> Option<u32> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_flops_of_pilotnet_at_66x200_are_its_multiply_adds() {
+        // The 61x197 crop: 29x97, 13x47, 5x22, 3x20, 1x18 feature maps.
+        let convs: u64 = 29 * 97 * 24 * 3 * 25
+            + 13 * 47 * 36 * 24 * 25
+            + 5 * 22 * 48 * 36 * 25
+            + 3 * 20 * 64 * 48 * 9
+            + 18 * 64 * 64 * 9;
+        let fcs: u64 = 1152 * 100 + 100 * 50 + 50 * 10 + 10;
+        let rgb = PolicySpec::pilotnet(Sensor::Rgb, 66, 200).unwrap();
+        assert_eq!(rgb.layer_macs().iter().sum::<u64>(), convs + fcs);
+        assert_eq!(rgb.forward_flops(), 2.0 * (convs + fcs) as f64);
+        let first = 2.0 * (29 * 97 * 24 * 3 * 25) as f64;
+        assert_eq!(rgb.train_flops(), 3.0 * rgb.forward_flops() - first);
+        // Class indices: the first conv counts one input channel, whatever the classes.
+        let sem = PolicySpec::pilotnet(Sensor::Semantic, 66, 200).unwrap();
+        assert!(sem.in_channels > 1);
+        assert_eq!(sem.layer_macs()[0], 29 * 97 * 24 * 25);
+        assert_eq!(sem.layer_macs()[1..], rgb.layer_macs()[1..]);
+    }
 
     #[test]
     fn pilotnet_66x200_crops_to_61x197_valid_convs() {

@@ -39,7 +39,10 @@ pub enum BenchWhat {
         #[arg(long, default_value_t = 2.0)]
         seconds: f64,
     },
-    /// Training samples/s and inference frames/s of the default network.
+    /// Training samples/s and inference frames/s of the default network, each also in GFLOP/s
+    /// (`forward_mflop_per_sample`, `train_mflop_per_sample`: 2 per multiply-add) and as a share
+    /// of the machine's FMA peak on as many threads (`fma_peak_gflop_per_s`: f32 FMAs in
+    /// registers, the widest vectors the kernels use), which no kernel can beat.
     Train {
         /// Input size HxW.
         #[arg(long, default_value = "66x200")]
@@ -74,7 +77,10 @@ pub enum BenchWhat {
     /// lockstep with batch inference (as `fil evaluate`); `sim_seconds_per_wall_s_each_sensor`:
     /// one model of each sensor, each driving the same cars; `sim_seconds_per_wall_s_one_at_a_time`:
     /// the RGB model's drives one car at a time with one-frame inference; `eval_sim_s_per_wall_s`:
-    /// the first of them alone (the old figure).
+    /// the first of them alone (the old figure). And what rendering and inference alone allow:
+    /// `render_only_sim_seconds_per_wall_s` (the cars' RGB frames rendered a frame per thread,
+    /// nothing else), `inference_at_fma_peak_sim_seconds_per_wall_s` (the RGB network at the
+    /// machine's FMA peak) and `ceiling_sim_seconds_per_wall_s` (the two in turn, physics free).
     Eval {
         /// Input size HxW.
         #[arg(long, default_value = "66x200")]
@@ -117,6 +123,25 @@ impl From<MeasureArg> for Measure {
             MeasureArg::Infer1 => Measure::Infer1,
         }
     }
+}
+
+/// Control (and render) rate of the evaluation benchmark's drives, as `fil evaluate`'s default.
+const CONTROL_HZ: f64 = 10.0;
+
+/// Threads of a pool built with `num_threads(threads)`: rayon's default (every core, or
+/// `RAYON_NUM_THREADS`) for 0.
+fn pool_threads(threads: usize) -> usize {
+    if threads == 0 {
+        rayon::current_num_threads()
+    } else {
+        threads
+    }
+}
+
+/// Seconds of the FMA-peak measurement within a bench of `seconds`: a tenth, at most half a
+/// second.
+fn peak_seconds(seconds: f64) -> f64 {
+    (seconds / 10.0).clamp(0.0, 0.5)
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -273,14 +298,44 @@ fn once(a: &BenchArgs) -> Result<BTreeMap<&'static str, f64>> {
                 only.iter().map(|&m| m.into()).collect()
             };
             let b = fil_train::bench(&spec, *batch, *threads, *seconds, &which)?;
+            let (fwd, train) = (spec.forward_flops(), spec.train_flops());
+            out.insert("forward_mflop_per_sample", fwd / 1e6);
+            out.insert("train_mflop_per_sample", train / 1e6);
+            // The machine's FMA peak on as many threads: what no kernel can beat.
+            let peak = fil_train::fma_peak_flops(pool_threads(*threads), peak_seconds(*seconds));
+            if let Some(p) = peak {
+                out.insert("fma_peak_gflop_per_s", p / 1e9);
+            }
+            // (rate, its key, FLOPs per sample, the GFLOP/s key, the share-of-peak key)
             let rates = [
-                ("train_samples_per_s", b.train_samples_per_s),
-                ("infer_samples_per_s", b.infer_samples_per_s),
-                ("infer1_frames_per_s", b.infer1_frames_per_s),
+                (
+                    b.train_samples_per_s,
+                    "train_samples_per_s",
+                    train,
+                    "train_gflop_per_s",
+                    "train_share_of_fma_peak",
+                ),
+                (
+                    b.infer_samples_per_s,
+                    "infer_samples_per_s",
+                    fwd,
+                    "infer_gflop_per_s",
+                    "infer_share_of_fma_peak",
+                ),
+                (
+                    b.infer1_frames_per_s,
+                    "infer1_frames_per_s",
+                    fwd,
+                    "infer1_gflop_per_s",
+                    "infer1_share_of_fma_peak",
+                ),
             ];
-            for (k, v) in rates {
-                if let Some(v) = v {
-                    out.insert(k, v);
+            for (v, key, flops, gflop_key, share_key) in rates {
+                let Some(v) = v else { continue };
+                out.insert(key, v);
+                out.insert(gflop_key, v * flops / 1e9);
+                if let Some(p) = peak {
+                    out.insert(share_key, v * flops / p);
                 }
             }
             // What the network sees after the centre crop, so a reference run can use the same.
@@ -362,7 +417,7 @@ fn once(a: &BenchArgs) -> Result<BTreeMap<&'static str, f64>> {
                     degradation: Degradation::SensorPlausible,
                     camera: CameraConfig::new(h, w)?,
                     sensor,
-                    control_hz: 10.0,
+                    control_hz: CONTROL_HZ,
                 })
             };
             let drives = |models: &[usize]| -> Result<Vec<Drive>> {
@@ -408,6 +463,30 @@ fn once(a: &BenchArgs) -> Result<BTreeMap<&'static str, f64>> {
                 car_seconds(&drives(&[rgb])?[..1], 1)?,
             );
             out.insert("cars", *cars as f64);
+            // What rendering and inference alone allow. Rendering: the RGB frames of the same
+            // cars' worlds and weathers, a frame per thread, nothing else timed. Inference: the
+            // RGB network's forward pass at the machine's FMA peak. Both at 10 frames per car-s.
+            let scenes: Vec<(&World, Weather)> = worlds
+                .iter()
+                .enumerate()
+                .map(|(car, w)| Ok((w, cfg(car, Sensor::Rgb)?.weather)))
+                .collect::<Result<_>>()?;
+            let camera = CameraConfig::new(h, w)?;
+            let render = pool.install(|| {
+                fil_sim::render_rate_frame_parallel(&scenes, &[Sensor::Rgb], camera, 1.0)
+            }) / CONTROL_HZ;
+            out.insert("render_only_sim_seconds_per_wall_s", render);
+            let peak = fil_train::fma_peak_flops(pool.current_num_threads(), 0.5);
+            if let Some(p) = peak {
+                let infer = p / (policies[rgb].spec().forward_flops() * CONTROL_HZ);
+                out.insert("fma_peak_gflop_per_s", p / 1e9);
+                out.insert("inference_at_fma_peak_sim_seconds_per_wall_s", infer);
+                // The two in turn on the same cores, physics and the rest free.
+                out.insert(
+                    "ceiling_sim_seconds_per_wall_s",
+                    1.0 / (1.0 / render + 1.0 / infer),
+                );
+            }
         }
         BenchWhat::Exchange(e) => out = crate::cmd::bench_exchange::run(e, a.seed)?,
         BenchWhat::Memory(_) => anyhow::bail!("bench memory runs once, outside the repetitions"),
