@@ -317,7 +317,8 @@ pub(crate) fn wgrad_rows(ckk: usize) -> usize {
 /// of one image (the padding ones have a zero gradient), for every `r` below [`wgrad_rows`]`(ckk)` (rows past `ckk` hold garbage) and
 /// `oc` below `lanes = `[`wgrad_lanes`]`(o)`.
 ///
-/// `gzt` is the output gradient pixel-major, zero on the padding pixels and channels.
+/// `gzt` is the output gradient pixel-major, zero on the padding channels (lanes from `o`); only
+/// the real pixels are read.
 pub(crate) fn wgrad(l: &Lowering, planes: &[f32], gzt: &[f32], dwt: &mut [f32]) {
     let (o, ckk, nq) = (l.g.o, l.g.ckk(), l.nq);
     let lanes = wgrad_lanes(o);

@@ -597,10 +597,13 @@ pub fn conv2d_backward_with(
             let (gzt, compact) = rest.split_at_mut(gzt_len);
             for img in i0..i1 {
                 let gzi = pre_activation_grad(act, gy, y, img * oohw..(img + 1) * oohw, compact);
-                // gz[o, wide pixel] (rows of ldq), zero on the padding pixels and the tail.
-                for oc in 0..g.o {
-                    let dst = &mut gz[oc * ldq..(oc + 1) * ldq];
-                    spread_row(&gzi[oc * ohw..(oc + 1) * ohw], g.ow, l.pw, dst);
+                if wi.is_some() {
+                    // gz[o, wide pixel] (rows of ldq), zero on the padding pixels and the tail,
+                    // for the input gradient.
+                    for oc in 0..g.o {
+                        let dst = &mut gz[oc * ldq..(oc + 1) * ldq];
+                        spread_row(&gzi[oc * ohw..(oc + 1) * ohw], g.ow, l.pw, dst);
+                    }
                 }
                 if needs.bias {
                     for (oc, d) in db.iter_mut().enumerate() {
@@ -608,12 +611,17 @@ pub fn conv2d_backward_with(
                     }
                 }
                 if needs.weight {
-                    // Pixel-major copy for the weight gradient's channel lanes.
-                    gzt.fill(0.0);
-                    for oc in 0..g.o {
-                        for (q, &v) in gz[oc * ldq..oc * ldq + l.nq].iter().enumerate() {
-                            gzt[q * lanes + oc] = v;
+                    // Pixel-major copy for the weight gradient's channel lanes, written a wide
+                    // pixel at a time (its channels, then zeros on the spare lanes); the kernel
+                    // reads only the real pixels, so only theirs are written.
+                    for p in 0..ohw {
+                        let q = p / g.ow * l.pw + p % g.ow;
+                        let row = &mut gzt[q * lanes..(q + 1) * lanes];
+                        let (real, spare) = row.split_at_mut(g.o);
+                        for (oc, d) in real.iter_mut().enumerate() {
+                            *d = gzi[oc * ohw + p];
                         }
+                        spare.fill(0.0);
                     }
                     l.fill_planes(&x[img * chw..(img + 1) * chw], planes);
                     direct::wgrad(&l, planes, gzt, &mut dwt);
