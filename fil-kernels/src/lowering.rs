@@ -82,10 +82,19 @@ impl Lowering {
         let g = &self.g;
         let (s, pad, pw, ph) = (g.stride, g.padding, self.pw, self.ph);
         let (phases, plane_len) = (self.phases, self.plane_len);
-        // One padded image row: zero borders, the image row copied in at `pad`.
-        let mut prow = vec![0.0f32; self.padded_row_len()];
         let end = planes.len();
         planes[end - PLANE_SLACK..].fill(0.0);
+        if s == 1 && pad == 0 {
+            // Unpadded stride 1: a channel's plane is its image (pw = w, ph = h), then a zero row.
+            let hw = g.hw();
+            for (ci, plane) in planes.chunks_exact_mut(plane_len).take(g.c).enumerate() {
+                plane[..hw].copy_from_slice(&x[ci * hw..(ci + 1) * hw]);
+                plane[hw..].fill(0.0);
+            }
+            return;
+        }
+        // One padded image row: zero borders, the image row copied in at `pad`.
+        let mut prow = vec![0.0f32; self.padded_row_len()];
         for ci in 0..g.c {
             let xc = &x[ci * g.hw()..(ci + 1) * g.hw()];
             for a in 0..phases {
@@ -99,7 +108,18 @@ impl Lowering {
                         }
                         continue;
                     };
-                    prow[pad..pad + g.w].copy_from_slice(&xc[i * g.w..(i + 1) * g.w]);
+                    let xrow = &xc[i * g.w..(i + 1) * g.w];
+                    if pad == 0 && (s, phases) == (2, 2) {
+                        // Unpadded: split the image row itself.
+                        let (even, odd) = group.split_at_mut(plane_len);
+                        split_row(
+                            xrow,
+                            &mut even[y * pw..(y + 1) * pw],
+                            &mut odd[y * pw..(y + 1) * pw],
+                        );
+                        continue;
+                    }
+                    prow[pad..pad + g.w].copy_from_slice(xrow);
                     match (s, phases) {
                         (1, _) => group[y * pw..(y + 1) * pw].copy_from_slice(&prow[..pw]),
                         (2, 2) => {
@@ -189,6 +209,18 @@ impl Lowering {
     }
 }
 
+/// `even[j] = src[2j]` and `odd[j] = src[2j + 1]` (`even` and `odd` of one length), zero past
+/// `src`'s end.
+fn split_row(src: &[f32], even: &mut [f32], odd: &mut [f32]) {
+    let pairs = (src.len() / 2).min(even.len());
+    simd::split2(&src[..2 * pairs], &mut even[..pairs], &mut odd[..pairs]);
+    even[pairs..].fill(0.0);
+    odd[pairs..].fill(0.0);
+    if let (Some(e), Some(&v)) = (even.get_mut(pairs), src.get(2 * pairs)) {
+        *e = v;
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -216,6 +248,49 @@ mod tests {
         (8, 8, 2, 2, 1),
         (31, 98, 5, 2, 0),
     ];
+
+    /// Every float of the planes: plane `(ci, a, b)` at `(y, x)` holds padded pixel
+    /// `(y * s + a, x * s + b)` of channel `ci` (zero off the image), its last row and the slack
+    /// are zeros.
+    #[test]
+    fn planes_hold_the_padded_image_and_zeros_elsewhere() {
+        let more = [
+            (61, 197, 5, 2, 0),
+            (29, 97, 5, 2, 0),
+            (6, 10, 5, 2, 0),
+            (7, 9, 2, 2, 0),
+            (5, 22, 3, 1, 0),
+            (3, 20, 3, 1, 0),
+            (6, 9, 3, 1, 2),
+        ];
+        for &(h, w, k, s, pad) in SHAPES.iter().chain(&more) {
+            let g = ConvGeometry::new(&[1, 3, h, w], &[1, 3, k, k], s, pad).unwrap();
+            let l = Lowering::new(&g);
+            let x: Vec<f32> = (0..3 * h * w).map(|i| i as f32 + 1.0).collect();
+            let mut planes = vec![f32::NAN; l.planes_len()];
+            l.fill_planes(&x, &mut planes);
+            let mut want = vec![0.0f32; l.planes_len()];
+            for ci in 0..g.c {
+                for a in 0..l.phases {
+                    for b in 0..l.phases {
+                        let plane = (ci * l.phases + a) * l.phases + b;
+                        for y in 0..l.ph {
+                            for xx in 0..l.pw {
+                                let (i, j) = (y * s + a, xx * s + b);
+                                let inside =
+                                    (pad..pad + h).contains(&i) && (pad..pad + w).contains(&j);
+                                if inside {
+                                    want[plane * l.plane_len + y * l.pw + xx] =
+                                        x[ci * h * w + (i - pad) * w + j - pad];
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+            assert_eq!(planes, want, "{g:?}");
+        }
+    }
 
     #[test]
     fn wide_columns_hold_the_patches() {
