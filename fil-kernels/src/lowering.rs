@@ -180,6 +180,14 @@ impl Lowering {
         let g = &self.g;
         let (s, pad, pw) = (g.stride, g.padding, self.pw);
         let (phases, plane_len) = (self.phases, self.plane_len);
+        if s == 1 && pad == 0 {
+            // Unpadded stride 1: a channel's image is the start of its plane.
+            let hw = g.hw();
+            for (ci, plane) in planes.chunks_exact(plane_len).take(g.c).enumerate() {
+                dx[ci * hw..(ci + 1) * hw].copy_from_slice(&plane[..hw]);
+            }
+            return;
+        }
         // Positions of the padded row that no plane column covers stay zero.
         let mut prow = vec![0.0f32; self.padded_row_len()];
         for ci in 0..g.c {
@@ -192,6 +200,11 @@ impl Lowering {
                 }
                 let first = (ci * phases + a) * phases;
                 let plane_row = |b: usize| &planes[(first + b) * plane_len + y * pw..][..pw];
+                if pad == 0 && (s, phases) == (2, 2) {
+                    // Unpadded: interleave straight into the image row.
+                    interleave_row(plane_row(0), plane_row(1), row);
+                    continue;
+                }
                 match (s, phases) {
                     (1, _) => prow[..pw].copy_from_slice(plane_row(0)),
                     (2, 2) => simd::interleave2(plane_row(0), plane_row(1), &mut prow),
@@ -218,6 +231,17 @@ fn split_row(src: &[f32], even: &mut [f32], odd: &mut [f32]) {
     odd[pairs..].fill(0.0);
     if let (Some(e), Some(&v)) = (even.get_mut(pairs), src.get(2 * pairs)) {
         *e = v;
+    }
+}
+
+/// The adjoint of [`split_row`]: `dst[2j] = even[j]`, `dst[2j + 1] = odd[j]`, zero past the
+/// pixels the two cover.
+fn interleave_row(even: &[f32], odd: &[f32], dst: &mut [f32]) {
+    let pairs = (dst.len() / 2).min(even.len());
+    simd::interleave2(&even[..pairs], &odd[..pairs], &mut dst[..2 * pairs]);
+    dst[2 * pairs..].fill(0.0);
+    if let (Some(d), Some(&v)) = (dst.get_mut(2 * pairs), even.get(pairs)) {
+        *d = v;
     }
 }
 
@@ -249,21 +273,24 @@ mod tests {
         (31, 98, 5, 2, 0),
     ];
 
+    /// More shapes, mostly unpadded (the planes' own copies), odd and even widths, PilotNet's among
+    /// them.
+    const UNPADDED: &[(usize, usize, usize, usize, usize)] = &[
+        (61, 197, 5, 2, 0),
+        (29, 97, 5, 2, 0),
+        (6, 10, 5, 2, 0),
+        (7, 9, 2, 2, 0),
+        (5, 22, 3, 1, 0),
+        (3, 20, 3, 1, 0),
+        (6, 9, 3, 1, 2),
+    ];
+
     /// Every float of the planes: plane `(ci, a, b)` at `(y, x)` holds padded pixel
     /// `(y * s + a, x * s + b)` of channel `ci` (zero off the image), its last row and the slack
     /// are zeros.
     #[test]
     fn planes_hold_the_padded_image_and_zeros_elsewhere() {
-        let more = [
-            (61, 197, 5, 2, 0),
-            (29, 97, 5, 2, 0),
-            (6, 10, 5, 2, 0),
-            (7, 9, 2, 2, 0),
-            (5, 22, 3, 1, 0),
-            (3, 20, 3, 1, 0),
-            (6, 9, 3, 1, 2),
-        ];
-        for &(h, w, k, s, pad) in SHAPES.iter().chain(&more) {
+        for &(h, w, k, s, pad) in SHAPES.iter().chain(UNPADDED) {
             let g = ConvGeometry::new(&[1, 3, h, w], &[1, 3, k, k], s, pad).unwrap();
             let l = Lowering::new(&g);
             let x: Vec<f32> = (0..3 * h * w).map(|i| i as f32 + 1.0).collect();
@@ -289,6 +316,36 @@ mod tests {
                 }
             }
             assert_eq!(planes, want, "{g:?}");
+        }
+    }
+
+    /// Every pixel of the image gradient: the plane value where padded pixel `(i + pad, j + pad)`
+    /// lives (phase `(i + pad) % s`, `(j + pad) % s`, at `(i + pad) / s`, `(j + pad) / s`), zero
+    /// where no plane holds it.
+    #[test]
+    fn unfilled_pixels_are_read_from_their_plane() {
+        for &(h, w, k, s, pad) in SHAPES.iter().chain(UNPADDED) {
+            let g = ConvGeometry::new(&[1, 3, h, w], &[1, 3, k, k], s, pad).unwrap();
+            let l = Lowering::new(&g);
+            let planes: Vec<f32> = (0..l.planes_len()).map(|i| i as f32 + 0.5).collect();
+            let mut dx = vec![f32::NAN; 3 * h * w];
+            l.unfill_planes(&planes, &mut dx);
+            for ci in 0..g.c {
+                for i in 0..h {
+                    for j in 0..w {
+                        let (pi, pj) = (i + pad, j + pad);
+                        let (a, b, y, xx) = (pi % s, pj % s, pi / s, pj / s);
+                        let held = a < l.phases && b < l.phases && y < l.ph && xx < l.pw;
+                        let plane = (ci * l.phases + a) * l.phases + b;
+                        let want = if held {
+                            planes[plane * l.plane_len + y * l.pw + xx]
+                        } else {
+                            0.0
+                        };
+                        assert_eq!(dx[ci * h * w + i * w + j], want, "{g:?} {ci} {i} {j}");
+                    }
+                }
+            }
         }
     }
 
@@ -321,7 +378,7 @@ mod tests {
     #[test]
     fn backward_is_the_adjoint_of_forward_on_real_columns() {
         // <lower(fill(x)), c> == <x, unfill(lower_adjoint(c))> for c zero on the padding columns.
-        for &(h, w, k, s, pad) in SHAPES {
+        for &(h, w, k, s, pad) in SHAPES.iter().chain(UNPADDED) {
             let g = ConvGeometry::new(&[1, 2, h, w], &[1, 2, k, k], s, pad).unwrap();
             let l = Lowering::new(&g);
             let x: Vec<f32> = (0..2 * h * w)
