@@ -271,11 +271,7 @@ mod tests {
         (10, 9, 5, 3, 2),
         (8, 8, 2, 2, 1),
         (31, 98, 5, 2, 0),
-    ];
-
-    /// More shapes, mostly unpadded (the planes' own copies), odd and even widths, PilotNet's among
-    /// them.
-    const UNPADDED: &[(usize, usize, usize, usize, usize)] = &[
+        // Unpadded (the planes' own copies), odd and even widths, PilotNet's among them.
         (61, 197, 5, 2, 0),
         (29, 97, 5, 2, 0),
         (6, 10, 5, 2, 0),
@@ -285,17 +281,28 @@ mod tests {
         (6, 9, 3, 1, 2),
     ];
 
+    /// The convolution of `c` channels with `shape` = (h, w, k, stride, padding), its lowering,
+    /// an image of distinct values and the planes filled from it (NaN before, so nothing is left
+    /// unwritten).
+    fn filled(
+        c: usize,
+        (h, w, k, s, pad): (usize, usize, usize, usize, usize),
+    ) -> (ConvGeometry, Lowering, Vec<f32>, Vec<f32>) {
+        let g = ConvGeometry::new(&[1, c, h, w], &[1, c, k, k], s, pad).unwrap();
+        let l = Lowering::new(&g);
+        let x: Vec<f32> = (0..c * h * w).map(|i| i as f32 + 1.0).collect();
+        let mut planes = vec![f32::NAN; l.planes_len()];
+        l.fill_planes(&x, &mut planes);
+        (g, l, x, planes)
+    }
+
     /// Every float of the planes: plane `(ci, a, b)` at `(y, x)` holds padded pixel
     /// `(y * s + a, x * s + b)` of channel `ci` (zero off the image), its last row and the slack
     /// are zeros.
     #[test]
     fn planes_hold_the_padded_image_and_zeros_elsewhere() {
-        for &(h, w, k, s, pad) in SHAPES.iter().chain(UNPADDED) {
-            let g = ConvGeometry::new(&[1, 3, h, w], &[1, 3, k, k], s, pad).unwrap();
-            let l = Lowering::new(&g);
-            let x: Vec<f32> = (0..3 * h * w).map(|i| i as f32 + 1.0).collect();
-            let mut planes = vec![f32::NAN; l.planes_len()];
-            l.fill_planes(&x, &mut planes);
+        for &(h, w, k, s, pad) in SHAPES {
+            let (g, l, x, planes) = filled(3, (h, w, k, s, pad));
             let mut want = vec![0.0f32; l.planes_len()];
             for ci in 0..g.c {
                 for a in 0..l.phases {
@@ -324,7 +331,7 @@ mod tests {
     /// where no plane holds it.
     #[test]
     fn unfilled_pixels_are_read_from_their_plane() {
-        for &(h, w, k, s, pad) in SHAPES.iter().chain(UNPADDED) {
+        for &(h, w, k, s, pad) in SHAPES {
             let g = ConvGeometry::new(&[1, 3, h, w], &[1, 3, k, k], s, pad).unwrap();
             let l = Lowering::new(&g);
             let planes: Vec<f32> = (0..l.planes_len()).map(|i| i as f32 + 0.5).collect();
@@ -352,11 +359,7 @@ mod tests {
     #[test]
     fn wide_columns_hold_the_patches() {
         for &(h, w, k, s, pad) in SHAPES {
-            let g = ConvGeometry::new(&[1, 2, h, w], &[1, 2, k, k], s, pad).unwrap();
-            let l = Lowering::new(&g);
-            let x: Vec<f32> = (0..2 * h * w).map(|i| i as f32 + 1.0).collect();
-            let mut planes = vec![f32::NAN; l.planes_len()];
-            l.fill_planes(&x, &mut planes);
+            let (g, l, x, planes) = filled(2, (h, w, k, s, pad));
             for (q0, q1) in [(0, l.nq), (1, l.nq), (0, l.nq / 2 + 1), (l.nq / 3, l.nq)] {
                 let ld = q1 - q0 + 3;
                 let mut col = vec![f32::NAN; g.ckk() * ld];
@@ -378,7 +381,7 @@ mod tests {
     #[test]
     fn backward_is_the_adjoint_of_forward_on_real_columns() {
         // <lower(fill(x)), c> == <x, unfill(lower_adjoint(c))> for c zero on the padding columns.
-        for &(h, w, k, s, pad) in SHAPES.iter().chain(UNPADDED) {
+        for &(h, w, k, s, pad) in SHAPES {
             let g = ConvGeometry::new(&[1, 2, h, w], &[1, 2, k, k], s, pad).unwrap();
             let l = Lowering::new(&g);
             let x: Vec<f32> = (0..2 * h * w)
