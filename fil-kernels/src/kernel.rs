@@ -614,8 +614,8 @@ pub fn conv2d_backward_with(
                     // Pixel-major copy for the weight gradient's channel lanes, written a wide
                     // pixel at a time (its channels, then zeros on the spare lanes); the kernel
                     // reads only the real pixels, so only theirs are written.
-                    for p in 0..ohw {
-                        let q = p / g.ow * l.pw + p % g.ow;
+                    for (oy, ox) in (0..g.oh).flat_map(|oy| (0..g.ow).map(move |ox| (oy, ox))) {
+                        let (p, q) = (oy * g.ow + ox, oy * l.pw + ox);
                         let row = &mut gzt[q * lanes..(q + 1) * lanes];
                         let (real, spare) = row.split_at_mut(g.o);
                         for (oc, d) in real.iter_mut().enumerate() {

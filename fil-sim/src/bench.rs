@@ -111,8 +111,8 @@ fn frame_parallel_rate(world: &World, secs: f64) -> f64 {
 /// Frames (of `sensors`, seen by `camera`) per second rendered along the routes of `scenes`
 /// (each a world and its weather), whole frames on their own threads of rayon's pool, as
 /// `fil evaluate` renders its cars and `fil render` its frames: rounds of tasks of
-/// [`FRAMES_PER_TASK`] consecutive frames, task `t` in scene `t % scenes.len()` with a renderer of
-/// its own, for about `secs` (at least one round). Nothing else is timed: no physics, no driver.
+/// [`FRAMES_PER_TASK`] consecutive frames, task `t` in scene `t % scenes.len()` (a renderer per
+/// scene and thread), for about `secs` (at least one round). Nothing else is timed: no physics, no driver.
 /// Zero for no scenes or sensors.
 pub fn render_rate_frame_parallel(
     scenes: &[(&World, Weather)],
@@ -132,23 +132,32 @@ pub fn render_rate_frame_parallel(
         let first = rounds * tasks;
         let sink: u64 = (first..first + tasks)
             .into_par_iter()
-            .map(|t| {
-                let (world, weather) = &scenes[(t % scenes.len() as u64) as usize];
-                let mut r = Renderer::new(world, camera);
-                r.set_parallel(false);
-                let mut sink = 0u64;
-                for k in t * FRAMES_PER_TASK..(t + 1) * FRAMES_PER_TASK {
-                    let f = r.render(
-                        &route_pose(world, k),
-                        sensors,
-                        weather,
-                        Degradation::SensorPlausible,
-                        k,
-                    );
-                    sink = sink.wrapping_add(f.rgb.map_or(0, |v| v[v.len() / 2] as u64));
-                }
-                sink
-            })
+            .map_init(
+                // A renderer per scene and rayon split, made on first use, as each car of
+                // `fil evaluate` keeps its own.
+                || -> Vec<Option<Renderer>> { scenes.iter().map(|_| None).collect() },
+                |renderers, t| {
+                    let si = (t % scenes.len() as u64) as usize;
+                    let (world, weather) = &scenes[si];
+                    let r = renderers[si].get_or_insert_with(|| {
+                        let mut r = Renderer::new(world, camera);
+                        r.set_parallel(false);
+                        r
+                    });
+                    let mut sink = 0u64;
+                    for k in t * FRAMES_PER_TASK..(t + 1) * FRAMES_PER_TASK {
+                        let f = r.render(
+                            &route_pose(world, k),
+                            sensors,
+                            weather,
+                            Degradation::SensorPlausible,
+                            k,
+                        );
+                        sink = sink.wrapping_add(f.rgb.map_or(0, |v| v[v.len() / 2] as u64));
+                    }
+                    sink
+                },
+            )
             .sum();
         std::hint::black_box(sink);
         rounds += 1;
@@ -157,7 +166,7 @@ pub fn render_rate_frame_parallel(
 }
 
 /// Consecutive frames a task of [`render_rate_frame_parallel`] renders with one renderer.
-pub const FRAMES_PER_TASK: u64 = 8;
+const FRAMES_PER_TASK: u64 = 8;
 
 #[cfg(test)]
 mod tests {
