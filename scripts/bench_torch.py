@@ -6,7 +6,10 @@ ELU; padding 0 when height and width are >= 61, else 2 on 5x5 and 1 on 3x3 layer
 3-channel input, same batch, AdamW; prints one JSON line with train_samples_per_s,
 infer_samples_per_s and infer1_frames_per_s.
 
-Usage: bench_torch.py [--size 66x200] [--batch 32] [--threads 2] [--seconds 3]
+usage: python3 scripts/bench_torch.py [--size 66x200] [--batch 32] [--threads 2] [--seconds 3]
+       (--size: the network input; scripts/bench_vs_torch.py passes fil's crop of its image size)
+
+packages: torch (pip install torch); without it the script exits saying so.
 """
 import argparse
 import json
@@ -48,7 +51,7 @@ def rate(seconds, step):
 
 
 def main():
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--size", default="66x200")
     ap.add_argument("--batch", type=int, default=32)
     ap.add_argument("--threads", type=int, default=2)
@@ -61,7 +64,7 @@ def main():
     try:
         import torch
     except ImportError:
-        sys.exit("torch is not importable")
+        sys.exit("bench_torch.py needs torch: pip install torch")
     torch.set_num_threads(a.threads)
     torch.manual_seed(0)
     net = build(torch, h, w)

@@ -5,7 +5,9 @@ run by run on the same machine; prints the medians and the fil/torch ratios as J
 
     python3 scripts/bench_vs_torch.py --fil target/debug/fil --python /path/to/venv/bin/python --size 66x200
 
-Needs a Python with torch for the torch side (never a build or test dependency).
+packages: torch, in the Python given by --python (pip install torch; never a build or test dependency);
+this script itself needs only the standard library. When fil or the torch side fails, it prints the command
+and its own error and exits with its status.
 """
 import argparse
 import json
@@ -18,7 +20,14 @@ KEYS = ["train_samples_per_s", "infer_samples_per_s", "infer1_frames_per_s"]
 
 
 def run_json(cmd):
-    out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+    """Runs cmd and parses its last stdout line; when it fails, prints the command and its stderr and exits."""
+    try:
+        out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+    except FileNotFoundError:
+        sys.exit(f"bench_vs_torch.py: cannot run {cmd[0]} (for fil: cargo build -p fil-cli, or --fil PATH)")
+    except subprocess.CalledProcessError as e:
+        sys.stderr.write(f"bench_vs_torch.py: `{' '.join(cmd)}` failed (exit {e.returncode}):\n{e.stderr}")
+        sys.exit(e.returncode or 1)
     return json.loads(out.strip().splitlines()[-1])
 
 
@@ -38,7 +47,7 @@ def main():
         fil_runs.append(run_json([a.fil, "bench", "train", "--size", a.size, "--batch", str(a.batch),
                                   "--threads", str(a.threads), "--seconds", str(a.seconds), "--repeat", "1", "--json"]))
         # PyTorch gets the input fil's network sees: the raw size after fil's centre crop
-        # (66x200 -> 61x197, 32x64 -> 31x63), so both run the same convolutions.
+        # (66x200 -> 61x197, 32x64 -> 25x57), so both run the same convolutions.
         net = f"{int(fil_runs[-1]['network_input_height'])}x{int(fil_runs[-1]['network_input_width'])}"
         torch_runs.append(run_json([a.python, os.path.join(here, "bench_torch.py"), "--size", net, "--batch",
                                     str(a.batch), "--threads", str(a.threads), "--seconds", str(a.seconds)]))

@@ -10,18 +10,28 @@
 #        FUZZ_PROFILE=smoke scripts/fuzz.sh ... builds the targets with fuzz/Cargo.toml's smoke profile (opt-level 1,
 #                                 no debug info: a shorter cold build for CI's few thousand executions; default release)
 #
-# Seeds come from the `fil` binary (FIL, default target/debug/fil: `cargo build -p fil-cli` first):
+# Seeds come from the `fil` binary (FIL, default target/debug/fil, which the script builds with
+# `cargo build -p fil-cli` when it is missing and FIL is not set):
 # a short episode log, a small three-sensor frame dataset, an evaluation table, a training log,
 # fused labels and a model. A crash is saved under fuzz/artifacts/TARGET/ and fails the script; found
 # crashes become regression inputs in fuzz/regressions/TARGET/ (replayed first by every run, and fed to the
 # real binary by tests/fuzz_regressions.rs). Prints, per target, executions and crashes.
+#
+# packages: a nightly Rust toolchain (rustup toolchain install nightly); no Python.
 set -euo pipefail
+if [ "${1:-}" = "-h" ] || [ "${1:-}" = "--help" ]; then
+  sed -n '2,/^set -euo/{/^set -euo/d;s/^# \{0,1\}//;p}' "$0"
+  exit 0
+fi
 ROOT="$(cd "$(dirname "$0")/.." && pwd)"
 SECS="${1:-30}"
 shift || true
 TARGETS=("$@")
 [ ${#TARGETS[@]} -gt 0 ] || TARGETS=(episode frames tables model pipeline lock)
-FIL="${FIL:-$ROOT/target/debug/fil}"
+if [ -z "${FIL:-}" ]; then
+  FIL="$ROOT/target/debug/fil"
+  [ -x "$FIL" ] || (cd "$ROOT" && cargo build -p fil-cli --quiet)
+fi
 [ -x "$FIL" ] || { echo "fuzz.sh: no fil binary at $FIL (cargo build -p fil-cli, or set FIL)" >&2; exit 2; }
 TRIPLE="x86_64-unknown-linux-gnu"
 export RUSTFLAGS="-Cpasses=sancov-module -Cllvm-args=-sanitizer-coverage-level=4 \

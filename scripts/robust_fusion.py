@@ -10,10 +10,13 @@ lies between the two honest predictions, so its error is at most the worse hones
 that scene, whatever the adversary sends. The column "within honest" counts the scenes where that
 holds (it must be all of them), and "worse honest" is the MAE of that bound.
 
-usage: scripts/robust_fusion.py FIL RUN_DIR [TRAIN_SEED]   (RUN_DIR holds cloud/scenes.parquet,
-       cloud/truth.parquet and uploads/upload_{rgb,semantic,depth}_s<TRAIN_SEED>.safetensors, e.g.
-       runs/quickstart or runs/paper; TRAIN_SEED, default 0, picks one training seed's uploads)
-       Needs pyarrow.
+usage: python3 scripts/robust_fusion.py FIL RUN_DIR [TRAIN_SEED]
+       FIL: the fil binary (target/debug/fil); RUN_DIR holds cloud/scenes.parquet, cloud/truth.parquet and
+       uploads/upload_{rgb,semantic,depth}_s<TRAIN_SEED>.safetensors, e.g. runs/quickstart (after
+       `fil run pipelines/quickstart.toml`) or runs/paper; TRAIN_SEED, default 0, picks one training seed's uploads.
+
+packages: pyarrow (pip install pyarrow). When fil fails, the script prints the command and fil's own
+error and exits with fil's status.
 """
 import json
 import os
@@ -21,10 +24,28 @@ import subprocess
 import sys
 import tempfile
 
-import pyarrow.parquet as pq
-
 KINDS = ["constant", "flip", "noise"]
 RULES = ["median", "mean"]
+
+
+def parquet():
+    """pyarrow.parquet, or an exit naming the package to install."""
+    try:
+        import pyarrow.parquet as pq
+    except ImportError:
+        sys.exit("robust_fusion.py needs pyarrow: pip install pyarrow")
+    return pq
+
+
+def run_fil(cmd):
+    """Runs fil; when it fails, prints the command and fil's own stderr and exits with its status."""
+    try:
+        subprocess.run(cmd, check=True, capture_output=True, text=True)
+    except FileNotFoundError:
+        sys.exit(f"robust_fusion.py: no fil binary at {cmd[0]} (cargo build -p fil-cli)")
+    except subprocess.CalledProcessError as e:
+        sys.stderr.write(f"robust_fusion.py: `{' '.join(cmd)}` failed (exit {e.returncode}):\n{e.stderr}")
+        sys.exit(e.returncode or 1)
 
 
 def fuse(fil, run, models, corrupt, out_dir):
@@ -33,10 +54,10 @@ def fuse(fil, run, models, corrupt, out_dir):
            "--truth", f"{run}/cloud/truth.parquet", "--seed", "0", "-o", out]
     for c in corrupt:
         cmd += ["--corrupt", c]
-    subprocess.run(cmd, check=True, capture_output=True)
+    run_fil(cmd)
     with open(os.path.join(out_dir, "fused.quality.json")) as f:
         q = json.load(f)
-    return {s["source"]: s["mae"] for s in q["sources"]}, q["scenes_scored"], pq.read_table(out).to_pylist()
+    return {s["source"]: s["mae"] for s in q["sources"]}, q["scenes_scored"], parquet().read_table(out).to_pylist()
 
 
 def honest_bound(rows, truth, corrupted):
@@ -55,16 +76,21 @@ def honest_bound(rows, truth, corrupted):
 
 
 def main():
+    if any(a in ("-h", "--help") for a in sys.argv[1:]):
+        print(__doc__)
+        return
     if len(sys.argv) not in (3, 4):
         sys.exit(__doc__)
     fil, run = sys.argv[1], sys.argv[2]
     ts = sys.argv[3] if len(sys.argv) == 4 else "0"
     sensors = ["rgb", "semantic", "depth"]
     models = [f"{run}/uploads/upload_{s}_s{ts}.safetensors" for s in sensors]
-    truth = {r["scene_id"]: r["action.steering"]
-             for r in pq.read_table(f"{run}/cloud/truth.parquet", columns=["scene_id", "action.steering"]).to_pylist()}
     with tempfile.TemporaryDirectory() as tmp:
+        # fil first: it names a missing or bad input better than a Python traceback would.
         clean, scenes, _ = fuse(fil, run, models, [], tmp)
+        truth = {r["scene_id"]: r["action.steering"]
+                 for r in parquet().read_table(f"{run}/cloud/truth.parquet",
+                                               columns=["scene_id", "action.steering"]).to_pylist()}
         ids = [k for k in clean if k.startswith("local_")]
         print(f"{scenes} scenes of {run}; MAE of the pseudo-labels against the withheld truth "
               f"(× the rule's clean MAE)\n")

@@ -1,11 +1,19 @@
+#!/usr/bin/env python3
 """Replays a pipeline's stage times through list scheduling with K workers, the ready stages taken
 in name order or longest chain first (the runner's rule), and prints both makespans and the lower
 bound (the work over K). A model, not a measurement: each stage keeps the time it took in the run.
 
 usage: fil run P.toml --dag dot > g.dot
        python3 scripts/schedule_replay.py g.dot RUN.log[,RUN2.log] K
-RUN.log: the runner's stderr (its `done NAME in S s` lines); stages without one count 0 s."""
+RUN.log: the runner's stderr (its `done NAME in S s` lines); stages without one count 0 s.
+
+packages: none (the standard library)."""
 import re, sys, heapq
+if any(a in ("-h", "--help") for a in sys.argv[1:]):
+    print(__doc__)
+    sys.exit(0)
+if len(sys.argv) != 4 or not sys.argv[3].isdigit() or int(sys.argv[3]) < 1:
+    sys.exit(__doc__)
 dot, logs, k = sys.argv[1], sys.argv[2].split(","), int(sys.argv[3])
 nodes, edges = [], []
 for line in open(dot):
@@ -42,5 +50,5 @@ def sim(key):
     return t
 print(f"stages {len(nodes)}, work {sum(dur.values())/60:.1f} min over {k} slots "
       f"(lower bound {sum(dur.values())/k/60:.1f} min)")
-print(f"by index:  {sim(lambda n: idx[n])/60:.1f} min")
-print(f"by height: {sim(lambda n: (-height[n], idx[n]))/60:.1f} min")
+print(f"name order:          {sim(lambda n: idx[n])/60:.1f} min")
+print(f"longest chain first: {sim(lambda n: (-height[n], idx[n]))/60:.1f} min")

@@ -8,6 +8,8 @@ A post-hoc cut, for reading the full Table 1 (`fil report`'s per-style diagnosti
 
 usage: python3 scripts/table1_by_style.py RESULTS_DIR [EXCLUDED]    (default: countryside)
        RESULTS_DIR holds the table1-<style>.parquet files of pipelines/paper-table1.toml (runs/paper/results)
+
+packages: pyarrow (pip install pyarrow).
 """
 import collections
 import glob
@@ -15,8 +17,6 @@ import math
 import os
 import re
 import sys
-
-import pyarrow.parquet as pq
 
 
 def mcnemar_exact(b, c):
@@ -27,8 +27,15 @@ def mcnemar_exact(b, c):
 
 
 def main():
+    if any(a in ("-h", "--help") for a in sys.argv[1:]):
+        print(__doc__)
+        return
     if len(sys.argv) < 2:
         sys.exit(__doc__)
+    try:
+        import pyarrow.parquet as pq
+    except ImportError:
+        sys.exit("table1_by_style.py needs pyarrow: pip install pyarrow")
     results, excluded = sys.argv[1], (sys.argv[2] if len(sys.argv) > 2 else "countryside")
     files = sorted(glob.glob(os.path.join(results, "table1-*.parquet")))
     if not files:

@@ -1,8 +1,14 @@
 #!/usr/bin/env python3
 """Load a fil policy file into an equivalent PyTorch module and check it against fil's own outputs.
 
+usage: python3 scripts/torch_policy.py --model M.safetensors --data frames.parquet --preds preds.parquet
+                                       [--tolerance 1e-4]
+
     fil fuse-label --data frames.parquet --models M.safetensors --method mean -o preds.parquet
     python3 scripts/torch_policy.py --model M.safetensors --data frames.parquet --preds preds.parquet
+
+packages, in one environment: torch, safetensors, pyarrow, numpy
+    python3 -m venv .venv && .venv/bin/pip install torch safetensors pyarrow numpy
 
 With one model, the fusion table's `pred.<model_id>` column is exactly fil's prediction for each scene.
 The script rebuilds the network from the `fil` metadata key (architecture: conv list with kernel, stride,
@@ -12,16 +18,37 @@ Conv2d/Linear layout; conv features flattened in C,H,W order), applies the docum
 the road plane h = mount + d * (cy - (row + 0.5)) / f with f = W / 2 / tan(hfov / 2) and cy = horizon * H of
 the full image, encoded tanh(h / 0.5), no return (far plane, non-finite, negative) -1; legacy `depth-inverse`:
 2m/(m+d) - 1, no return -1; semantic: one-hot over CARLA tags 0..28), runs it and prints the largest difference. Exit 1 when it exceeds
---tolerance. Needs torch, safetensors, pyarrow, numpy; never used by the build or the tests.
+--tolerance. Never used by the build or the tests.
 """
 import argparse
 import json
 import sys
 
-import numpy as np
-import pyarrow.parquet as pq
-import torch
-from safetensors import safe_open
+np = pq = torch = safe_open = None
+
+
+def need_packages():
+    """Imports the packages, or exits naming the ones missing."""
+    global np, pq, torch, safe_open
+    missing = []
+    try:
+        import numpy as np
+    except ImportError:
+        missing.append("numpy")
+    try:
+        import pyarrow.parquet as pq
+    except ImportError:
+        missing.append("pyarrow")
+    try:
+        import torch
+    except ImportError:
+        missing.append("torch")
+    try:
+        from safetensors import safe_open
+    except ImportError:
+        missing.append("safetensors")
+    if missing:
+        sys.exit(f"torch_policy.py needs {', '.join(missing)}: pip install torch safetensors pyarrow numpy")
 
 
 def build(arch, tensors):
@@ -91,6 +118,7 @@ def main():
     ap.add_argument("--preds", required=True, help="fil fuse-label output with this one model")
     ap.add_argument("--tolerance", type=float, default=1e-4)
     a = ap.parse_args()
+    need_packages()
     torch.set_num_threads(2)
     with safe_open(a.model, "pt") as f:
         meta = json.loads(f.metadata()["fil"])

@@ -3,8 +3,14 @@
 # 127.0.0.1, creates the bucket `fil-ci`, exports the AWS_* settings any S3 client (and fil's
 # s3:// exchanges) reads plus FIL_S3_URL=s3://fil-ci/fleet, runs "$@", and stops the server.
 #   scripts/with_s3.sh cargo test -p fil-cli --features fil-exchange/s3 --test fleet
-# Needs `pip install 'moto[server]'`.
+#
+# packages: moto with its server, and boto3 (pip install 'moto[server]' boto3).
 set -euo pipefail
+if [ "$#" = 0 ] || [ "$1" = "-h" ] || [ "$1" = "--help" ]; then
+  sed -n '2,/^set -euo/{/^set -euo/d;s/^# \{0,1\}//;p}' "$0"
+  [ "$#" = 0 ] && exit 2
+  exit 0
+fi
 log=$(mktemp)
 port=$(python3 -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
 moto_server -H 127.0.0.1 -p "$port" >"$log" 2>&1 &

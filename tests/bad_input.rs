@@ -315,8 +315,9 @@ fn a_shuffle_buffer_over_max_memory_is_refused_before_training() {
     assert!(dir.join("m.safetensors").exists());
 }
 
-/// A reader of stdout that goes away (`fil inspect ... | head -1`) ends `fil` by SIGPIPE, as it ends
-/// the standard Unix tools: no panic, no "failed printing to stdout" message.
+/// A reader of stdout that goes away (`fil inspect ... | head -1`) ends `fil` quietly with status
+/// 0, as it ends ripgrep: no panic, no "failed printing to stdout" or other message, no signal
+/// (SIGPIPE stays ignored, so that a closed socket is an error the exchange retries).
 #[test]
 fn a_closed_stdout_ends_fil_quietly() {
     use std::io::{BufRead, BufReader};
@@ -324,25 +325,70 @@ fn a_closed_stdout_ends_fil_quietly() {
     use std::process::{Command, Stdio};
     let d = flow();
     let model = d.join("models/private_rgb.safetensors");
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_fil"));
-    cmd.arg("inspect");
-    // Far more text than a pipe buffers.
-    for _ in 0..400 {
-        cmd.arg(&model);
+    for json in [false, true] {
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_fil"));
+        cmd.arg("inspect");
+        if json {
+            cmd.arg("--json");
+        }
+        // Far more text than a pipe buffers.
+        for _ in 0..400 {
+            cmd.arg(&model);
+        }
+        let mut child = cmd
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("spawn fil");
+        let mut first = String::new();
+        BufReader::new(child.stdout.take().expect("stdout"))
+            .read_line(&mut first)
+            .expect("read a line");
+        // The reader is dropped here: the pipe's read end closes.
+        let out = child.wait_with_output().expect("wait");
+        let want = if json { "{" } else { "path:" };
+        assert!(first.starts_with(want), "{first}");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.signal(), None, "{:?}: {stderr}", out.status);
+        assert_eq!(out.status.code(), Some(0), "{:?}: {stderr}", out.status);
+        assert!(!stderr.contains("panicked"), "{stderr}");
+        assert!(stderr.trim().is_empty(), "a message on a closed stdout: {stderr}");
     }
-    let mut child = cmd
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("spawn fil");
-    let mut first = String::new();
-    BufReader::new(child.stdout.take().expect("stdout"))
-        .read_line(&mut first)
-        .expect("read a line");
-    // The reader is dropped here: the pipe's read end closes.
-    let out = child.wait_with_output().expect("wait");
-    assert!(first.starts_with("path:"), "{first}");
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.signal(), Some(13), "{:?}: {stderr}", out.status);
+}
+
+/// The `error:` line of a failed command: each segment (between `": "`) said once, and no panic.
+fn error_line_says_each_cause_once(stderr: &str) -> String {
     assert!(!stderr.contains("panicked"), "{stderr}");
+    let line = stderr
+        .lines()
+        .find(|l| l.starts_with("error: "))
+        .unwrap_or_else(|| panic!("no error line:\n{stderr}"))
+        .to_string();
+    let mut seen = std::collections::BTreeMap::new();
+    for seg in line.split(": ").map(str::trim).filter(|s| s.len() > 3) {
+        *seen.entry(seg).or_insert(0) += 1;
+    }
+    let repeated: Vec<_> = seen.iter().filter(|(_, n)| **n > 1).collect();
+    assert!(repeated.is_empty(), "repeated {repeated:?} in:\n{line}");
+    line
+}
+
+/// A corrupted Parquet file (a dataset, a table) given to `fil inspect`: the error names the
+/// file once and says each cause once.
+#[test]
+fn a_corrupted_parquet_file_is_named_once() {
+    let d = flow();
+    let bad = scratch("e2e-bad-parquet-named-once");
+    for (from, name) in [
+        ("cloud/scenes.parquet", "scenes-cut.parquet"),
+        ("cloud/fused.parquet", "fused-cut.parquet"),
+    ] {
+        let bytes = read(&d.join(from));
+        std::fs::write(bad.join(name), &bytes[..bytes.len() / 2]).expect("write");
+        let out = common::fil(&bad, &["inspect", name]);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{name}: {:?}: {stderr}", out.status);
+        let line = error_line_says_each_cause_once(&stderr);
+        assert_eq!(line.matches(name).count(), 1, "{name} not named once: {line}");
+    }
 }

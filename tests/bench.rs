@@ -200,6 +200,46 @@ fn bench_memory_reports_peak_rss_per_sensor() {
     }
 }
 
+/// A `--gib` below one `--drive-s` drive shortens the drives, so the dataset follows the size asked
+/// for (it built a whole drive, five times `--gib 0.05`); below one second of driving the size is
+/// refused, naming the smallest one.
+#[test]
+fn bench_memory_dataset_follows_a_small_gib() {
+    let dir = scratch("bench-memory-small");
+    let target = 0.002 * (1u64 << 30) as f64;
+    let out = ok(
+        &dir,
+        &[
+            "bench",
+            "memory",
+            "--gib",
+            "0.002",
+            "--drive-s",
+            "60",
+            "--sensors",
+            "rgb",
+            "--stages",
+            "train-local",
+            "--threads",
+            "2",
+            "--json",
+        ],
+    );
+    let v: Value = serde_json::from_slice(&out.stdout).expect("JSON");
+    let bytes = v["dataset_bytes"].as_f64().unwrap_or(0.0);
+    assert!(
+        bytes >= target && bytes < 2.0 * target,
+        "{bytes} bytes for --gib 0.002 ({target}): {v}"
+    );
+    let out = fil(
+        &dir,
+        &["bench", "memory", "--gib", "1e-7", "--drive-s", "20", "--stages", "train-local"],
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "--gib 1e-7 accepted:\n{err}");
+    assert!(err.contains("one second of driving"), "{err}");
+}
+
 /// `fil bench exchange` runs robots and a cloud on a file:// exchange in a temporary folder and
 /// reports uploads/s, the upload-to-ack latency and the bookkeeping share of a generation's
 /// pass; it prints nothing but its figures, writes nothing into its working folder, and refuses
@@ -230,8 +270,20 @@ fn bench_exchange_reports_uploads_latency_and_bookkeeping() {
         v["ack_latency_ms_p95"].as_f64() >= v["ack_latency_ms_median"].as_f64(),
         "{v}"
     );
+    // The pass's fusion and training are timed within the pass: its share of bookkeeping is a
+    // share, never negative nor over the whole.
     assert!(
-        v["bookkeeping_pct"].as_f64().is_some_and(f64::is_finite),
+        v["bookkeeping_pct"]
+            .as_f64()
+            .is_some_and(|p| (0.0..=100.0).contains(&p)),
+        "bookkeeping_pct outside [0, 100]: {v}"
+    );
+    assert!(
+        v["fuse_and_train_s"].as_f64() <= v["generation_pass_s"].as_f64(),
+        "fusion and training took longer than the pass holding them: {v}"
+    );
+    assert!(
+        v["bookkeeping_s"].as_f64().is_some_and(|s| s >= 0.0),
         "{v}"
     );
     assert!(

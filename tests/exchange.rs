@@ -794,3 +794,347 @@ fn a_killed_cloud_resumes_without_loss_or_duplicates() {
         "{e}"
     );
 }
+
+// ---------------------------------------------------------------------------------------------------------
+// Real networks: a store that closes connections, a store that does not answer
+
+/// Runs `fil ARGS` in `dir` with the extra environment `env`.
+fn fil_env(dir: &Path, args: &[&str], env: &[(&str, &str)]) -> std::process::Output {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_fil"));
+    cmd.args(args).current_dir(dir);
+    for (k, v) in env {
+        cmd.env(k, v);
+    }
+    cmd.output().expect("running fil")
+}
+
+/// [`fil_env`], failing the test (with the exit status: a signal shows) unless it exits 0.
+fn ok_env(dir: &Path, args: &[&str], env: &[(&str, &str)]) -> String {
+    let out = fil_env(dir, args, env);
+    assert!(
+        out.status.success(),
+        "`fil {}` failed ({:?}):\nstdout:\n{}\nstderr:\n{}",
+        args.join(" "),
+        out.status,
+        stdout(&out),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    stdout(&out)
+}
+
+/// The `error:` line of a failed command: each segment (between `": "`) said once, and no panic.
+fn assert_each_cause_once(stderr: &str) {
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    let line = stderr
+        .lines()
+        .find(|l| l.starts_with("error: "))
+        .unwrap_or_else(|| panic!("no error line:\n{stderr}"));
+    let mut seen = BTreeMap::new();
+    for seg in line.split(": ").map(str::trim).filter(|s| s.len() > 3) {
+        *seen.entry(seg).or_insert(0) += 1;
+    }
+    let repeated: Vec<_> = seen.iter().filter(|(_, n)| **n > 1).collect();
+    assert!(repeated.is_empty(), "repeated {repeated:?} in:\n{line}");
+}
+
+/// `FIL_S3_URL` (a bucket and prefix on the S3 server of `AWS_ENDPOINT`, as `scripts/with_s3.sh`
+/// sets them), or why the S3 tests do not run: a failure where `FIL_REQUIRE_S3` is set (CI), a
+/// note otherwise.
+fn s3_url() -> Option<(String, String)> {
+    let url = std::env::var("FIL_S3_URL").unwrap_or_default();
+    let endpoint = std::env::var("AWS_ENDPOINT").unwrap_or_default();
+    if !url.is_empty() && !endpoint.is_empty() {
+        return Some((url.trim_end_matches('/').to_string(), endpoint));
+    }
+    if std::env::var_os("FIL_REQUIRE_S3").is_some() {
+        panic!("FIL_REQUIRE_S3 is set but FIL_S3_URL and AWS_ENDPOINT name no S3 server");
+    }
+    eprintln!(
+        "S3 test not run: FIL_S3_URL and AWS_ENDPOINT are not set (run it under scripts/with_s3.sh)"
+    );
+    None
+}
+
+/// An HTTP/1.1 proxy in front of a server that, like a real object store closing idle pooled
+/// connections, closes every client connection after one response without announcing it (no
+/// `Connection: close`): a client that reuses the connection writes to a socket the other side
+/// has closed (a reset, then EPIPE: SIGPIPE where it is not ignored). A thread per connection,
+/// each with read timeouts; at most `MAX_CONNECTIONS` connections, after which it stops
+/// accepting.
+struct ClosingProxy {
+    addr: std::net::SocketAddr,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    served: std::sync::Arc<std::sync::atomic::AtomicUsize>,
+    accept: Option<std::thread::JoinHandle<()>>,
+}
+
+mod http {
+    //! Just enough HTTP/1.1 framing to forward one request and its response.
+    use std::io::{BufRead, BufReader, Read, Write};
+    use std::net::TcpStream;
+
+    /// Reads a head (start line and headers, through the blank line) and writes it to `to`:
+    /// (start line, content length, chunked).
+    pub fn head(
+        from: &mut BufReader<TcpStream>,
+        to: &mut impl Write,
+    ) -> std::io::Result<(String, Option<u64>, bool)> {
+        let mut start = String::new();
+        let (mut length, mut chunked) = (None, false);
+        loop {
+            let mut line = Vec::new();
+            if from.read_until(b'\n', &mut line)? == 0 {
+                return Err(std::io::ErrorKind::UnexpectedEof.into());
+            }
+            to.write_all(&line)?;
+            let text = String::from_utf8_lossy(&line).trim_end().to_string();
+            if start.is_empty() {
+                start = text;
+                continue;
+            }
+            if text.is_empty() {
+                return Ok((start, length, chunked));
+            }
+            if let Some((k, v)) = text.split_once(':') {
+                let (k, v) = (k.trim().to_ascii_lowercase(), v.trim());
+                if k == "content-length" {
+                    length = v.parse().ok();
+                } else if k == "transfer-encoding" && v.to_ascii_lowercase().contains("chunked") {
+                    chunked = true;
+                }
+            }
+        }
+    }
+
+    /// Copies a body framed by `length` or chunks from `from` to `to`; with neither, to the end
+    /// of `from` when `to_eof`, else nothing.
+    pub fn body(
+        from: &mut BufReader<TcpStream>,
+        to: &mut impl Write,
+        length: Option<u64>,
+        chunked: bool,
+        to_eof: bool,
+    ) -> std::io::Result<()> {
+        if chunked {
+            loop {
+                let mut line = Vec::new();
+                if from.read_until(b'\n', &mut line)? == 0 {
+                    return Err(std::io::ErrorKind::UnexpectedEof.into());
+                }
+                to.write_all(&line)?;
+                let text = String::from_utf8_lossy(&line);
+                let size = text.trim().split(';').next().unwrap_or("");
+                let size = u64::from_str_radix(size, 16)
+                    .map_err(|_| std::io::Error::other(format!("bad chunk size {text:?}")))?;
+                if size == 0 {
+                    // Trailers, through the blank line.
+                    loop {
+                        let mut t = Vec::new();
+                        if from.read_until(b'\n', &mut t)? == 0 {
+                            return Ok(());
+                        }
+                        to.write_all(&t)?;
+                        if t == b"\r\n" || t == b"\n" {
+                            return Ok(());
+                        }
+                    }
+                }
+                // The chunk and its CRLF.
+                std::io::copy(&mut from.by_ref().take(size + 2), to)?;
+            }
+        }
+        match length {
+            Some(n) => {
+                let copied = std::io::copy(&mut from.by_ref().take(n), to)?;
+                if copied < n {
+                    return Err(std::io::ErrorKind::UnexpectedEof.into());
+                }
+            }
+            None if to_eof => {
+                std::io::copy(from, to)?;
+            }
+            None => {}
+        }
+        Ok(())
+    }
+}
+
+impl ClosingProxy {
+    const MAX_CONNECTIONS: usize = 20_000;
+
+    /// A proxy on a free port of 127.0.0.1 in front of `upstream` (`http://host:port`).
+    fn start(upstream: &str) -> ClosingProxy {
+        use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+        use std::sync::Arc;
+        let target = upstream
+            .strip_prefix("http://")
+            .unwrap_or(upstream)
+            .trim_end_matches('/')
+            .to_string();
+        let listener = std::net::TcpListener::bind("127.0.0.1:0").expect("binding the proxy");
+        listener.set_nonblocking(true).expect("nonblocking");
+        let addr = listener.local_addr().expect("proxy address");
+        let stop = Arc::new(AtomicBool::new(false));
+        let served = Arc::new(AtomicUsize::new(0));
+        let (stop2, served2) = (stop.clone(), served.clone());
+        let accept = std::thread::spawn(move || {
+            let mut accepted = 0;
+            while !stop2.load(Ordering::SeqCst) && accepted < Self::MAX_CONNECTIONS {
+                match listener.accept() {
+                    Ok((client, _)) => {
+                        accepted += 1;
+                        let (target, served) = (target.clone(), served2.clone());
+                        std::thread::spawn(move || {
+                            if Self::one_exchange(client, &target).is_ok() {
+                                served.fetch_add(1, Ordering::SeqCst);
+                            }
+                        });
+                    }
+                    Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
+                        std::thread::sleep(Duration::from_millis(2));
+                    }
+                    Err(_) => break,
+                }
+            }
+        });
+        ClosingProxy {
+            addr,
+            stop,
+            served,
+            accept: Some(accept),
+        }
+    }
+
+    /// The endpoint to give a client instead of the server's.
+    fn endpoint(&self) -> String {
+        format!("http://{}", self.addr)
+    }
+
+    /// Responses forwarded in full so far.
+    fn served(&self) -> usize {
+        self.served.load(std::sync::atomic::Ordering::SeqCst)
+    }
+
+    /// Forwards one request from `client` to a fresh connection to `target` and its response
+    /// back, then closes the client's connection (whatever it sent since stays unread).
+    fn one_exchange(client: std::net::TcpStream, target: &str) -> std::io::Result<()> {
+        use std::io::{BufReader, Write};
+        client.set_nonblocking(false)?;
+        let limit = Some(Duration::from_secs(60));
+        client.set_read_timeout(limit)?;
+        let server = std::net::TcpStream::connect(target)?;
+        server.set_read_timeout(limit)?;
+        let mut from_client = BufReader::new(client.try_clone()?);
+        let mut to_server = server.try_clone()?;
+        let (request, length, chunked) = http::head(&mut from_client, &mut to_server)?;
+        http::body(&mut from_client, &mut to_server, length, chunked, false)?;
+        to_server.flush()?;
+        let mut from_server = BufReader::new(server);
+        let mut to_client = client;
+        let (status, length, chunked) = http::head(&mut from_server, &mut to_client)?;
+        let code: u32 = status
+            .split_whitespace()
+            .nth(1)
+            .and_then(|c| c.parse().ok())
+            .unwrap_or(0);
+        let bodiless =
+            request.starts_with("HEAD ") || code / 100 == 1 || code == 204 || code == 304;
+        if !bodiless {
+            http::body(&mut from_server, &mut to_client, length, chunked, true)?;
+        }
+        to_client.flush()?;
+        // Long enough for a client reusing the connection to have started its next request.
+        std::thread::sleep(Duration::from_millis(5));
+        drop(from_client);
+        let _ = to_client.shutdown(std::net::Shutdown::Both);
+        Ok(())
+    }
+}
+
+impl Drop for ClosingProxy {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::SeqCst);
+        if let Some(t) = self.accept.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// An online round on S3 through a server that closes every connection after one response: the
+/// robots upload and the cloud acks, fuses and publishes both guides, each `fil` exiting 0 (a
+/// write to a closed connection is an error the exchange retries, never SIGPIPE's silent death).
+#[test]
+fn a_store_that_closes_connections_still_gets_every_guide() {
+    let Some((base, endpoint)) = s3_url() else {
+        return;
+    };
+    let d = workspace("exchange-s3-closing");
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |t| t.as_nanos());
+    let url = format!("{base}/closing-{nanos}");
+    let proxy = ClosingProxy::start(&endpoint);
+    let proxied = proxy.endpoint();
+    let env = [("AWS_ENDPOINT", proxied.as_str()), ("AWS_ALLOW_HTTP", "true")];
+    for (id, sensor) in [("a", "rgb"), ("b", "depth")] {
+        let data = format!("{sensor}.parquet");
+        let mut args = vec![
+            "robot",
+            "--exchange",
+            &url,
+            "--id",
+            id,
+            "--sensor",
+            sensor,
+            "--data",
+            &data,
+            "--no-guide",
+            "-o",
+            id,
+        ];
+        args.extend_from_slice(&TRAIN);
+        let out = ok_env(&d, &args, &env);
+        assert!(out.contains(&format!("uploaded {id}#1")), "{out}");
+    }
+    let mut args = cloud_args(&url, &[]);
+    args.push("--once");
+    let out = ok_env(&d, &args, &env);
+    assert!(
+        out.contains("2 accepted") && out.contains("published rgb/1, depth/1"),
+        "{out}"
+    );
+    assert!(
+        proxy.served() > 10,
+        "only {} responses went through the proxy",
+        proxy.served()
+    );
+    // Read back straight from the server: both guides are there, each from both uploads.
+    let ex = Exchange::open(&url).expect("opening the exchange");
+    for sensor in ["rgb", "depth"] {
+        let g = generations(&ex, sensor);
+        assert_eq!(g.len(), 1, "{sensor}: {g:?}");
+        assert_eq!(g[0].uploads.len(), 2, "{sensor}: {:?}", g[0]);
+    }
+}
+
+/// A store that does not answer (nothing listens on port 9 of this machine): `fil cloud serve`
+/// fails naming the URL, each cause of the error said once. Needs no S3 server.
+#[test]
+fn an_unreachable_store_is_named_with_each_cause_once() {
+    let d = workspace("exchange-unreachable");
+    let url = "s3://fil-nowhere/x";
+    let mut args = cloud_args(url, &[]);
+    args.push("--once");
+    let env = [
+        ("AWS_ENDPOINT", "http://127.0.0.1:9"),
+        ("AWS_ALLOW_HTTP", "true"),
+        ("AWS_ACCESS_KEY_ID", "fil-test"),
+        ("AWS_SECRET_ACCESS_KEY", "fil-test"),
+        ("AWS_REGION", "us-east-1"),
+    ];
+    let out = fil_env(&d, &args, &env);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{:?}: {err}", out.status);
+    assert!(err.contains(url), "the error does not name {url}: {err}");
+    assert_each_cause_once(&err);
+}

@@ -276,3 +276,76 @@ fn online_pipeline_runs_every_round_for_each_q() {
         summary(&second)
     );
 }
+
+/// Whether `pid` runs (a zombie or a missing entry does not).
+#[cfg(target_os = "linux")]
+fn running(pid: u32) -> bool {
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        Ok(stat) => !matches!(
+            stat.rsplit_once(") ").and_then(|(_, s)| s.chars().next()),
+            Some('Z') | Some('X') | None
+        ),
+        Err(_) => false,
+    }
+}
+
+/// A `fil run` killed with SIGKILL (no chance to stop anything itself) takes its running stage
+/// with it, and what the stage started: on Linux the stage's death signal ends the stage, and the
+/// runner's warden its process group. (Other systems get no such guarantee.)
+#[cfg(target_os = "linux")]
+#[test]
+fn a_runner_killed_with_sigkill_takes_its_stages_with_it() {
+    use std::process::{Command, Stdio};
+    use std::time::{Duration, Instant};
+    let d = scratch("pipeline-sigkill");
+    std::fs::write(
+        d.join("p.toml"),
+        r#"[stages.slow]
+cmd = ["sh", "-c", "sleep 30 & echo $! > child.pid; echo $$ > stage.pid; wait; echo done > out.txt"]
+outs = ["out.txt"]
+"#,
+    )
+    .expect("writing p.toml");
+    let mut runner = Command::new(env!("CARGO_BIN_EXE_fil"))
+        .args(["run", "p.toml"])
+        .current_dir(&d)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("spawn fil run");
+    let pid = |f: &str| -> Option<u32> {
+        std::fs::read_to_string(d.join(f))
+            .ok()
+            .and_then(|t| t.trim().parse().ok())
+    };
+    let t0 = Instant::now();
+    while (pid("stage.pid").is_none() || pid("child.pid").is_none())
+        && t0.elapsed() < Duration::from_secs(30)
+    {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let (Some(stage), Some(child)) = (pid("stage.pid"), pid("child.pid")) else {
+        let _ = runner.kill();
+        panic!("the stage never started");
+    };
+    assert!(running(stage) && running(child), "the stage ended early");
+    runner.kill().expect("kill -9 of fil run");
+    let _ = runner.wait();
+    let t0 = Instant::now();
+    while (running(stage) || running(child)) && t0.elapsed() < Duration::from_secs(5) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let (stage_alive, child_alive) = (running(stage), running(child));
+    // Leave nothing behind, whatever the outcome.
+    for (p, alive) in [(stage, stage_alive), (child, child_alive)] {
+        if alive {
+            let _ = Command::new("kill").args(["-KILL", &p.to_string()]).status();
+        }
+    }
+    assert!(!stage_alive, "the stage (pid {stage}) outlived the killed runner");
+    assert!(
+        !child_alive,
+        "the stage's child (pid {child}) outlived the killed runner"
+    );
+    assert!(!d.join("out.txt").exists(), "the stage finished");
+}

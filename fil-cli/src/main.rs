@@ -7,6 +7,7 @@
 
 mod args;
 mod cmd;
+mod out;
 mod pipeline;
 mod plot;
 mod preview;
@@ -88,22 +89,50 @@ fn step(r: fil_steps::Result<()>) -> anyhow::Result<()> {
     Ok(r?)
 }
 
-/// Dies quietly of SIGPIPE when the reader of stdout goes away (`fil inspect ... | head`), as the
-/// standard Unix tools do; Rust ignores the signal by default, which turns every later `println!`
-/// into a panic.
-#[cfg(unix)]
-fn default_sigpipe() {
-    // SAFETY: restores the default disposition of one signal, before any thread is started.
-    unsafe {
-        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+/// The error as one line: its message, then each cause that says something new. A cause whose
+/// text the line already holds is left out (libraries often repeat their source's message in
+/// their own), and a cause that begins with what the line ends with (`inspecting X` and
+/// `X: bad footer`) continues the line without saying it twice.
+fn error_line(err: &anyhow::Error) -> String {
+    let mut line = String::new();
+    for cause in err.chain() {
+        let text = cause.to_string();
+        let text = text.trim();
+        if text.is_empty() || line.contains(text) {
+            continue;
+        }
+        if line.is_empty() || text.contains(line.as_str()) {
+            line = text.to_string();
+            continue;
+        }
+        let rest = continuation(&line, text);
+        if !rest.is_empty() && !line.contains(rest) {
+            line.push_str(": ");
+            line.push_str(rest);
+        }
     }
+    line
 }
 
-#[cfg(not(unix))]
-fn default_sigpipe() {}
+/// What `text` adds to `line`: `text` without its longest leading segments (up to a `": "`)
+/// that `line` ends with, on a word boundary.
+fn continuation<'a>(line: &str, text: &'a str) -> &'a str {
+    let mut rest = text;
+    for (at, _) in text.match_indices(": ") {
+        let head = &text[..at];
+        let Some(before) = line.strip_suffix(head) else {
+            continue;
+        };
+        if before.is_empty() || before.ends_with([' ', ':', '(', '`', '\'', '"']) {
+            rest = &text[at + 2..];
+        }
+    }
+    rest
+}
 
 fn main() -> std::process::ExitCode {
-    default_sigpipe();
+    // SIGPIPE stays ignored (Rust's default): a closed stdout is handled where stdout is written
+    // (`out`), and a socket the server closed is an error the exchange retries.
     keep_large_blocks();
     // candle's elementwise thread pool spins while rayon (gemm, the conv kernels) works; on small
     // machines one elementwise thread is markedly faster. An explicit setting wins.
@@ -142,8 +171,66 @@ fn main() -> std::process::ExitCode {
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(err) => {
-            eprintln!("error: {err:#}");
+            eprintln!("error: {}", error_line(&err));
             std::process::ExitCode::FAILURE
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::error_line;
+
+    #[derive(Debug)]
+    struct E(&'static str, Option<Box<E>>);
+
+    impl std::fmt::Display for E {
+        fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+            f.write_str(self.0)
+        }
+    }
+
+    impl std::error::Error for E {
+        fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+            self.1.as_deref().map(|e| e as _)
+        }
+    }
+
+    fn chain(msgs: &[&'static str]) -> anyhow::Error {
+        let mut e: Option<Box<E>> = None;
+        for m in msgs.iter().rev() {
+            e = Some(Box::new(E(m, e)));
+        }
+        anyhow::Error::new(*e.expect("one message"))
+    }
+
+    #[test]
+    fn a_chain_that_repeats_its_sources_prints_each_once() {
+        let e = chain(&[
+            "exchange s3://b/x: list uploads/: Generic S3 error: connect: refused",
+            "Generic S3 error: connect: refused",
+            "connect: refused",
+            "refused",
+        ]);
+        assert_eq!(
+            error_line(&e),
+            "exchange s3://b/x: list uploads/: Generic S3 error: connect: refused"
+        );
+    }
+
+    #[test]
+    fn a_cause_naming_what_its_parent_ends_with_continues_the_line() {
+        let e = anyhow::Error::new(E("/d/f.parquet: bad footer", None))
+            .context("inspecting /d/f.parquet");
+        assert_eq!(error_line(&e), "inspecting /d/f.parquet: bad footer");
+    }
+
+    #[test]
+    fn causes_that_say_something_new_are_all_kept() {
+        let e = chain(&["reading a.toml", "line 3", "expected `=`"]);
+        assert_eq!(error_line(&e), "reading a.toml: line 3: expected `=`");
+        // A word that merely ends like the head is no repetition.
+        let e = anyhow::Error::new(E("data: missing", None)).context("writing metadata");
+        assert_eq!(error_line(&e), "writing metadata: data: missing");
     }
 }

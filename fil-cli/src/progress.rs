@@ -52,7 +52,7 @@ impl fil_steps::progress::Observer for Terminal {
         log(line);
     }
     fn print(&self, line: &str) {
-        println!("{line}");
+        crate::out::line_or_exit(line);
     }
     fn bar(&self, len: u64, what: &str) -> Option<Box<dyn fil_steps::progress::Bar>> {
         is_tty().then(|| Box::new(StepBar(bar(len, what))) as Box<dyn fil_steps::progress::Bar>)

@@ -4,7 +4,8 @@ use crate::bail;
 use crate::error::{Context, Result};
 use crate::progress;
 use clap::{Args, ValueEnum};
-use fil_formats::{model_hash, read_model_integrity, write_model, StoreDtype};
+use fil_formats::{model_hash, read_model_integrity, write_model, FrameReader, StoreDtype};
+use fil_train::Policy;
 use std::path::PathBuf;
 
 /// Storage precision of an upload.
@@ -21,9 +22,24 @@ pub enum Dtype {
 pub struct ExportArgs {
     /// The robot's private model.
     pub model: PathBuf,
-    /// The private dataset it was trained on (only to report the bytes that stay home).
+    /// The private dataset it was trained on: the upload then carries the domain statistics of
+    /// the model's features over it (`provenance.domain`: mean, PCA basis, score quantiles; a few
+    /// KB, never a frame), which `fuse-label --method domain-median|abstain` weight teachers by;
+    /// and the bytes that stay home are reported.
     #[arg(long)]
     pub data: Option<PathBuf>,
+    /// The hidden fully connected layer whose output describes the domain (`fc0` is the first).
+    #[arg(long, default_value_t = 0)]
+    pub domain_layer: usize,
+    /// Principal directions kept in the domain statistics.
+    #[arg(long, default_value_t = fil_train::domain::DEFAULT_DIRECTIONS)]
+    pub domain_directions: usize,
+    /// Send no domain statistics, even with `--data` (the paper's upload: parameters only).
+    #[arg(long)]
+    pub no_domain: bool,
+    /// Inference batch size (domain statistics).
+    #[arg(long, default_value_t = 64)]
+    pub batch: usize,
     /// Storage precision.
     #[arg(long, value_enum, default_value = "f32")]
     pub dtype: Dtype,
@@ -80,6 +96,10 @@ verified; retrain it, or pass --no-verify to export it unverified",
             ),
         }
     }
+    let domain = match (&a.data, a.no_domain) {
+        (Some(d), false) => Some(domain_stats(a, d)?),
+        _ => None,
+    };
     let hash = model_hash(&tensors);
     let dtype = match a.dtype {
         Dtype::F32 => StoreDtype::F32,
@@ -90,6 +110,9 @@ verified; retrain it, or pass --no-verify to export it unverified",
             "export".into(),
             serde_json::json!({"content_hash": hash, "dtype": format!("{:?}", a.dtype).to_lowercase()}),
         );
+        if let Some(d) = &domain {
+            p.insert("domain".into(), serde_json::to_value(d)?);
+        }
     }
     write_model(&a.output, &meta, &tensors, dtype)
         .with_context(|| format!("writing {}", a.output.display()))?;
@@ -104,6 +127,12 @@ verified; retrain it, or pass --no-verify to export it unverified",
         a.dtype,
         &hash[..16.min(hash.len())]
     );
+    if let Some(d) = &domain {
+        line.push_str(&format!(
+            "; domain statistics of fc{} over {} frames ({} directions, score quantiles {:.2}/{:.2}/{:.2})",
+            d.layer, d.frames, d.basis.len(), d.quantiles[0], d.quantiles[1], d.quantiles[2]
+        ));
+    }
     if let Some(home) = home {
         line.push_str(&format!(
             "; private data staying home: {} bytes ({:.1}x the upload)",
@@ -114,4 +143,27 @@ verified; retrain it, or pass --no-verify to export it unverified",
     progress::print(&line);
     progress::log(format!("-> {}", a.output.display()));
     Ok(())
+}
+
+/// The domain statistics of the model's features over its own training data.
+fn domain_stats(a: &ExportArgs, data: &std::path::Path) -> Result<fil_train::DomainStats> {
+    let (policy, _) =
+        Policy::load(&a.model).with_context(|| format!("loading {}", a.model.display()))?;
+    let reader =
+        FrameReader::open(data).with_context(|| format!("opening {}", data.display()))?;
+    reader
+        .verify()
+        .with_context(|| format!("verifying {}", data.display()))?;
+    let feats = fil_train::predict_dataset_features(&policy, &reader, a.batch, a.domain_layer)
+        .with_context(|| {
+            format!(
+                "running {} on its training data {}",
+                a.model.display(),
+                data.display()
+            )
+        })?;
+    let dim = feats.first().map_or(0, |f| f.features.len());
+    let flat: Vec<f32> = feats.iter().flat_map(|f| f.features.iter().copied()).collect();
+    fil_train::DomainStats::fit(&flat, dim, a.domain_directions, a.domain_layer)
+        .with_context(|| format!("describing the domain of {} on {}", a.model.display(), data.display()))
 }

@@ -6,7 +6,7 @@ use crate::progress;
 use crate::stats::errors;
 use clap::Args;
 use fil_formats::{FrameReader, FusionRow, FusionTable};
-use fil_train::{fuse, spread, FusionRule, Policy};
+use fil_train::{fuse, spread, weighted_median, DomainStats, FusionMethod, FusionRule, Policy};
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::PathBuf;
 
@@ -19,10 +19,17 @@ pub struct FuseArgs {
     /// Uploaded private models (any number, any sensors, several per sensor allowed).
     #[arg(long, required = true, num_args = 1..)]
     pub models: Vec<PathBuf>,
-    /// Fusion rule: median (the paper's), mean, trimmed-mean:F, weighted:W1,W2,...
+    /// Fusion method: median (the paper's), mean, trimmed-mean:F, weighted:W1,W2,..;
+    /// domain-median (each teacher weighted per scene by how close the scene is to its training
+    /// domain: uploads exported with --data), abstain[:SCORE,TAU] (teachers beyond SCORE x their
+    /// 99th-percentile domain score abstain; scenes whose others span more than TAU are left out),
+    /// crh[:ITERATIONS] (label-free truth discovery per style of scene), calibrated:K (teachers
+    /// weighted per style by their error on K labelled scenes of --truth), oracle (the withheld
+    /// truth: the ceiling, not available to a real cloud).
     #[arg(long, default_value = "median")]
-    pub method: FusionRule,
-    /// Withheld ground truth (`fil render --truth-out`) to score the pseudo-labels.
+    pub method: FusionMethod,
+    /// Withheld ground truth (`fil render --truth-out`) to score the pseudo-labels (and the
+    /// labelled scenes of `calibrated`, the labels of `oracle`).
     #[arg(long)]
     pub truth: Option<PathBuf>,
     /// Where to save the scoring table as JSON (default: beside the output, `<out>.quality.json`).
@@ -101,16 +108,33 @@ pub fn fuse_rows(
     preds: &[BTreeMap<String, f32>],
     rule: &FusionRule,
 ) -> Result<Vec<FusionRow>> {
+    rows_from(scenes, preds, |_, present| {
+        fuse(&present.iter().map(|p| p.1).collect::<Vec<_>>(), rule).map(Some)
+    })
+}
+
+/// One fusion row per scene: `label(scene index, [(teacher, prediction)])` gives the label of a
+/// scene some teacher predicted (`None`: left out); the spread and count are of every prediction.
+fn rows_from(
+    scenes: &[String],
+    preds: &[BTreeMap<String, f32>],
+    mut label: impl FnMut(usize, &[(usize, f32)]) -> std::result::Result<Option<f32>, fil_train::TrainError>,
+) -> Result<Vec<FusionRow>> {
     let mut rows = Vec::with_capacity(scenes.len());
-    for scene in scenes {
+    for (i, scene) in scenes.iter().enumerate() {
         let predictions: Vec<Option<f32>> = preds.iter().map(|p| p.get(scene).copied()).collect();
-        let present: Vec<f32> = predictions.iter().flatten().copied().collect();
+        let present: Vec<(usize, f32)> = predictions
+            .iter()
+            .enumerate()
+            .filter_map(|(k, p)| p.map(|p| (k, p)))
+            .collect();
         let (fused, spread) = if present.is_empty() {
             (None, None)
         } else {
-            let f = fuse(&present, rule).with_context(|| format!("fusing scene {scene}"))?;
-            let s = spread(&present).with_context(|| format!("fusing scene {scene}"))?;
-            (Some(f), Some(s))
+            let values: Vec<f32> = present.iter().map(|p| p.1).collect();
+            let s = spread(&values).with_context(|| format!("fusing scene {scene}"))?;
+            let f = label(i, &present).with_context(|| format!("fusing scene {scene}"))?;
+            (f, Some(s))
         };
         rows.push(FusionRow {
             scene_id: scene.clone(),
@@ -121,6 +145,217 @@ pub fn fuse_rows(
         });
     }
     Ok(rows)
+}
+
+/// What the cloud knows about its scenes and teachers when it fuses.
+pub struct Evidence<'a> {
+    /// Scene ids, in the dataset's row order.
+    pub scenes: &'a [String],
+    /// Each scene's style (the cloud recorded its own scenes: the clusters of `crh` and
+    /// `calibrated`, and the rows of the per-style scores).
+    pub styles: &'a [String],
+    /// Each teacher's predictions by scene.
+    pub preds: &'a [BTreeMap<String, f32>],
+    /// Each teacher's domain statistics and its domain score of each scene (uploads with them).
+    pub domain: Option<&'a [(DomainStats, BTreeMap<String, f32>)]>,
+    /// The withheld truth by scene, where given.
+    pub truth: Option<&'a BTreeMap<String, f32>>,
+    /// Seed (the choice of the calibration scenes).
+    pub seed: u64,
+}
+
+/// Labels fused by a [`FusionMethod`], with what each teacher weighed.
+pub struct Fused {
+    /// One row per scene.
+    pub rows: Vec<FusionRow>,
+    /// Per style, each teacher's mean share of the weight over the style's labelled scenes
+    /// (for the per-scene rules, an equal share of the teachers present).
+    pub weights: BTreeMap<String, Vec<f64>>,
+    /// Scenes some teacher predicted that were left without a label (abstention).
+    pub left_out: usize,
+    /// Scenes of the truth the method used as labelled (calibration), by id.
+    pub labelled: BTreeSet<String>,
+}
+
+/// Fuses the evidence by `method`.
+pub fn fuse_method(ev: &Evidence<'_>, method: &FusionMethod) -> Result<Fused> {
+    let teachers = ev.preds.len();
+    let clusters: Vec<String> = ev.styles.iter().cloned().collect::<BTreeSet<_>>().into_iter().collect();
+    let cluster_of: Vec<usize> = ev
+        .styles
+        .iter()
+        .map(|s| clusters.iter().position(|c| c == s).unwrap_or(0))
+        .collect();
+    // Per scene: each teacher's weight (None: the rule weighs the teachers present equally).
+    let mut scene_weights: Vec<Option<Vec<f64>>> = vec![None; ev.scenes.len()];
+    let mut labelled = BTreeSet::new();
+    let domain = |what: &str| {
+        ev.domain.with_context(|| {
+            format!(
+                "--method {what} weighs each teacher by its domain statistics, which these uploads \
+do not carry: export each with `fil export-weights MODEL --data ITS_TRAINING_DATA`"
+            )
+        })
+    };
+    let truth = |what: &str| {
+        ev.truth
+            .with_context(|| format!("--method {what} needs --truth (the cloud's labelled scenes)"))
+    };
+    let rows = match method {
+        FusionMethod::Rule(rule) => fuse_rows(ev.scenes, ev.preds, rule)?,
+        FusionMethod::DomainMedian | FusionMethod::Abstain { .. } => {
+            let d = domain(&method.to_string())?;
+            let (limit, tau) = match method {
+                FusionMethod::Abstain { score, tau } => (Some(*score), *tau),
+                _ => (None, f64::INFINITY),
+            };
+            rows_from(ev.scenes, ev.preds, |i, present| {
+                let scene = &ev.scenes[i];
+                let mut w = vec![0.0; teachers];
+                let (mut vals, mut ws) = (Vec::new(), Vec::new());
+                for &(k, v) in present {
+                    let (stats, scores) = &d[k];
+                    let s = scores.get(scene).copied().unwrap_or(f32::INFINITY);
+                    if let Some(limit) = limit {
+                        if f64::from(s) > limit * f64::from(stats.quantiles[2]) {
+                            continue;
+                        }
+                    }
+                    // Floored so that a scene every teacher finds strange still gets the
+                    // least strange one's label.
+                    w[k] = stats.weight(s).max(1e-300);
+                    vals.push(v);
+                    ws.push(w[k]);
+                }
+                if vals.is_empty() {
+                    return Ok(None);
+                }
+                let (lo, hi) = vals.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(l, h), &v| (l.min(v), h.max(v)));
+                if f64::from(hi - lo) > tau {
+                    return Ok(None);
+                }
+                scene_weights[i] = Some(w);
+                weighted_median(&vals, &ws).map(Some)
+            })?
+        }
+        FusionMethod::Crh { iterations } => {
+            let table: Vec<Vec<Option<f32>>> = ev
+                .scenes
+                .iter()
+                .map(|s| ev.preds.iter().map(|p| p.get(s).copied()).collect())
+                .collect();
+            let out = fil_train::crh(&table, &cluster_of, clusters.len(), *iterations)
+                .context("truth discovery (crh)")?;
+            for (i, c) in cluster_of.iter().enumerate() {
+                scene_weights[i] = Some(
+                    (0..teachers)
+                        .map(|k| if table[i][k].is_some() { out.weights[*c][k] } else { 0.0 })
+                        .collect(),
+                );
+            }
+            rows_from(ev.scenes, ev.preds, |i, _| Ok(out.labels[i]))?
+        }
+        FusionMethod::Calibrated { scenes: k } => {
+            let t = truth(&method.to_string())?;
+            labelled = calibration_scenes(ev.scenes, t, *k, ev.seed);
+            // Each teacher's MAE per cluster on the labelled scenes, and overall (for a cluster
+            // with fewer than 3 of them).
+            let mut err = vec![vec![(0f64, 0u64); teachers]; clusters.len() + 1];
+            for (i, scene) in ev.scenes.iter().enumerate() {
+                if !labelled.contains(scene) {
+                    continue;
+                }
+                let y = t[scene];
+                for (k, p) in ev.preds.iter().enumerate() {
+                    if let Some(v) = p.get(scene) {
+                        for c in [cluster_of[i], clusters.len()] {
+                            err[c][k].0 += f64::from((v - y).abs());
+                            err[c][k].1 += 1;
+                        }
+                    }
+                }
+            }
+            let weight_of = |c: usize, k: usize| -> f64 {
+                let (s, n) = if err[c][k].1 >= 3 { err[c][k] } else { err[clusters.len()][k] };
+                if n == 0 {
+                    1.0
+                } else {
+                    1.0 / (s / n as f64 + 0.01).powi(2)
+                }
+            };
+            rows_from(ev.scenes, ev.preds, |i, present| {
+                let scene = &ev.scenes[i];
+                if labelled.contains(scene) {
+                    scene_weights[i] = Some(vec![1.0 / teachers as f64; teachers]);
+                    return Ok(Some(t[scene]));
+                }
+                let mut w = vec![0.0; teachers];
+                let vals: Vec<f32> = present.iter().map(|p| p.1).collect();
+                let ws: Vec<f64> = present
+                    .iter()
+                    .map(|&(k, _)| {
+                        w[k] = weight_of(cluster_of[i], k);
+                        w[k]
+                    })
+                    .collect();
+                scene_weights[i] = Some(w);
+                weighted_median(&vals, &ws).map(Some)
+            })?
+        }
+        FusionMethod::Oracle => {
+            let t = truth("oracle")?;
+            rows_from(ev.scenes, ev.preds, |i, _| Ok(t.get(&ev.scenes[i]).copied()))?
+        }
+    };
+    // Mean share of the weight per style, over the scenes that got a label.
+    let mut weights: BTreeMap<String, (Vec<f64>, u64)> = BTreeMap::new();
+    for (i, row) in rows.iter().enumerate() {
+        if row.fused.is_none() {
+            continue;
+        }
+        let w = scene_weights[i].clone().unwrap_or_else(|| {
+            row.predictions.iter().map(|p| if p.is_some() { 1.0 } else { 0.0 }).collect()
+        });
+        let total: f64 = w.iter().sum();
+        if total <= 0.0 {
+            continue;
+        }
+        let e = weights
+            .entry(ev.styles[i].clone())
+            .or_insert_with(|| (vec![0.0; teachers], 0));
+        for (acc, x) in e.0.iter_mut().zip(&w) {
+            *acc += x / total;
+        }
+        e.1 += 1;
+    }
+    let weights = weights
+        .into_iter()
+        .map(|(s, (w, n))| (s, w.into_iter().map(|x| x / n.max(1) as f64).collect()))
+        .collect();
+    let left_out = rows.iter().filter(|r| r.n_models > 0 && r.fused.is_none()).count();
+    Ok(Fused {
+        rows,
+        weights,
+        left_out,
+        labelled,
+    })
+}
+
+/// The `k` labelled scenes of the calibration set: the scenes with a withheld label, ordered by a
+/// hash of the seed and the scene id (a seeded, style-blind sample), the first `k`.
+fn calibration_scenes(
+    scenes: &[String],
+    truth: &BTreeMap<String, f32>,
+    k: usize,
+    seed: u64,
+) -> BTreeSet<String> {
+    let mut keyed: Vec<(String, &String)> = scenes
+        .iter()
+        .filter(|s| truth.contains_key(*s))
+        .map(|s| (fil_formats::hash::sha256_hex(format!("{seed}:{s}").as_bytes()), s))
+        .collect();
+    keyed.sort();
+    keyed.into_iter().take(k).map(|(_, s)| s.clone()).collect()
 }
 
 /// Scene × model predictions that are absent (a model produced no output for that scene).
@@ -227,26 +462,72 @@ pub fn fuse_named(a: &FuseArgs, names: Option<&InputNames>) -> Result<()> {
         }
     }
     let corrupt = parse_corruptions(&a.corrupt, &ids)?;
-    let scenes: Vec<String> = reader
-        .read_meta()?
-        .into_iter()
-        .map(|(m, _)| m.scene_id)
-        .collect();
+    // Each upload's domain statistics, where it carries them (all or none are used).
+    let mut stats: Vec<Option<DomainStats>> = Vec::new();
+    for (path, _) in &policies {
+        stats.push(domain_of(path)?);
+    }
+    let use_domain = stats.iter().all(Option::is_some);
+    if a.method.needs_domain() && !use_domain {
+        let missing: Vec<String> = policies
+            .iter()
+            .zip(&stats)
+            .filter(|(_, s)| s.is_none())
+            .map(|((p, _), _)| p.display().to_string())
+            .collect();
+        bail!(
+            "--method {} weighs each teacher by the domain statistics of its upload, which {} do(es) \
+not carry: export each with `fil export-weights MODEL --data ITS_TRAINING_DATA`",
+            a.method,
+            missing.join(", ")
+        );
+    }
+    if a.method.needs_truth() && a.truth.is_none() {
+        bail!("--method {} needs --truth (the cloud's labelled scenes)", a.method);
+    }
+    let meta = reader.read_meta()?;
+    let scenes: Vec<String> = meta.iter().map(|(m, _)| m.scene_id.clone()).collect();
+    let styles: Vec<String> = meta.iter().map(|(m, _)| m.style.clone()).collect();
+    drop(meta);
     let scene_index: BTreeMap<&str, u64> = scenes
         .iter()
         .enumerate()
         .map(|(i, s)| (s.as_str(), i as u64))
         .collect();
     let mut preds: Vec<BTreeMap<String, f32>> = Vec::new();
-    for ((path, policy), id) in policies.iter().zip(&ids) {
-        let predicted =
-            fil_train::predict_dataset(policy, &reader, a.batch).with_context(|| {
-                format!(
-                    "running model {id} ({}) on {}",
-                    path.display(),
-                    a.data.display()
-                )
-            })?;
+    let mut domain: Vec<(DomainStats, BTreeMap<String, f32>)> = Vec::new();
+    for (((path, policy), id), st) in policies.iter().zip(&ids).zip(&stats) {
+        let context = || {
+            format!(
+                "running model {id} ({}) on {}",
+                path.display(),
+                a.data.display()
+            )
+        };
+        let predicted: Vec<(String, f32)> = match st.as_ref().filter(|_| use_domain) {
+            Some(st) => {
+                let feats =
+                    fil_train::predict_dataset_features(policy, &reader, a.batch, st.layer)
+                        .with_context(context)?;
+                if let Some(f) = feats.iter().find(|f| f.features.len() != st.dim()) {
+                    bail!(
+                        "{}: its domain statistics describe features of width {}, its layer fc{} gives {} (scene {})",
+                        path.display(),
+                        st.dim(),
+                        st.layer,
+                        f.features.len(),
+                        f.scene_id
+                    );
+                }
+                let scores = feats
+                    .iter()
+                    .map(|f| (f.scene_id.clone(), st.score(&f.features)))
+                    .collect();
+                domain.push((st.clone(), scores));
+                feats.into_iter().map(|f| (f.scene_id, f.steering)).collect()
+            }
+            None => fil_train::predict_dataset(policy, &reader, a.batch).with_context(context)?,
+        };
         if let Some((scene, v)) = predicted.iter().find(|(_, v)| !v.is_finite()) {
             bail!(
                 "{}: model {id} predicts the non-finite steering {v} for scene {scene} of {}",
@@ -266,13 +547,25 @@ pub fn fuse_named(a: &FuseArgs, names: Option<&InputNames>) -> Result<()> {
         }
         preds.push(p);
     }
-    let rows = fuse_rows(&scenes, &preds, &a.method)
+    let truth = match &a.truth {
+        Some(t) => Some(read_truth(t, &scenes)?),
+        None => None,
+    };
+    let ev = Evidence {
+        scenes: &scenes,
+        styles: &styles,
+        preds: &preds,
+        domain: use_domain.then_some(domain.as_slice()),
+        truth: truth.as_ref(),
+        seed: a.seed,
+    };
+    let fused = fuse_method(&ev, &a.method)
         .with_context(|| format!("fusing the predictions of {}", ids.join(", ")))?;
-    let unlabeled = rows.iter().filter(|r| r.fused.is_none()).count();
+    let unlabeled = fused.rows.iter().filter(|r| r.fused.is_none()).count();
     let table = FusionTable {
         model_ids: ids.clone(),
         method: a.method.to_string(),
-        rows,
+        rows: fused.rows.clone(),
         extra: serde_json::json!({
             "data": names.map_or_else(|| a.data.display().to_string(), |n| n.data.clone()),
             "dataset_hash": reader.info().content_hash,
@@ -282,12 +575,15 @@ pub fn fuse_named(a: &FuseArgs, names: Option<&InputNames>) -> Result<()> {
             ),
             "missing_predictions": table_missing(&preds, scenes.len()),
             "scenes_without_label": unlabeled,
+            "scenes_left_out": fused.left_out,
+            "labelled_scenes_used": fused.labelled.len(),
+            "teacher_weight_by_style": fused.weights,
             "corrupted": corrupt.iter().map(|(k, v)| format!("{k}:{v:?}")).collect::<Vec<_>>(),
         }),
     };
     let mut outputs = fil_formats::OutputSet::new();
-    if let Some(truth) = &a.truth {
-        let q = quality(truth, &scenes, &ids, &preds)?;
+    if let (Some(truth_path), Some(labels)) = (&a.truth, &truth) {
+        let q = quality(truth_path, labels, &ev, &ids, &a.method, &fused)?;
         let qpath = quality_path(a);
         let text = serde_json::to_string_pretty(&q)? + "\n";
         let staged = outputs
@@ -306,77 +602,189 @@ pub fn fuse_named(a: &FuseArgs, names: Option<&InputNames>) -> Result<()> {
         .commit()
         .with_context(|| format!("writing {}", a.output.display()))?;
     progress::log(format!(
-        "fused {} scenes from {} models by {} ({} scenes without any prediction) -> {}",
+        "fused {} scenes from {} models by {} ({} scenes without a label, {} of them left out) -> {}",
         scenes.len(),
         ids.len(),
         a.method,
         unlabeled,
+        fused.left_out,
         a.output.display()
     ));
     Ok(())
 }
 
-/// Scores every single model and every fusion rule against the withheld ground truth.
-fn quality(
-    truth: &std::path::Path,
-    scenes: &[String],
-    ids: &[String],
-    preds: &[BTreeMap<String, f32>],
-) -> Result<serde_json::Value> {
+/// The domain statistics an upload carries (`provenance.domain`), checked; `None` if it has none.
+fn domain_of(path: &std::path::Path) -> Result<Option<DomainStats>> {
+    let (meta, _) =
+        fil_formats::read_model(path).with_context(|| format!("reading {}", path.display()))?;
+    let Some(d) = meta.provenance.get("domain") else {
+        return Ok(None);
+    };
+    let stats: DomainStats = serde_json::from_value(d.clone())
+        .with_context(|| format!("{}: provenance.domain is not domain statistics", path.display()))?;
+    stats
+        .check()
+        .with_context(|| format!("{}: provenance.domain", path.display()))?;
+    Ok(Some(stats))
+}
+
+/// The withheld labels of `truth` by scene id; at least one of them for a scene of the data.
+fn read_truth(truth: &std::path::Path, scenes: &[String]) -> Result<BTreeMap<String, f32>> {
     let t = FrameReader::open(truth).with_context(|| format!("opening {}", truth.display()))?;
     let labels: BTreeMap<String, f32> = t
-        .read_meta()?
+        .read_meta()
+        .with_context(|| format!("reading {}", truth.display()))?
         .into_iter()
         .filter_map(|(m, l)| l.map(|l| (m.scene_id, l.steering)))
         .collect();
-    let shared = scenes.iter().filter(|s| labels.contains_key(*s)).count();
-    if shared == 0 {
+    if !scenes.iter().any(|s| labels.contains_key(s)) {
         bail!(
             "{}: its labels are for other scenes (none of the data's scene ids)",
             truth.display()
         );
     }
-    let mut sources = Vec::new();
-    for (id, p) in ids.iter().zip(preds) {
-        let (mae, rmse, n) = errors(
-            p.iter()
-                .filter_map(|(s, v)| labels.get(s).map(|t| (*v, *t))),
-        );
-        sources.push(serde_json::json!({"source": id, "kind": "model", "mae": mae, "rmse": rmse, "scenes": n}));
+    Ok(labels)
+}
+
+/// The fusion methods the quality table scores beside the one chosen: the per-scene rules, CRH,
+/// calibration at several budgets and, where the uploads carry domain statistics, the domain rules.
+fn scored_methods(domain: bool) -> Vec<FusionMethod> {
+    let mut m: Vec<FusionMethod> = ["median", "mean", "trimmed-mean:0.2", "crh:10", "calibrated:20", "calibrated:100", "calibrated:400"]
+        .iter()
+        .filter_map(|s| s.parse().ok())
+        .collect();
+    if domain {
+        m.push(FusionMethod::DomainMedian);
+        m.push(FusionMethod::Abstain { score: 1.0, tau: 0.3 });
     }
-    let rules = ["median", "mean", "trimmed-mean:0.2"];
-    for r in rules {
-        let rule: FusionRule = r.parse().map_err(crate::StepError::msg)?;
-        let rows = fuse_rows(scenes, preds, &rule)?;
-        let (mae, rmse, n) = errors(rows.iter().filter_map(|row| {
-            row.fused
-                .and_then(|f| labels.get(&row.scene_id).map(|t| (f, *t)))
-        }));
-        sources.push(serde_json::json!({"source": r, "kind": "fusion", "mae": mae, "rmse": rmse, "scenes": n}));
+    m
+}
+
+/// MAE, RMSE and count of `(prediction, truth)` pairs, overall and per style.
+fn scored(
+    pairs: impl Iterator<Item = (usize, f32, f32)>,
+    styles: &[String],
+) -> (serde_json::Value, BTreeMap<String, f64>) {
+    let pairs: Vec<(usize, f32, f32)> = pairs.collect();
+    let (mae, rmse, n) = errors(pairs.iter().map(|p| (p.1, p.2)));
+    let mut by: BTreeMap<String, Vec<(f32, f32)>> = BTreeMap::new();
+    for &(i, p, t) in &pairs {
+        by.entry(styles[i].clone()).or_default().push((p, t));
+    }
+    let by_style = by
+        .into_iter()
+        .map(|(s, v)| (s, errors(v.into_iter()).0))
+        .collect::<BTreeMap<_, _>>();
+    (serde_json::json!({"mae": mae, "rmse": rmse, "scenes": n}), by_style)
+}
+
+/// Scores every single model and every fusion method against the withheld ground truth, overall
+/// and per style, with the chosen method's teacher weights per style and the scenes it left out.
+fn quality(
+    truth: &std::path::Path,
+    labels: &BTreeMap<String, f32>,
+    ev: &Evidence<'_>,
+    ids: &[String],
+    chosen: &FusionMethod,
+    fused: &Fused,
+) -> Result<serde_json::Value> {
+    let shared = ev.scenes.iter().filter(|s| labels.contains_key(*s)).count();
+    let index: BTreeMap<&str, usize> = ev
+        .scenes
+        .iter()
+        .enumerate()
+        .map(|(i, s)| (s.as_str(), i))
+        .collect();
+    let entry = |source: String, kind: &str, pairs: Vec<(usize, f32, f32)>| {
+        let (mut v, by_style) = scored(pairs.into_iter(), ev.styles);
+        v["source"] = source.into();
+        v["kind"] = kind.into();
+        v["mae_by_style"] = serde_json::to_value(by_style).unwrap_or_default();
+        v
+    };
+    let mut sources = Vec::new();
+    for (id, p) in ids.iter().zip(ev.preds) {
+        let pairs = p
+            .iter()
+            .filter_map(|(s, v)| Some((*index.get(s.as_str())?, *v, *labels.get(s)?)))
+            .collect();
+        sources.push(entry(id.clone(), "model", pairs));
+    }
+    let score_rows = |rows: &[FusionRow], skip: &BTreeSet<String>| -> Vec<(usize, f32, f32)> {
+        rows.iter()
+            .enumerate()
+            .filter(|(_, r)| !skip.contains(&r.scene_id))
+            .filter_map(|(i, r)| Some((i, r.fused?, *labels.get(&r.scene_id)?)))
+            .collect()
+    };
+    let mut methods = scored_methods(ev.domain.is_some());
+    if !methods.contains(chosen) && *chosen != FusionMethod::Oracle {
+        methods.push(chosen.clone());
+    }
+    for m in methods {
+        let f = if &m == chosen {
+            None
+        } else {
+            Some(fuse_method(ev, &m)?)
+        };
+        let f = f.as_ref().unwrap_or(fused);
+        // Calibration scenes are labelled with the truth itself: scored on the others only.
+        let mut v = entry(m.to_string(), "fusion", score_rows(&f.rows, &f.labelled));
+        v["scenes_left_out"] = f.left_out.into();
+        v["teacher_weight_by_style"] = serde_json::to_value(&f.weights)?;
+        sources.push(v);
     }
     let mean_label = labels.values().map(|v| f64::from(*v)).sum::<f64>() / labels.len() as f64;
-    let (mae, rmse, n) = errors(labels.values().map(|t| (mean_label as f32, *t)));
-    sources.push(serde_json::json!({"source": "predict-the-mean", "kind": "baseline", "mae": mae, "rmse": rmse, "scenes": n}));
-    Ok(
-        serde_json::json!({"truth": truth.display().to_string(), "scenes_scored": shared, "sources": sources}),
-    )
+    let pairs = ev
+        .scenes
+        .iter()
+        .enumerate()
+        .filter_map(|(i, s)| Some((i, mean_label as f32, *labels.get(s)?)))
+        .collect();
+    sources.push(entry("predict-the-mean".into(), "baseline", pairs));
+    Ok(serde_json::json!({
+        "truth": truth.display().to_string(),
+        "scenes_scored": shared,
+        "method": chosen.to_string(),
+        "teachers": ids,
+        "teacher_weight_by_style": fused.weights,
+        "scenes_left_out": fused.left_out,
+        "sources": sources,
+    }))
 }
 
 /// The scoring table as aligned text.
 fn quality_table(q: &serde_json::Value) -> String {
+    let sources: Vec<&serde_json::Value> = q["sources"].as_array().into_iter().flatten().collect();
+    let styles: BTreeSet<String> = sources
+        .iter()
+        .filter_map(|r| r["mae_by_style"].as_object())
+        .flat_map(|m| m.keys().cloned())
+        .collect();
     let mut s = format!(
-        "{:<24} {:<9} {:>8} {:>8} {:>7}\n",
+        "{:<24} {:<9} {:>8} {:>8} {:>7}",
         "source", "kind", "MAE", "RMSE", "scenes"
     );
-    for row in q["sources"].as_array().into_iter().flatten() {
+    for st in &styles {
+        s.push_str(&format!(" {:>11}", st.chars().take(11).collect::<String>()));
+    }
+    s.push('\n');
+    for row in sources {
         s.push_str(&format!(
-            "{:<24} {:<9} {:>8.4} {:>8.4} {:>7}\n",
+            "{:<24} {:<9} {:>8.4} {:>8.4} {:>7}",
             row["source"].as_str().unwrap_or(""),
             row["kind"].as_str().unwrap_or(""),
             row["mae"].as_f64().unwrap_or(f64::NAN),
             row["rmse"].as_f64().unwrap_or(f64::NAN),
             row["scenes"].as_u64().unwrap_or(0)
         ));
+        for st in &styles {
+            s.push_str(&format!(
+                " {:>11.4}",
+                row["mae_by_style"][st.as_str()].as_f64().unwrap_or(f64::NAN)
+            ));
+        }
+        s.push('\n');
     }
     s
 }

@@ -5,6 +5,8 @@
 //! Both commands go through these functions, so a replay runs exactly what the cloud ran.
 
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::{Duration, Instant};
 
 use crate::bail;
 use crate::error::{Context, Result};
@@ -194,6 +196,25 @@ pub fn tag(inputs: &[GenerationInput], cloud_data_hash: &str) -> Result<String> 
     Ok(fil_formats::sha256_hex(source.as_bytes())[..16].to_string())
 }
 
+/// Nanoseconds this process has spent in [`fuse_uploads`] and [`train_guide`], all threads.
+static WORK_NANOS: AtomicU64 = AtomicU64::new(0);
+
+/// The time this process has spent fusing uploads and training guides so far ([`fuse_uploads`],
+/// [`train_guide`]; failed calls included): the difference across a cloud pass is the pass's own
+/// fusion and training, measured within it (`fil bench exchange`).
+pub fn work_time() -> Duration {
+    Duration::from_nanos(WORK_NANOS.load(Ordering::SeqCst))
+}
+
+/// Runs `f`, adding its wall time to [`work_time`].
+fn timed<T>(f: impl FnOnce() -> T) -> T {
+    let t0 = Instant::now();
+    let out = f();
+    let nanos = u64::try_from(t0.elapsed().as_nanos()).unwrap_or(u64::MAX);
+    WORK_NANOS.fetch_add(nanos, Ordering::SeqCst);
+    out
+}
+
 /// Fuses the uploads' steering on the cloud's scenes into labels (`fil fuse-label` with `rule`),
 /// written to `output`. `names`: what the labels record as the inputs' names (default: the paths).
 /// `scored`: withheld labels and where to write the scores against them (the labels are the
@@ -210,20 +231,22 @@ pub fn fuse_uploads(
     scored: Option<&(PathBuf, PathBuf)>,
 ) -> Result<()> {
     let n = models.len();
-    fuse::fuse_named(
-        &FuseArgs {
-            data: data.to_path_buf(),
-            models,
-            method: rule,
-            truth: scored.map(|(t, _)| t.clone()),
-            quality_json: scored.map(|(_, q)| q.clone()),
-            corrupt: Vec::new(),
-            batch,
-            seed,
-            output: output.to_path_buf(),
-        },
-        names,
-    )
+    timed(|| {
+        fuse::fuse_named(
+            &FuseArgs {
+                data: data.to_path_buf(),
+                models,
+                method: fil_train::FusionMethod::Rule(rule),
+                truth: scored.map(|(t, _)| t.clone()),
+                quality_json: scored.map(|(_, q)| q.clone()),
+                corrupt: Vec::new(),
+                batch,
+                seed,
+                output: output.to_path_buf(),
+            },
+            names,
+        )
+    })
     .with_context(|| format!("fusing {n} uploads"))
 }
 
@@ -240,13 +263,15 @@ pub fn train_guide(
     let mut opts = settings.opts.clone();
     opts.model_id = Some(format!("guide_{sensor}_g{n}"));
     opts.log = None;
-    train::train_guide(&TrainGuideArgs {
-        data: data.to_path_buf(),
-        labels: labels.to_path_buf(),
-        sensor,
-        arch: settings.arch.clone(),
-        output: output.to_path_buf(),
-        opts,
+    timed(|| {
+        train::train_guide(&TrainGuideArgs {
+            data: data.to_path_buf(),
+            labels: labels.to_path_buf(),
+            sensor,
+            arch: settings.arch.clone(),
+            output: output.to_path_buf(),
+            opts,
+        })
     })
     .with_context(|| format!("training generation {n} of the {sensor} guide"))
 }

@@ -60,7 +60,12 @@ pub fn print(msg: impl AsRef<str>) {
     let m = m.strip_suffix('\n').unwrap_or(m);
     match OBSERVER.get() {
         Some(o) => o.print(m),
-        None => println!("{m}"),
+        // A library caller's default: a closed stdout is no failure of the step (and no panic,
+        // as `println!` would).
+        None => {
+            use std::io::Write;
+            let _ = writeln!(std::io::stdout().lock(), "{m}");
+        }
     }
 }
 

@@ -8,7 +8,7 @@
 //! sensor's guide — waiting up to `--wait` seconds for one built with this upload — checks the
 //! guide's sha256, and transfers it onto its local data (`fil transfer`, conv layers frozen).
 //!
-//! Files in `--out`: `private_rT`, `upload_rT`, `guide_<sensor>_gN`, `transferred_<sensor>_gN_rT`
+//! Files in `--output`: `private_rT`, `upload_rT`, `guide_<sensor>_gN`, `transferred_<sensor>_gN_rT`
 //! (`.safetensors`, training logs beside them), and `traffic.parquet`: every run appends its
 //! traffic with the exchange (requests, bytes up and down per upload and guide fetch).
 
@@ -106,9 +106,9 @@ pub struct RobotArgs {
     /// Learning rate of the unfrozen layers in the transfer (default: --lr).
     #[arg(long)]
     pub lr_decision: Option<f64>,
-    /// Folder for the robot's models and logs.
-    #[arg(short, long)]
-    pub out: PathBuf,
+    /// Folder for the robot's models and logs (`--out`, its old name, is still accepted).
+    #[arg(short, long, alias = "out")]
+    pub output: PathBuf,
     /// Local training and transfer (`--seed` seeds both; `--epochs`, `--lr`, ...).
     #[command(flatten)]
     pub opts: TrainOpts,
@@ -144,10 +144,10 @@ pub fn run(a: &RobotArgs) -> Result<()> {
             a.q
         ));
     }
-    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    std::fs::create_dir_all(&a.output).with_context(|| format!("creating {}", a.output.display()))?;
     let ex = Exchange::open(&a.exchange)
         .with_context(|| format!("opening the exchange {}", a.exchange))?;
-    let mut ledger = Ledger::open(&a.out, "robot", &ex)?;
+    let mut ledger = Ledger::open(&a.output, "robot", &ex)?;
     let result = rounds(a, &ex, &mut ledger);
     ledger.finish(&ex, result)
 }
@@ -169,7 +169,7 @@ fn rounds(a: &RobotArgs, ex: &Exchange, ledger: &mut Ledger) -> Result<()> {
         let private = match &a.model {
             Some(m) => m.clone(),
             None => {
-                let out = a.out.join(format!("private_r{t}.safetensors"));
+                let out = a.output.join(format!("private_r{t}.safetensors"));
                 let mut opts = a.opts.clone();
                 opts.model_id = Some(a.id.clone());
                 train::train_local(&TrainLocalArgs {
@@ -205,7 +205,7 @@ fn rounds(a: &RobotArgs, ex: &Exchange, ledger: &mut Ledger) -> Result<()> {
             );
             match got {
                 Some((g, guide)) => {
-                    let out = a.out.join(format!(
+                    let out = a.output.join(format!(
                         "transferred_{}_g{}_r{t}.safetensors",
                         a.sensor, g.generation
                     ));
@@ -248,6 +248,10 @@ fn export_args(model: &Path, out: &Path, dtype: Dtype, seed: u64) -> ExportArgs 
     ExportArgs {
         model: model.to_path_buf(),
         data: None,
+        domain_layer: 0,
+        domain_directions: fil_train::domain::DEFAULT_DIRECTIONS,
+        no_domain: true,
+        batch: 64,
         dtype,
         seed,
         no_verify: false,
@@ -277,7 +281,7 @@ fn upload(a: &RobotArgs, ex: &Exchange, t: u64, data: &Path, private: &Path) -> 
             a.sensor
         );
     }
-    let file = a.out.join(format!("upload_r{t}.safetensors"));
+    let file = a.output.join(format!("upload_r{t}.safetensors"));
     export::run(&export_args(private, &file, a.dtype, a.opts.seed))
         .with_context(|| format!("exporting {}", private.display()))?;
     let bytes = std::fs::read(&file).with_context(|| format!("reading {}", file.display()))?;
@@ -322,7 +326,7 @@ fn upload(a: &RobotArgs, ex: &Exchange, t: u64, data: &Path, private: &Path) -> 
 }
 
 /// The latest generation of the robot's guide, downloaded and checked (sha256 against its name
-/// and manifest) into `--out`; with `--wait`, first waits for one that includes `upload`, unless
+/// and manifest) into `--output`; with `--wait`, first waits for one that includes `upload`, unless
 /// the cloud refuses that upload.
 fn ask_for_guide(
     a: &RobotArgs,
@@ -369,6 +373,6 @@ fn ask_for_guide(
     let Some(g) = latest else {
         return Ok(None);
     };
-    let path = save_guide(ex, &g, &a.out)?;
+    let path = save_guide(ex, &g, &a.output)?;
     Ok(Some((g, path)))
 }

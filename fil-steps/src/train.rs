@@ -266,21 +266,10 @@ fn run_training(
     max_memory: Option<u64>,
 ) -> Result<TrainOutcome> {
     if let Some(max) = max_memory {
-        let need = cfg.buffered_image_bytes(policy);
-        if need > max {
-            let per = policy.raw_len() as u64;
-            let fits = (max / per.max(1)).saturating_sub(fil_train::CHANNEL_DEPTH as u64);
-            bail!(
-                "--max-memory {}: a shuffle buffer of {} {} images ({} each, with {} more queued) \
-                 holds {}; use --shuffle-buffer {} or less, or raise --max-memory",
-                show_bytes(max),
-                cfg.shuffle_buffer,
-                policy.sensor(),
-                show_bytes(per),
-                fil_train::CHANNEL_DEPTH,
-                show_bytes(need),
-                fits
-            );
+        let per = policy.raw_len() as u64;
+        let rows = reader.info().rows;
+        if let Some(why) = memory_refusal(max, per, cfg.shuffle_buffer, rows, policy.sensor()) {
+            bail!("{why}");
         }
     }
     let total = reader.info().rows * u64::from(cfg.epochs);
@@ -294,6 +283,57 @@ fn run_training(
         pb.finish();
     }
     Ok(outcome)
+}
+
+/// Samples training holds at once with a shuffle buffer of `buffer` on a dataset of `rows`: the
+/// buffer and the loader's queue ([`fil_train::CHANNEL_DEPTH`]), never more than the dataset
+/// has, since each sample is in one of them at most once.
+fn held_samples(buffer: usize, rows: u64) -> u64 {
+    (buffer as u64)
+        .saturating_add(fil_train::CHANNEL_DEPTH as u64)
+        .min(rows)
+}
+
+/// Why `--max-memory MAX` refuses a training run whose images are `per` bytes each, with
+/// `--shuffle-buffer buffer` on a dataset of `rows`, or `None` when they fit. The advice names a
+/// buffer that fits (the largest, at least 1), or says that even the smallest does not and how
+/// much it needs.
+fn memory_refusal(
+    max: u64,
+    per: u64,
+    buffer: usize,
+    rows: u64,
+    sensor: impl std::fmt::Display,
+) -> Option<String> {
+    let held = |b: usize| held_samples(b, rows).saturating_mul(per);
+    let need = held(buffer);
+    if need <= max {
+        return None;
+    }
+    let queued = fil_train::CHANNEL_DEPTH;
+    let head = format!(
+        "--max-memory {}: a shuffle buffer of {buffer} {sensor} images ({} each, with {queued} more \
+         queued; {rows} frames in the dataset) holds {}",
+        show_bytes(max),
+        show_bytes(per),
+        show_bytes(need),
+    );
+    // The buffer is refused only while it and the queue are smaller than the dataset, so the
+    // largest buffer that fits is what MAX leaves beside the queue.
+    let fits = (max / per.max(1)).saturating_sub(queued as u64);
+    Some(if fits >= 1 {
+        let fits = usize::try_from(fits).unwrap_or(usize::MAX);
+        format!(
+            "{head}; use --shuffle-buffer {fits} or less (it holds {}), or raise --max-memory",
+            show_bytes(held(fits))
+        )
+    } else {
+        format!(
+            "{head}; even a shuffle buffer of 1 holds {} with the queue: raise --max-memory to \
+             at least that",
+            show_bytes(held(1))
+        )
+    })
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -562,4 +602,55 @@ pub fn transfer(a: &TransferArgs) -> Result<()> {
         &cfg,
         extra,
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const KB: u64 = 1000;
+    const QUEUE: u64 = fil_train::CHANNEL_DEPTH as u64;
+
+    /// The number after `--shuffle-buffer` in a refusal.
+    fn advised(msg: &str) -> Option<u64> {
+        let rest = msg.split("use --shuffle-buffer ").nth(1)?;
+        rest.split_whitespace().next()?.parse().ok()
+    }
+
+    #[test]
+    fn a_small_dataset_bounds_the_buffer() {
+        // 203 frames of 40 kB: 8.1 MB whatever the buffer, so a 4096-frame buffer fits in 9 MB.
+        assert_eq!(held_samples(4096, 203), 203);
+        assert_eq!(memory_refusal(9_000 * KB, 40 * KB, 4096, 203, "rgb"), None);
+        // And is refused below 8.12 MB, naming the dataset's size.
+        let msg = memory_refusal(8_000 * KB, 40 * KB, 4096, 203, "rgb").expect("refused");
+        assert!(msg.contains("203 frames in the dataset"), "{msg}");
+    }
+
+    #[test]
+    fn the_advised_buffer_fits_and_one_more_does_not() {
+        let (per, rows) = (40 * KB, 240_000);
+        for max in [11_000 * KB, 20_000 * KB, 100_000 * KB, 163_840 * KB] {
+            let msg = memory_refusal(max, per, 4096, rows, "rgb").expect("refused");
+            let b = advised(&msg).unwrap_or_else(|| panic!("no advice in: {msg}"));
+            assert!(b >= 1, "{msg}");
+            let b = b as usize;
+            assert_eq!(memory_refusal(max, per, b, rows, "rgb"), None, "{msg}");
+            assert!(memory_refusal(max, per, b + 1, rows, "rgb").is_some(), "{msg}");
+        }
+    }
+
+    #[test]
+    fn when_no_buffer_fits_it_says_so() {
+        // The queue alone (256 × 40 kB = 10.24 MB) exceeds 10 MB: no --shuffle-buffer helps.
+        let msg = memory_refusal(10_000 * KB, 40 * KB, 4096, 240_000, "rgb").expect("refused");
+        assert!(advised(&msg).is_none(), "{msg}");
+        assert!(!msg.contains("--shuffle-buffer 0"), "{msg}");
+        assert!(msg.contains("even a shuffle buffer of 1"), "{msg}");
+        assert!(msg.contains(&show_bytes((1 + QUEUE) * 40 * KB)), "{msg}");
+        // Exactly the buffer of 1 and the queue: a buffer of 1 fits, and is the advice.
+        let max = (1 + QUEUE) * 40 * KB;
+        let msg = memory_refusal(max, 40 * KB, 4096, 240_000, "rgb").expect("refused");
+        assert_eq!(advised(&msg), Some(1), "{msg}");
+    }
 }

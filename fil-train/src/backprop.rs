@@ -64,6 +64,16 @@ impl Activations {
     pub fn output(&self) -> &[f32] {
         &self.out
     }
+
+    /// The output of fully connected layer `layer` (after its activation) for the whole batch,
+    /// `[n, width]` row-major in batch order; `None` past the last layer.
+    pub fn fc_output(&self, layer: usize) -> Option<Vec<f32>> {
+        let mut out = Vec::new();
+        for (_, a) in &self.shards {
+            out.extend_from_slice(a.fc.get(layer)?);
+        }
+        Some(out)
+    }
 }
 
 /// Fewest images per shard: below this a batch runs as one shard, each layer split over the

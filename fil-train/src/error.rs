@@ -63,8 +63,11 @@ pub enum TrainError {
     #[error("invalid normalisation: {0}")]
     Normaliser(String),
     /// A fusion rule string could not be parsed.
-    #[error("invalid fusion rule `{input}`: {detail} (expected median | mean | trimmed-mean:F with 0<=F<0.5 | weighted:W1,W2,..)")]
+    #[error("invalid fusion rule `{input}`: {detail} (expected median | mean | trimmed-mean:F with 0<=F<0.5 | weighted:W1,W2,.. | domain-median | abstain[:SCORE,TAU] | crh[:ITERATIONS] | calibrated:SCENES | oracle)")]
     FusionRule { input: String, detail: String },
+    /// A robot's domain statistics cannot be fitted or are inconsistent.
+    #[error("domain statistics: {0}")]
+    Domain(String),
     /// Fusion was given inputs it cannot combine (empty, NaN, wrong weight count).
     #[error("cannot fuse predictions: {0}")]
     Fusion(String),

@@ -144,6 +144,246 @@ pub fn spread(values: &[f32]) -> Result<f32, TrainError> {
     Ok(hi - lo)
 }
 
+/// A knowledge-fusion method of `fil fuse-label`: a per-scene [`FusionRule`], or a rule that
+/// needs more than one scene's predictions (the teachers' domain statistics, the other scenes of
+/// a cluster, a few labelled scenes, or the withheld truth).
+#[derive(Clone, Debug, PartialEq)]
+pub enum FusionMethod {
+    /// A rule applied to each scene's predictions alone (the paper's median among them).
+    Rule(FusionRule),
+    /// The weighted median, each teacher weighted at each scene by how close the scene lies to
+    /// its own training domain ([`crate::domain::DomainStats::weight`] on the teacher's view).
+    DomainMedian,
+    /// [`FusionMethod::DomainMedian`] over the teachers whose domain score is at most `score`
+    /// times their training frames' 99th percentile; a scene whose remaining teachers span more
+    /// than `tau` (or that has none left) gets no label and is left out of guide training.
+    Abstain {
+        /// Abstention threshold, a multiple of the teacher's own 99th-percentile score.
+        score: f64,
+        /// Largest spread (max - min) of the remaining predictions a label is given at.
+        tau: f64,
+    },
+    /// Label-free truth discovery (CRH, Li et al. 2014) per cluster of scenes: each teacher's
+    /// reliability in a cluster is `-ln` of its share of the cluster's absolute deviations from
+    /// the current labels, the labels are the reliability-weighted median, alternating
+    /// `iterations` times from the median.
+    Crh {
+        /// Alternations of weights and labels.
+        iterations: u32,
+    },
+    /// Each teacher weighted per cluster by its error on `scenes` labelled cloud scenes (chosen
+    /// by the seed from the withheld truth): weight `1 / (MAE + 0.01)²`, the weighted median.
+    Calibrated {
+        /// Labelled scenes the cloud may use.
+        scenes: usize,
+    },
+    /// The withheld truth itself: the ceiling of fusion, not available to a real cloud.
+    Oracle,
+}
+
+impl FusionMethod {
+    /// Whether the method needs the teachers' domain statistics (uploads exported with `--data`).
+    pub fn needs_domain(&self) -> bool {
+        matches!(self, Self::DomainMedian | Self::Abstain { .. })
+    }
+
+    /// Whether the method reads the withheld truth (a calibration set, or the oracle).
+    pub fn needs_truth(&self) -> bool {
+        matches!(self, Self::Calibrated { .. } | Self::Oracle)
+    }
+}
+
+impl FromStr for FusionMethod {
+    type Err = TrainError;
+
+    /// Parses a [`FusionRule`], `domain-median`, `abstain[:SCORE,TAU]`, `crh[:ITERATIONS]`,
+    /// `calibrated:SCENES` or `oracle`.
+    fn from_str(s: &str) -> Result<Self, TrainError> {
+        let err = |detail: &str| TrainError::FusionRule {
+            input: s.to_string(),
+            detail: detail.to_string(),
+        };
+        let t = s.trim();
+        let (name, arg) = match t.split_once(':') {
+            Some((n, a)) => (n, Some(a.trim())),
+            None => (t, None),
+        };
+        match (name, arg) {
+            ("domain-median", None) => Ok(Self::DomainMedian),
+            ("abstain", None) => Ok(Self::Abstain { score: 1.0, tau: 0.3 }),
+            ("abstain", Some(a)) => {
+                let (sc, tau) = a
+                    .split_once(',')
+                    .ok_or_else(|| err("abstain takes SCORE,TAU"))?;
+                let sc: f64 = sc.trim().parse().map_err(|_| err("SCORE is not a number"))?;
+                let tau: f64 = tau.trim().parse().map_err(|_| err("TAU is not a number"))?;
+                if !(sc.is_finite() && sc > 0.0 && tau.is_finite() && tau >= 0.0) {
+                    return Err(err("SCORE must be positive and TAU non-negative"));
+                }
+                Ok(Self::Abstain { score: sc, tau })
+            }
+            ("crh", None) => Ok(Self::Crh { iterations: 10 }),
+            ("crh", Some(a)) => {
+                let n: u32 = a.parse().map_err(|_| err("ITERATIONS is not a whole number"))?;
+                if n == 0 || n > 1000 {
+                    return Err(err("ITERATIONS must be in 1..=1000"));
+                }
+                Ok(Self::Crh { iterations: n })
+            }
+            ("calibrated", Some(a)) => {
+                let k: usize = a.parse().map_err(|_| err("SCENES is not a whole number"))?;
+                if k == 0 {
+                    return Err(err("SCENES must be at least 1"));
+                }
+                Ok(Self::Calibrated { scenes: k })
+            }
+            ("calibrated", None) => Err(err("calibrated takes the number of labelled scenes: calibrated:K")),
+            ("oracle", None) => Ok(Self::Oracle),
+            _ => t.parse::<FusionRule>().map(Self::Rule),
+        }
+    }
+}
+
+impl fmt::Display for FusionMethod {
+    /// The same syntax [`FromStr`] accepts.
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Rule(r) => write!(f, "{r}"),
+            Self::DomainMedian => write!(f, "domain-median"),
+            Self::Abstain { score, tau } => write!(f, "abstain:{score},{tau}"),
+            Self::Crh { iterations } => write!(f, "crh:{iterations}"),
+            Self::Calibrated { scenes } => write!(f, "calibrated:{scenes}"),
+            Self::Oracle => write!(f, "oracle"),
+        }
+    }
+}
+
+/// The weighted median of `values` (the smallest value at which the weights below and at it
+/// reach half the total; where they reach exactly half, the mean of it and the next value).
+/// Errors like [`fuse`], and on a weight that is negative or not finite, or all zero.
+pub fn weighted_median(values: &[f32], weights: &[f64]) -> Result<f32, TrainError> {
+    fuse(values, &FusionRule::Mean)?;
+    if weights.len() != values.len() {
+        return Err(TrainError::Fusion(format!(
+            "{} weights for {} predictions",
+            weights.len(),
+            values.len()
+        )));
+    }
+    check_weights(weights).map_err(TrainError::Fusion)?;
+    let mut pairs: Vec<(f64, f64)> = values
+        .iter()
+        .zip(weights)
+        .map(|(&v, &w)| (f64::from(v), w))
+        .filter(|p| p.1 > 0.0)
+        .collect();
+    pairs.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let total: f64 = pairs.iter().map(|p| p.1).sum();
+    let half = total / 2.0;
+    let mut acc = 0.0;
+    for (i, &(v, w)) in pairs.iter().enumerate() {
+        acc += w;
+        if (acc - half).abs() <= 1e-12 * total && i + 1 < pairs.len() {
+            return Ok(((v + pairs[i + 1].0) / 2.0) as f32);
+        }
+        if acc > half {
+            return Ok(v as f32);
+        }
+    }
+    Ok(pairs.last().map_or(0.0, |p| p.0) as f32)
+}
+
+/// What [`crh`] found: a label per scene (`None` where no teacher saw it) and each teacher's
+/// reliability weight per cluster (`weights[cluster][teacher]`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct CrhOutcome {
+    /// The fused label of each scene.
+    pub labels: Vec<Option<f32>>,
+    /// Reliability of each teacher in each cluster (larger is more trusted).
+    pub weights: Vec<Vec<f64>>,
+}
+
+/// CRH truth discovery for absolute loss: `preds[scene][teacher]` (None: the teacher has no
+/// prediction there), `cluster[scene]` in `0..clusters`. Per cluster, alternates teacher weights
+/// `w_k = -ln(e_k / Σ e)` (e_k: the teacher's mean absolute deviation from the labels, floored)
+/// and weighted-median labels, starting from the median.
+pub fn crh(
+    preds: &[Vec<Option<f32>>],
+    cluster: &[usize],
+    clusters: usize,
+    iterations: u32,
+) -> Result<CrhOutcome, TrainError> {
+    if preds.len() != cluster.len() {
+        return Err(TrainError::Fusion(format!(
+            "{} clusters for {} scenes",
+            cluster.len(),
+            preds.len()
+        )));
+    }
+    if let Some(c) = cluster.iter().find(|&&c| c >= clusters) {
+        return Err(TrainError::Fusion(format!("cluster {c} of {clusters}")));
+    }
+    let teachers = preds.iter().map(Vec::len).max().unwrap_or(0);
+    let present = |p: &[Option<f32>]| -> Vec<f32> { p.iter().flatten().copied().collect() };
+    let mut labels: Vec<Option<f32>> = preds
+        .iter()
+        .map(|p| {
+            let v = present(p);
+            if v.is_empty() {
+                Ok(None)
+            } else {
+                fuse(&v, &FusionRule::Median).map(Some)
+            }
+        })
+        .collect::<Result<_, _>>()?;
+    let mut weights = vec![vec![1.0; teachers]; clusters];
+    for _ in 0..iterations {
+        // Weights from the deviations, per cluster.
+        let mut dev = vec![vec![(0f64, 0u64); teachers]; clusters];
+        for ((p, l), &c) in preds.iter().zip(&labels).zip(cluster) {
+            let Some(l) = l else { continue };
+            for (k, v) in p.iter().enumerate() {
+                if let Some(v) = v {
+                    dev[c][k].0 += f64::from((v - l).abs());
+                    dev[c][k].1 += 1;
+                }
+            }
+        }
+        for (c, d) in dev.iter().enumerate() {
+            let e: Vec<Option<f64>> = d
+                .iter()
+                .map(|&(s, n)| (n > 0).then(|| (s / n as f64).max(1e-4)))
+                .collect();
+            let total: f64 = e.iter().flatten().sum();
+            let seen = e.iter().flatten().count();
+            for (k, ek) in e.iter().enumerate() {
+                weights[c][k] = match ek {
+                    Some(ek) if seen > 1 => (-(ek / total).ln()).max(1e-6),
+                    Some(_) => 1.0,
+                    None => 0.0,
+                };
+            }
+        }
+        labels = preds
+            .iter()
+            .zip(cluster)
+            .map(|(p, &c)| {
+                let (v, w): (Vec<f32>, Vec<f64>) = p
+                    .iter()
+                    .enumerate()
+                    .filter_map(|(k, v)| v.map(|v| (v, weights[c][k].max(1e-9))))
+                    .unzip();
+                if v.is_empty() {
+                    Ok(None)
+                } else {
+                    weighted_median(&v, &w).map(Some)
+                }
+            })
+            .collect::<Result<_, _>>()?;
+    }
+    Ok(CrhOutcome { labels, weights })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -244,5 +484,79 @@ mod tests {
     fn spread_is_range() {
         assert!((spread(&PAPER).unwrap() - 0.8).abs() < 1e-6);
         assert!(spread(&[f32::NAN]).is_err());
+    }
+
+    #[test]
+    fn weighted_median_follows_the_weight() {
+        assert_eq!(weighted_median(&[0.1, 0.2, 0.9], &[1.0, 1.0, 1.0]).unwrap(), 0.2);
+        assert_eq!(weighted_median(&[0.1, 0.2, 0.9], &[1.0, 1.0, 5.0]).unwrap(), 0.9);
+        assert_eq!(weighted_median(&[0.9, 0.1, 0.2], &[0.0, 1.0, 0.0]).unwrap(), 0.1);
+        // Exactly half below: the mean of the two.
+        assert!((weighted_median(&[0.1, 0.3], &[1.0, 1.0]).unwrap() - 0.2).abs() < 1e-6);
+        // Equal weights give the plain median, odd and even.
+        for v in [&PAPER[..], &[0.1, -0.5, 0.3, 0.9][..]] {
+            let w = vec![1.0; v.len()];
+            assert_eq!(
+                weighted_median(v, &w).unwrap(),
+                fuse(v, &FusionRule::Median).unwrap()
+            );
+        }
+        assert!(weighted_median(&[0.1], &[0.0]).is_err());
+        assert!(weighted_median(&[0.1], &[-1.0]).is_err());
+        assert!(weighted_median(&[0.1, 0.2], &[1.0]).is_err());
+        assert!(weighted_median(&[f32::NAN], &[1.0]).is_err());
+    }
+
+    /// A teacher that guesses in one cluster of scenes and is right in the other: CRH trusts it
+    /// less there only, and the labels stay with the steady pair.
+    #[test]
+    fn crh_weights_teachers_per_cluster() {
+        let mut preds = Vec::new();
+        let mut cluster = Vec::new();
+        for i in 0..40 {
+            let t = (i as f32 / 40.0) - 0.5;
+            preds.push(vec![Some(t), Some(t + 0.05), Some(t - 0.05)]);
+            cluster.push(0);
+            let g = if i % 2 == 0 { 0.6 } else { -0.6 };
+            preds.push(vec![Some(t + g), Some(t + 0.05), Some(t - 0.05)]);
+            cluster.push(1);
+        }
+        let out = crh(&preds, &cluster, 2, 10).unwrap();
+        let w = &out.weights;
+        assert!(w[1][1] > 3.0 * w[1][0] && w[1][2] > 3.0 * w[1][0], "{w:?}");
+        assert!(w[0][0] > w[0][1], "{w:?}");
+        for ((p, l), &c) in preds.iter().zip(&out.labels).zip(&cluster) {
+            let t = p[1].unwrap() - 0.05;
+            assert!((l.unwrap() - t).abs() <= 0.05 + 1e-6, "cluster {c}: {l:?} for {t}");
+        }
+        assert!(crh(&preds, &cluster[1..], 2, 1).is_err());
+        assert!(crh(&preds, &cluster, 1, 1).is_err());
+        // A scene nobody saw stays unlabelled.
+        let none = crh(&[vec![None, None]], &[0], 1, 3).unwrap();
+        assert_eq!(none.labels, vec![None]);
+    }
+
+    #[test]
+    fn parses_and_prints_methods() {
+        for s in [
+            "median",
+            "trimmed-mean:0.2",
+            "domain-median",
+            "abstain:1.5,0.2",
+            "crh:10",
+            "calibrated:50",
+            "oracle",
+        ] {
+            let m: FusionMethod = s.parse().unwrap();
+            assert_eq!(m.to_string(), s);
+        }
+        assert_eq!(
+            "abstain".parse::<FusionMethod>().unwrap(),
+            FusionMethod::Abstain { score: 1.0, tau: 0.3 }
+        );
+        assert_eq!("crh".parse::<FusionMethod>().unwrap(), FusionMethod::Crh { iterations: 10 });
+        for bad in ["calibrated", "calibrated:0", "abstain:1", "abstain:-1,0.2", "crh:0", "oracle:1", "mode"] {
+            assert!(bad.parse::<FusionMethod>().is_err(), "{bad}");
+        }
     }
 }

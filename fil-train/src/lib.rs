@@ -7,7 +7,9 @@
 //! - [`train`]: behavioural cloning, guide training on fused labels, layer transfer.
 //! - `backprop`: the hand-written forward and backward passes that training and inference run.
 //! - [`adam`]: the optimizer (Adam with the L2 term folded in, one pass per tensor).
-//! - [`fusion`]: the cloud's pseudo-label rules (median, mean, trimmed mean, weighted).
+//! - [`fusion`]: the cloud's pseudo-label rules (median, mean, trimmed mean, weighted) and the
+//!   methods beyond one scene (domain-weighted median, abstention, CRH truth discovery, calibrated).
+//! - [`domain`]: a robot's training domain in its network's feature space, and a scene's distance from it.
 //! - [`bench`]: throughput measurements for `fil bench train`.
 //! - [`layers`]: the layers on candle tensors (fil-kernels convolutions under candle autograd); they
 //!   build `Policy::forward`, the test reference the `backprop` passes are checked against. Training
@@ -17,6 +19,7 @@ pub mod adam;
 mod backprop;
 pub mod balance;
 pub mod bench;
+pub mod domain;
 pub mod error;
 pub mod fusion;
 pub mod layers;
@@ -32,9 +35,12 @@ mod view;
 pub use balance::{Balance, FrameKind};
 pub use bench::{bench, fma_peak_flops, Measure, TrainBench};
 pub use error::TrainError;
-pub use fusion::{fuse, spread, FusionRule};
+pub use domain::DomainStats;
+pub use fusion::{crh, fuse, spread, weighted_median, CrhOutcome, FusionMethod, FusionRule};
 pub use loader::CHANNEL_DEPTH;
-pub use policy::{check_dataset, output_json, predict_dataset, Policy};
+pub use policy::{
+    check_dataset, output_json, predict_dataset, predict_dataset_features, Policy, SceneFeatures,
+};
 pub use preprocess::{Crop, DepthOptics, Normaliser, SEMANTIC_CLASSES};
 pub use spec::{ConvLayer, PolicySpec};
 pub use train::{

@@ -313,6 +313,39 @@ impl Policy {
         if raw_images.is_empty() {
             return Ok(Vec::new());
         }
+        let count = raw_images.len();
+        self.predict_encoded(self.encode_batch(raw_images)?, count)
+    }
+
+    /// [`Policy::predict_raw`], and the output of fully connected layer `layer` for each image
+    /// (`[n, width]` row-major): the features [`crate::domain`] describes a training set by.
+    pub fn predict_with_features(
+        &self,
+        raw_images: &[&[u8]],
+        layer: usize,
+    ) -> Result<(Vec<f32>, Vec<f32>), TrainError> {
+        if raw_images.is_empty() {
+            return Ok((Vec::new(), Vec::new()));
+        }
+        let hidden = self.spec.fc.len().saturating_sub(1);
+        if layer >= hidden {
+            return Err(TrainError::Spec(format!(
+                "feature layer fc{layer} is not a hidden layer (the net has fc0..fc{})",
+                hidden.saturating_sub(1)
+            )));
+        }
+        let count = raw_images.len();
+        let buf = self.encode_batch(raw_images)?;
+        let net = Net::load(&self.spec, &self.vars)?;
+        let acts = net.forward(&buf, count)?;
+        let feats = acts
+            .fc_output(layer)
+            .ok_or_else(|| TrainError::Spec(format!("no fc layer {layer}")))?;
+        Ok((acts.output().to_vec(), feats))
+    }
+
+    /// Encodes a batch of raw images in the shards (and threads) the forward pass then runs.
+    fn encode_batch(&self, raw_images: &[&[u8]]) -> Result<Vec<f32>, TrainError> {
         let (n, count) = (self.encoded_len(), raw_images.len());
         let mut buf = vec![0f32; n * count];
         // Encoded in the same shards (and threads) the forward pass then runs.
@@ -332,7 +365,7 @@ impl Policy {
         })
         .into_iter()
         .collect::<Result<(), TrainError>>()?;
-        self.predict_encoded(buf, count)
+        Ok(buf)
     }
 
     /// Inference on already encoded inputs (`count * encoded_len()` floats).
@@ -463,11 +496,61 @@ pub fn predict_dataset(
     reader: &FrameReader,
     batch: usize,
 ) -> Result<Vec<(String, f32)>, TrainError> {
+    // Sized by the rows as they are read, not by the declared count.
+    let mut out = Vec::with_capacity(reader.info().rows.min(1 << 16) as usize);
+    for_each_batch(policy, reader, batch, |scenes, raws| {
+        let preds = policy.predict_raw(raws)?;
+        out.extend(scenes.iter().map(|s| s.to_string()).zip(preds));
+        Ok(())
+    })?;
+    Ok(out)
+}
+
+/// One scene's output and features from [`predict_dataset_features`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct SceneFeatures {
+    /// The row's scene id.
+    pub scene_id: String,
+    /// The policy's steering.
+    pub steering: f32,
+    /// The output of the feature layer.
+    pub features: Vec<f32>,
+}
+
+/// [`predict_dataset`] with the output of fully connected layer `layer` for each row, in row order.
+pub fn predict_dataset_features(
+    policy: &Policy,
+    reader: &FrameReader,
+    batch: usize,
+    layer: usize,
+) -> Result<Vec<SceneFeatures>, TrainError> {
+    let mut out = Vec::with_capacity(reader.info().rows.min(1 << 16) as usize);
+    for_each_batch(policy, reader, batch, |scenes, raws| {
+        let (preds, feats) = policy.predict_with_features(raws, layer)?;
+        let width = feats.len() / raws.len().max(1);
+        for ((s, p), f) in scenes.iter().zip(preds).zip(feats.chunks_exact(width.max(1))) {
+            out.push(SceneFeatures {
+                scene_id: s.to_string(),
+                steering: p,
+                features: f.to_vec(),
+            });
+        }
+        Ok(())
+    })?;
+    Ok(out)
+}
+
+/// Walks a dataset checked against `policy`, row group by row group, handing `visit` batches of at
+/// most `batch` rows: their scene ids and their raw images of the policy's sensor.
+fn for_each_batch(
+    policy: &Policy,
+    reader: &FrameReader,
+    batch: usize,
+    mut visit: impl FnMut(&[&str], &[&[u8]]) -> Result<(), TrainError>,
+) -> Result<(), TrainError> {
     check_dataset(policy.spec(), reader)?;
     let batch = batch.max(1);
     let sensor = policy.sensor();
-    // Sized by the rows as they are read, not by the declared count.
-    let mut out = Vec::with_capacity(reader.info().rows.min(1 << 16) as usize);
     for g in 0..reader.num_row_groups() {
         let frames = reader.read_row_group(g, &[sensor])?;
         for chunk in frames.chunks(batch) {
@@ -483,11 +566,11 @@ pub fn predict_dataset(
                     })?;
                 raws.push(raw.as_slice());
             }
-            let preds = policy.predict_raw(&raws)?;
-            out.extend(chunk.iter().map(|f| f.meta.scene_id.clone()).zip(preds));
+            let scenes: Vec<&str> = chunk.iter().map(|f| f.meta.scene_id.as_str()).collect();
+            visit(&scenes, &raws)?;
         }
     }
-    Ok(out)
+    Ok(())
 }
 
 #[cfg(test)]

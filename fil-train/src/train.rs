@@ -186,12 +186,16 @@ impl Default for TrainConfig {
 }
 
 impl TrainConfig {
-    /// Most bytes of image data training holds for `policy` at once: the shuffle buffer and the
-    /// loader's channel ([`crate::loader::CHANNEL_DEPTH`] samples), each sample its stored raw
-    /// image. This is the part of resident memory that grows with `shuffle_buffer`; one row group
-    /// being decoded, one encoded batch, the activations and the program come on top of it.
-    pub fn buffered_image_bytes(&self, policy: &Policy) -> u64 {
-        (self.shuffle_buffer as u64 + crate::loader::CHANNEL_DEPTH as u64) * policy.raw_len() as u64
+    /// Most bytes of image data training holds for `policy` at once on a dataset of `rows`: the
+    /// shuffle buffer and the loader's channel ([`crate::loader::CHANNEL_DEPTH`] samples), never
+    /// more samples than the dataset has (each is in one of them at most once), each sample its
+    /// stored raw image. This is the part of resident memory that grows with `shuffle_buffer`; one
+    /// row group being decoded, one encoded batch, the activations and the program come on top.
+    pub fn buffered_image_bytes(&self, policy: &Policy, rows: u64) -> u64 {
+        (self.shuffle_buffer as u64)
+            .saturating_add(crate::loader::CHANNEL_DEPTH as u64)
+            .min(rows)
+            .saturating_mul(policy.raw_len() as u64)
     }
 
     /// Checks every value's range.

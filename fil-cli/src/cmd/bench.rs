@@ -21,12 +21,17 @@ pub struct BenchArgs {
     /// Print JSON instead of text.
     #[arg(long, global = true)]
     pub json: bool,
-    /// Repetitions; the median is reported.
-    #[arg(long, global = true, default_value_t = 3)]
-    pub repeat: usize,
     /// Seed of the synthetic inputs.
     #[arg(long, global = true, default_value_t = 0)]
     pub seed: u64,
+}
+
+/// `--repeat` of the benchmarks that repeat their measurement (all but `bench memory`).
+#[derive(Args, Debug, Clone, Copy)]
+pub struct Repeat {
+    /// Repetitions; the median is reported.
+    #[arg(long, default_value_t = 3)]
+    pub repeat: usize,
 }
 
 /// What to benchmark.
@@ -38,6 +43,8 @@ pub enum BenchWhat {
         /// Seconds per measurement.
         #[arg(long, default_value_t = 2.0)]
         seconds: f64,
+        #[command(flatten)]
+        runs: Repeat,
     },
     /// Training samples/s and inference frames/s of the default network, each also in GFLOP/s
     /// (`forward_mflop_per_sample`, `train_mflop_per_sample`: 2 per multiply-add) and as a share
@@ -62,6 +69,8 @@ pub enum BenchWhat {
         /// Measure only these (comma-separated; default: all three).
         #[arg(long, value_enum, value_delimiter = ',')]
         only: Vec<MeasureArg>,
+        #[command(flatten)]
+        runs: Repeat,
     },
     /// Fusion throughput: scenes/s labelled by three models (rgb, depth, semantic).
     Fuse {
@@ -71,6 +80,8 @@ pub enum BenchWhat {
         /// Input size HxW.
         #[arg(long, default_value = "66x200")]
         size: String,
+        #[command(flatten)]
+        runs: Repeat,
     },
     /// Closed-loop evaluation speed: car-seconds simulated per wall second, rendering, inference
     /// and physics included. `sim_seconds_per_wall_s`: one RGB model driving `--cars` cars in
@@ -95,13 +106,34 @@ pub enum BenchWhat {
         /// Threads (0 = all cores).
         #[arg(long, default_value_t = 0)]
         threads: usize,
+        #[command(flatten)]
+        runs: Repeat,
     },
     /// Peak RSS and samples/s of one training epoch per sensor on a large frame dataset (built
-    /// from long drives, default 10 GiB; measured once, `--repeat` does not apply).
+    /// from long drives, default 10 GiB; measured once).
     Memory(crate::cmd::bench_memory::MemoryArgs),
     /// Online FIL's bookkeeping with 100 robots on a file:// exchange: uploads/s, the latency from
     /// upload to ack, and what a generation's pass spends beyond fusion and guide training.
-    Exchange(crate::cmd::bench_exchange::ExchangeArgs),
+    Exchange {
+        #[command(flatten)]
+        args: crate::cmd::bench_exchange::ExchangeArgs,
+        #[command(flatten)]
+        runs: Repeat,
+    },
+}
+
+impl BenchWhat {
+    /// Repetitions of the measurement (`--repeat`; 1 for `bench memory`, which runs once).
+    fn repeat(&self) -> usize {
+        match self {
+            BenchWhat::Sim { runs, .. }
+            | BenchWhat::Train { runs, .. }
+            | BenchWhat::Fuse { runs, .. }
+            | BenchWhat::Eval { runs, .. }
+            | BenchWhat::Exchange { runs, .. } => runs.repeat.max(1),
+            BenchWhat::Memory(_) => 1,
+        }
+    }
 }
 
 /// A measurement of `fil bench train`.
@@ -175,24 +207,25 @@ pub fn run(a: &BenchArgs) -> Result<()> {
     if let BenchWhat::Memory(m) = &a.what {
         let figures = crate::cmd::bench_memory::run(m, a.seed)?;
         if a.json {
-            println!("{}", serde_json::to_string(&figures)?);
+            crate::out::line(&serde_json::to_string(&figures)?)?;
         } else {
             for (k, v) in &figures {
-                println!("{k:<32} {v:>14.1}");
+                crate::out::line(&format!("{k:<32} {v:>14.1}"))?;
             }
         }
         return Ok(());
     }
+    let repeat = a.what.repeat();
     let mut runs = Vec::new();
-    for _ in 0..a.repeat.max(1) {
+    for _ in 0..repeat {
         runs.push(once(a)?);
     }
     let m = medians(runs);
     if a.json {
-        println!("{}", serde_json::to_string(&m)?);
+        crate::out::line(&serde_json::to_string(&m)?)?;
     } else {
         for (k, v) in &m {
-            println!("{k:<24} {v:>12.1}   (median of {})", a.repeat.max(1));
+            crate::out::line(&format!("{k:<24} {v:>12.1}   (median of {repeat})"))?;
         }
     }
     Ok(())
@@ -269,7 +302,7 @@ pub(crate) fn synthetic_frames(
 fn once(a: &BenchArgs) -> Result<BTreeMap<&'static str, f64>> {
     let mut out = BTreeMap::new();
     match &a.what {
-        BenchWhat::Sim { seconds } => {
+        BenchWhat::Sim { seconds, .. } => {
             let b = fil_sim::bench(*seconds)?;
             out.insert("physics_steps_per_s", b.physics_steps_per_s);
             out.insert("render_frames_per_s", b.render_frames_per_s);
@@ -289,6 +322,7 @@ fn once(a: &BenchArgs) -> Result<BTreeMap<&'static str, f64>> {
             threads,
             seconds,
             only,
+            ..
         } => {
             let (h, w) = parse_size(size)?;
             let spec = PolicySpec::pilotnet(*sensor, h, w)?;
@@ -342,7 +376,7 @@ fn once(a: &BenchArgs) -> Result<BTreeMap<&'static str, f64>> {
             out.insert("network_input_height", spec.crop.height as f64);
             out.insert("network_input_width", spec.crop.width as f64);
         }
-        BenchWhat::Fuse { scenes, size } => {
+        BenchWhat::Fuse { scenes, size, .. } => {
             let (h, w) = parse_size(size)?;
             let dir = std::env::temp_dir().join(format!("fil-bench-fuse-{}", std::process::id()));
             std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
@@ -388,6 +422,7 @@ fn once(a: &BenchArgs) -> Result<BTreeMap<&'static str, f64>> {
             laps,
             cars,
             threads,
+            ..
         } => {
             let (h, w) = parse_size(size)?;
             if *cars == 0 {
@@ -488,7 +523,7 @@ fn once(a: &BenchArgs) -> Result<BTreeMap<&'static str, f64>> {
                 );
             }
         }
-        BenchWhat::Exchange(e) => out = crate::cmd::bench_exchange::run(e, a.seed)?,
+        BenchWhat::Exchange { args, .. } => out = crate::cmd::bench_exchange::run(args, a.seed)?,
         BenchWhat::Memory(_) => anyhow::bail!("bench memory runs once, outside the repetitions"),
     }
     Ok(out)

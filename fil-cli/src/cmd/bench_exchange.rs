@@ -7,11 +7,12 @@
 //!    over the wall time of the robots' phase; `ack_latency_ms_median`/`_p95`: from a robot's
 //!    upload being written to its ack being readable (the robot polls every 2 ms).
 //! 2. **A generation.** One cloud pass fuses every robot's upload (median) over `--scenes` cloud
-//!    scenes, trains the guide (`--epochs`) and publishes it: `generation_pass_s`. Then the same
-//!    fusion and training alone, through the same functions on the same files
-//!    (`fil_steps::generation`): `fuse_and_train_s`. `bookkeeping_pct` is what the pass spends
-//!    beyond them (the snapshot of the exchange, the uploads' manifests and blobs, the published
-//!    blobs and manifest), as a share of them.
+//!    scenes, trains the guide (`--epochs`) and publishes it: `generation_pass_s`. Within that
+//!    same pass, the time its fusion and training take (`fil_steps::generation::work_time`):
+//!    `fuse_and_train_s`. `bookkeeping_s` is what the pass spends beyond them (the snapshot of the
+//!    exchange, the uploads' manifests and blobs, the published blobs and manifest), and
+//!    `bookkeeping_pct` that as a share of the pass: one measurement per repeat, in [0, 100] by
+//!    construction; `fil bench` reports the median of the repeats' shares.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -24,10 +25,9 @@ use clap::Args;
 use fil_exchange::{Exchange, UploadId};
 use fil_formats::{read_model, write_model, FrameReader, Role, Sensor, StoreDtype};
 use fil_steps::cloud::ServeArgs;
-use fil_steps::generation::{self, GuideSettings};
+use fil_steps::generation;
 use fil_steps::robot::RobotArgs;
-use fil_steps::train::TrainOpts;
-use fil_train::{FusionRule, Normaliser, Policy, PolicySpec};
+use fil_train::{Normaliser, Policy, PolicySpec};
 
 use crate::args::parse_size;
 use crate::cmd::bench::synthetic_frames;
@@ -52,17 +52,6 @@ pub struct ExchangeArgs {
     pub epochs: u32,
 }
 
-/// The training options of the guide: `--epochs E --seed S`, the rest at the CLI's defaults.
-fn train_opts(a: &ExchangeArgs, seed: u64) -> Result<TrainOpts> {
-    Ok(fil_steps::parse_args([
-        "train".to_string(),
-        "--epochs".into(),
-        a.epochs.to_string(),
-        "--seed".into(),
-        seed.to_string(),
-    ])?)
-}
-
 /// The median of `v` (NaN if empty) and its 95th percentile.
 fn median_p95(mut v: Vec<f64>) -> (f64, f64) {
     v.sort_by(f64::total_cmp);
@@ -71,6 +60,16 @@ fn median_p95(mut v: Vec<f64>) -> (f64, f64) {
     }
     let at = |q: f64| v[((v.len() - 1) as f64 * q).round() as usize];
     (at(0.5), at(0.95))
+}
+
+/// The share of a pass of wall time `pass` that is not its fusion and training `work` (timed
+/// within it, so `work <= pass` and the share is in [0, 100]; `saturating_sub` only guards the
+/// arithmetic, and an empty pass counts as all bookkeeping).
+fn bookkeeping_pct(pass: Duration, work: Duration) -> f64 {
+    if pass.is_zero() {
+        return 100.0;
+    }
+    100.0 * pass.saturating_sub(work).as_secs_f64() / pass.as_secs_f64()
 }
 
 /// One cloud pass on `url` with `--min-uploads min`, its work in `work`.
@@ -236,10 +235,14 @@ fn measure(a: &ExchangeArgs, dir: &Path, seed: u64) -> Result<BTreeMap<&'static 
     let (lat_med, lat_p95) = median_p95(times.iter().map(|t| 1e3 * t.1).collect());
     let (up_med, _) = median_p95(times.iter().map(|t| 1e3 * t.0).collect());
 
-    // 2. One generation: fusion of every upload, guide training, publication.
+    // 2. One generation: fusion of every upload, guide training, publication. The fusion and
+    // training are timed inside the same pass (`generation::work_time`, which the pass's calls of
+    // `fuse_uploads` and `train_guide` add to), so their sum lies within the pass's wall time.
+    let work_before = generation::work_time();
     let t = Instant::now();
     cloud_pass(a, &url, dir, 2, seed)?;
-    let pass_s = t.elapsed().as_secs_f64();
+    let pass = t.elapsed();
+    let work = generation::work_time().saturating_sub(work_before);
     let ex = Exchange::open(&url)?;
     let g = ex
         .latest_generation("rgb")?
@@ -251,37 +254,7 @@ fn measure(a: &ExchangeArgs, dir: &Path, seed: u64) -> Result<BTreeMap<&'static 
             a.robots
         );
     }
-    let work = dir.join("work");
-    let uploads: Vec<PathBuf> = g
-        .uploads
-        .iter()
-        .map(|i| generation::upload_path(&work, &i.sha256))
-        .collect();
-    let settings = GuideSettings {
-        arch: "pilotnet".into(),
-        opts: train_opts(a, seed)?,
-    };
-    let t = Instant::now();
-    let labels = dir.join("fused-again.parquet");
-    generation::fuse_uploads(
-        &dir.join("cloud.parquet"),
-        uploads,
-        FusionRule::Median,
-        64,
-        seed,
-        &labels,
-        None,
-        None,
-    )?;
-    generation::train_guide(
-        &dir.join("cloud.parquet"),
-        &labels,
-        Sensor::Rgb,
-        g.generation,
-        &settings,
-        &dir.join("guide-again.safetensors"),
-    )?;
-    let work_s = t.elapsed().as_secs_f64();
+    let (pass_s, work_s) = (pass.as_secs_f64(), work.as_secs_f64());
     let mut out = BTreeMap::new();
     out.insert("robots", a.robots as f64);
     out.insert("uploads_per_s", a.robots as f64 / robots_s);
@@ -290,7 +263,8 @@ fn measure(a: &ExchangeArgs, dir: &Path, seed: u64) -> Result<BTreeMap<&'static 
     out.insert("ack_latency_ms_p95", lat_p95);
     out.insert("generation_pass_s", pass_s);
     out.insert("fuse_and_train_s", work_s);
-    out.insert("bookkeeping_pct", 100.0 * (pass_s - work_s) / work_s);
+    out.insert("bookkeeping_s", pass.saturating_sub(work).as_secs_f64());
+    out.insert("bookkeeping_pct", bookkeeping_pct(pass, work));
     Ok(out)
 }
 

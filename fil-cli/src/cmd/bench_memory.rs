@@ -1,8 +1,10 @@
 //! `fil bench memory`: peak resident memory and throughput of every FIL step on a large frame
 //! dataset, and of the whole quickstart.
 //!
-//! Builds (or reuses, in `--dir`) a frame dataset of about `--gib` GiB on disk from long recorded
-//! drives, all three sensors at 66x200 in the five weathers. On it, each step runs as a child
+//! Builds (or reuses, in `--dir`) a frame dataset of about `--gib` GiB on disk (at least that, and
+//! about 5 % more) from long recorded drives, all three sensors at 66x200 in the five weathers;
+//! for a size below one `--drive-s` drive the drives are shortened, down to one second, the
+//! smallest dataset it builds (a smaller `--gib` is refused, naming that size). On it, each step runs as a child
 //! `fil` (the same binary), as a user would run it: one epoch of `train-local` per sensor, then
 //! `fuse-label` over the exported models (the dataset standing in for the cloud's scenes), one
 //! epoch of `train-guide` per sensor on the fused labels, and one epoch of `transfer` per sensor
@@ -46,7 +48,9 @@ pub enum Stage {
 /// Arguments of `fil bench memory`.
 #[derive(Args, Debug)]
 pub struct MemoryArgs {
-    /// Size of the frame dataset on disk, GiB.
+    /// Size of the frame dataset on disk, GiB (at least this, about 5 % more; below one drive of
+    /// --drive-s the drives are shortened, to one second at the least, and a size below one
+    /// second of driving is refused).
     #[arg(long, default_value_t = 10.0)]
     pub gib: f64,
     /// Sensors to train (one epoch each).
@@ -149,8 +153,27 @@ fn file_len(p: &Path) -> Result<u64> {
         .len())
 }
 
-/// Builds `data` of about `target` bytes: one probe drive gives the bytes per drive, then as many
-/// drives as the size needs are recorded and rendered into one dataset.
+/// The drives for a dataset of `target` bytes when one drive of `drive_s` seconds gives
+/// `per_drive` bytes: (how many, seconds each). As many drives as the size needs, each shortened
+/// so that together they give the size and about 5 % to spare (so the dataset reaches it), never
+/// longer than `drive_s` nor shorter than one second; `None` when one second of driving already
+/// gives more than `target` bytes.
+fn plan_drives(target: u64, per_drive: u64, drive_s: u32) -> Option<(usize, u32)> {
+    let per_drive = per_drive.max(1);
+    let per_s = per_drive as f64 / f64::from(drive_s.max(1));
+    if per_s > target as f64 {
+        return None;
+    }
+    let drives = target.div_ceil(per_drive).max(1);
+    let secs = (target as f64 * 1.05 / (per_s * drives as f64)).ceil();
+    let secs = (secs as u32).clamp(1, drive_s.max(1));
+    Some((usize::try_from(drives).ok()?, secs))
+}
+
+/// Builds `data` of about `target` bytes: one probe drive gives the bytes per second of driving,
+/// then as many drives as the size needs, shortened for small sizes ([`plan_drives`]), are
+/// recorded and rendered into one dataset; while it is smaller than `target` (the styles differ
+/// in bytes per second), one more drive is added.
 fn build(
     exe: &Path,
     dir: &Path,
@@ -159,14 +182,29 @@ fn build(
     a: &MemoryArgs,
     seed: u64,
 ) -> Result<()> {
-    let probe_log = record(exe, dir, 0, a.drive_s, seed)?;
+    let mut probe_log = record(exe, dir, 0, a.drive_s, seed)?;
     let probe = dir.join("probe.parquet");
     render(exe, dir, std::slice::from_ref(&probe_log), &probe, seed)?;
     let per_drive = file_len(&probe)?.max(1);
     std::fs::remove_file(&probe).with_context(|| format!("removing {}", probe.display()))?;
-    let drives = target.div_ceil(per_drive).max(1) as usize;
+    let Some((drives, secs)) = plan_drives(target, per_drive, a.drive_s) else {
+        let smallest = per_drive / u64::from(a.drive_s.max(1));
+        bail!(
+            "--gib {}: {} is less than one second of driving gives (about {}, {:.4} GiB), the \
+             smallest dataset bench memory builds",
+            a.gib,
+            show_bytes(target),
+            show_bytes(smallest),
+            smallest as f64 / (1u64 << 30) as f64
+        );
+    };
+    if secs < a.drive_s {
+        std::fs::remove_file(&probe_log)
+            .with_context(|| format!("removing {}", probe_log.display()))?;
+        probe_log = record(exe, dir, 0, secs, seed)?;
+    }
     eprintln!(
-        "bench memory: {drives} drives of {} s ({} each) for {} in {}",
+        "bench memory: {drives} drives of {secs} s (a drive of {} s: {}) for {} in {}",
         a.drive_s,
         show_bytes(per_drive),
         show_bytes(target),
@@ -174,9 +212,17 @@ fn build(
     );
     let mut logs = vec![probe_log];
     for i in 1..drives {
-        logs.push(record(exe, dir, i, a.drive_s, seed)?);
+        logs.push(record(exe, dir, i, secs, seed)?);
     }
     render(exe, dir, &logs, data, seed)?;
+    // A few more drives at most: the 5 % to spare covers the styles' differences.
+    for _ in 0..3 {
+        if file_len(data)? >= target {
+            break;
+        }
+        logs.push(record(exe, dir, logs.len(), secs, seed)?);
+        render(exe, dir, &logs, data, seed)?;
+    }
     for l in &logs {
         std::fs::remove_file(l).with_context(|| format!("removing {}", l.display()))?;
     }
@@ -506,4 +552,28 @@ pub fn run(a: &MemoryArgs, seed: u64) -> Result<BTreeMap<String, f64>> {
         out.insert("quickstart_wall_s".into(), m.wall_s);
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn small_sizes_shorten_the_drives() {
+        const MIB: u64 = 1 << 20;
+        // --gib 0.05 against 600 s drives of 256 MiB: one drive of 0.05 GiB and 5 % more.
+        let (drives, secs) = plan_drives(51 * MIB, 256 * MIB, 600).expect("a plan");
+        assert_eq!(drives, 1);
+        assert!((120..=127).contains(&secs), "{secs} s");
+        // Large sizes keep whole drives, as many as the size needs.
+        let (drives, secs) = plan_drives(10 << 30, 256 * MIB, 600).expect("a plan");
+        assert_eq!(drives, 40);
+        assert_eq!(secs, 600);
+        // Never longer than --drive-s, never shorter than a second.
+        let (drives, secs) = plan_drives(1000 * MIB, 500 * MIB, 600).expect("a plan");
+        assert_eq!((drives, secs), (2, 600));
+        assert_eq!(plan_drives(MIB, 600 * MIB, 600), Some((1, 2)));
+        // Below a second of driving: refused.
+        assert_eq!(plan_drives(MIB / 2, 600 * MIB, 600), None);
+    }
 }

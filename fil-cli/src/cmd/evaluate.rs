@@ -287,9 +287,9 @@ pub fn run(a: &EvaluateArgs) -> Result<()> {
     });
     write_eval(&a.output, &rows, extra)
         .with_context(|| format!("writing {}", a.output.display()))?;
-    print!("{}", summary_table(&summary));
+    crate::out::print(&summary_table(&summary))?;
     for (m, v) in &offline {
-        println!("{}", offline_line(m, v));
+        crate::out::line(&offline_line(m, v))?;
     }
     progress::log(format!(
         "{} challenge outcomes -> {}",

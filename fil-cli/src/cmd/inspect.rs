@@ -39,11 +39,11 @@ pub fn run(a: &InspectArgs) -> Result<()> {
             if let (Some(what), Some(obj)) = (verified, v.as_object_mut()) {
                 obj.insert("verified".into(), what.into());
             }
-            println!("{}", serde_json::to_string(&v)?);
+            crate::out::line(&serde_json::to_string(&v)?)?;
         } else {
-            println!("{}", ins.to_text());
+            crate::out::line(&ins.to_text())?;
             if let Some(what) = verified {
-                println!("verified: {what}");
+                crate::out::line(&format!("verified: {what}"))?;
             }
         }
     }

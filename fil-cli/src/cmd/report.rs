@@ -670,20 +670,60 @@ in points. A large positive gap means the model learnt its worlds rather than dr
 fn quality_tables(q: &[(PathBuf, serde_json::Value)]) -> String {
     let mut s = String::new();
     for (path, v) in q {
+        let sources: Vec<&serde_json::Value> = v["sources"].as_array().into_iter().flatten().collect();
+        let styles: std::collections::BTreeSet<String> = sources
+            .iter()
+            .filter_map(|r| r["mae_by_style"].as_object())
+            .flat_map(|m| m.keys().cloned())
+            .collect();
+        let name = path.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
         s.push_str(&format!(
-            "Pseudo-labels of `{}` scored against withheld ground truth ({} scenes):\n\n| Source | Kind | MAE | RMSE | Scenes |\n|---|---|---|---|---|\n",
-            path.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default(),
+            "Pseudo-labels of `{name}` (method `{}`) scored against withheld ground truth ({} scenes; MAE per style of scene beside the whole):\n\n| Source | Kind | MAE | RMSE | Scenes |",
+            v["method"].as_str().unwrap_or("median"),
             v["scenes_scored"]
         ));
-        for r in v["sources"].as_array().into_iter().flatten() {
+        for st in &styles {
+            s.push_str(&format!(" {st} |"));
+        }
+        s.push_str("\n|---|---|---|---|---|");
+        s.push_str(&"---|".repeat(styles.len()));
+        s.push('\n');
+        for r in &sources {
             s.push_str(&format!(
-                "| {} | {} | {:.4} | {:.4} | {} |\n",
+                "| {} | {} | {:.4} | {:.4} | {} |",
                 r["source"].as_str().unwrap_or(""),
                 r["kind"].as_str().unwrap_or(""),
                 r["mae"].as_f64().unwrap_or(f64::NAN),
                 r["rmse"].as_f64().unwrap_or(f64::NAN),
                 r["scenes"]
             ));
+            for st in &styles {
+                s.push_str(&r["mae_by_style"][st.as_str()].as_f64().map_or(" - |".to_string(), |x| format!(" {x:.4} |")));
+            }
+            s.push('\n');
+        }
+        // The chosen method's weights: each teacher's mean share per style.
+        if let (Some(w), Some(teachers)) = (v["teacher_weight_by_style"].as_object(), v["teachers"].as_array()) {
+            if !w.is_empty() {
+                s.push_str(&format!(
+                    "\nEach teacher's mean share of the weight under `{}`, per style ({} scenes left out):\n\n| Style |",
+                    v["method"].as_str().unwrap_or(""),
+                    v["scenes_left_out"]
+                ));
+                for t in teachers {
+                    s.push_str(&format!(" {} |", t.as_str().unwrap_or("")));
+                }
+                s.push_str("\n|---|");
+                s.push_str(&"---|".repeat(teachers.len()));
+                s.push('\n');
+                for (st, ws) in w {
+                    s.push_str(&format!("| {st} |"));
+                    for x in ws.as_array().into_iter().flatten() {
+                        s.push_str(&format!(" {:.2} |", x.as_f64().unwrap_or(f64::NAN)));
+                    }
+                    s.push('\n');
+                }
+            }
         }
         s.push('\n');
     }
@@ -1069,7 +1109,7 @@ the lowest and highest error rate of a single model in each cell.\n\n{t}\n"
     let path = a.output.join("report.md");
     fil_formats::atomic::write_bytes_atomic(&path, md.as_bytes())
         .with_context(|| format!("writing {}", path.display()))?;
-    print!("{printed}");
+    crate::out::print(&printed)?;
     progress::log(format!("report -> {}", path.display()));
     Ok(())
 }

@@ -3,8 +3,11 @@
 //!
 //! Each stage runs in a process group of its own. When the runner is interrupted (Ctrl-C, SIGINT,
 //! SIGTERM) it stops every running stage's group (SIGTERM, then SIGKILL 0.2 s later) and exits
-//! with 128 + the signal, recording nothing for them; on Linux a stage is also killed when the
-//! runner dies without a chance to do so (kill -9), through `PR_SET_PDEATHSIG`.
+//! with 128 + the signal, recording nothing for them. On Linux a stage also dies with a runner
+//! that had no chance to stop it (kill -9): the stage's own process through `PR_SET_PDEATHSIG`
+//! (SIGTERM), and its whole group, what the stage started included, through the runner's warden
+//! (a process forked before any stage, which stops the groups still running when the runner's
+//! end of a pipe closes). Elsewhere a runner killed with SIGKILL leaves its stages running.
 
 use std::cmp::Reverse;
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
@@ -98,48 +101,163 @@ mod interrupt {
     }
 
     /// Tracks the process group `pgid` (a stage's pid, as it leads its own group) until the
-    /// returned guard is dropped.
+    /// returned guard is dropped; the warden, where there is one, tracks it too.
     pub fn track(pgid: u32) -> Tracked {
         let Ok(pgid) = i32::try_from(pgid) else {
-            return Tracked(None);
+            return Tracked(None, 0);
         };
         let slot = GROUPS.iter().position(|g| {
             g.compare_exchange(0, pgid, Ordering::SeqCst, Ordering::SeqCst)
                 .is_ok()
         });
-        Tracked(slot)
+        #[cfg(target_os = "linux")]
+        warden::tell(pgid);
+        Tracked(slot, pgid)
     }
 
     /// A tracked process group; dropping it stops the tracking.
-    pub struct Tracked(Option<usize>);
+    pub struct Tracked(Option<usize>, i32);
 
     impl Drop for Tracked {
         fn drop(&mut self) {
             if let Some(i) = self.0 {
                 GROUPS[i].store(0, Ordering::SeqCst);
             }
+            #[cfg(target_os = "linux")]
+            if self.1 > 0 {
+                warden::tell(-self.1);
+            }
         }
     }
 
-    /// Makes `cmd` start its process in a new process group, killed (on Linux) when the thread
-    /// that started it, which waits for it, dies with the runner.
+    /// The runner's warden (Linux): a process forked from the runner before its first stage, that
+    /// outlives it. It holds the read end of a pipe whose only write end is the runner's; the
+    /// runner writes each stage's process group to it as the stage starts (`+pgid`, four bytes)
+    /// and ends (`-pgid`). However the runner ends, kill -9 included, the kernel closes the write
+    /// end: the warden reads the end of the file, stops the groups still listed (SIGTERM, then
+    /// SIGKILL 0.2 s later) and exits. So a stage's children go with it, which the stage's own
+    /// death signal cannot arrange.
+    #[cfg(target_os = "linux")]
+    pub mod warden {
+        use super::{SIGKILL, SIGTERM, SLOTS};
+        use std::sync::atomic::{AtomicI32, Ordering};
+        use std::sync::Once;
+
+        /// The runner's end of the pipe (-1: no warden).
+        static PIPE: AtomicI32 = AtomicI32::new(-1);
+
+        /// Descriptors the warden closes (all it may have inherited but its own).
+        const MAX_FD: i32 = 4096;
+
+        /// Starts the warden, once per process; without one (no pipe, no fork) the stages still
+        /// have their death signal.
+        pub fn start() {
+            static ONCE: Once = Once::new();
+            ONCE.call_once(|| {
+                let mut fds = [0i32; 2];
+                // SAFETY: pipe2 fills the two descriptors it is given room for.
+                if unsafe { libc::pipe2(fds.as_mut_ptr(), libc::O_CLOEXEC) } != 0 {
+                    return;
+                }
+                let [read_end, write_end] = fds;
+                // SAFETY: the child only makes async-signal-safe calls (close, signal, setpgid,
+                // read, kill, nanosleep, _exit) on its own stack, as a child of a threaded
+                // process must.
+                match unsafe { libc::fork() } {
+                    0 => unsafe { watch(read_end) },
+                    -1 => unsafe {
+                        libc::close(read_end);
+                        libc::close(write_end);
+                    },
+                    _ => {
+                        // SAFETY: the read end is the warden's alone.
+                        unsafe { libc::close(read_end) };
+                        PIPE.store(write_end, Ordering::SeqCst);
+                    }
+                }
+            });
+        }
+
+        /// Tells the warden a group started (`pgid > 0`) or ended (`-pgid`). A failed write (no
+        /// warden, or a dead one) leaves the stage to its death signal.
+        pub fn tell(group: i32) {
+            let fd = PIPE.load(Ordering::SeqCst);
+            if fd < 0 {
+                return;
+            }
+            let bytes = group.to_ne_bytes();
+            // SAFETY: writes four bytes from a live buffer; at most PIPE_BUF, so atomic.
+            unsafe {
+                libc::write(fd, bytes.as_ptr().cast(), bytes.len());
+            }
+        }
+
+        /// The warden's life, in the forked child.
+        unsafe fn watch(read_end: i32) -> ! {
+            for fd in 0..MAX_FD {
+                if fd != read_end {
+                    libc::close(fd);
+                }
+            }
+            // Out of the terminal's signals and job control: it must outlive the runner.
+            libc::setpgid(0, 0);
+            for sig in [libc::SIGINT, libc::SIGTERM, libc::SIGHUP, libc::SIGQUIT] {
+                libc::signal(sig, libc::SIG_IGN);
+            }
+            let mut groups = [0i32; SLOTS];
+            let mut record = [0u8; 4];
+            loop {
+                let n = libc::read(read_end, record.as_mut_ptr().cast(), record.len());
+                if n == 4 {
+                    let g = i32::from_ne_bytes(record);
+                    if g > 0 {
+                        if let Some(slot) = groups.iter_mut().find(|s| **s == 0) {
+                            *slot = g;
+                        }
+                    } else if let Some(slot) = groups.iter_mut().find(|s| **s == -g) {
+                        *slot = 0;
+                    }
+                    continue;
+                }
+                if n < 0 && *libc::__errno_location() == libc::EINTR {
+                    continue;
+                }
+                break;
+            }
+            if groups.iter().any(|&g| g > 0) {
+                for sig in [SIGTERM, SIGKILL] {
+                    for &g in &groups {
+                        if g > 0 {
+                            libc::kill(-g, sig);
+                        }
+                    }
+                    if sig == SIGTERM {
+                        let grace = libc::timespec {
+                            tv_sec: 0,
+                            tv_nsec: 200_000_000,
+                        };
+                        libc::nanosleep(&grace, std::ptr::null_mut());
+                    }
+                }
+            }
+            libc::_exit(0)
+        }
+    }
+
+    /// Makes `cmd` start its process in a new process group, sent SIGTERM (on Linux) when the
+    /// thread that started it, which waits for it, dies with the runner.
     pub fn isolate(cmd: &mut std::process::Command) {
         use std::os::unix::process::CommandExt;
         cmd.process_group(0);
         #[cfg(target_os = "linux")]
         {
-            extern "C" {
-                fn prctl(option: i32, arg2: u64, arg3: u64, arg4: u64, arg5: u64) -> i32;
-                fn getppid() -> i32;
-            }
-            const PR_SET_PDEATHSIG: i32 = 1;
             let parent = std::process::id() as i32;
             // SAFETY: runs between fork and exec; prctl, getppid and _exit are async-signal-safe.
             unsafe {
                 cmd.pre_exec(move || {
-                    prctl(PR_SET_PDEATHSIG, SIGKILL as u64, 0, 0, 0);
+                    libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM as libc::c_ulong, 0, 0, 0);
                     // The runner may have died before the death signal was set up.
-                    if getppid() != parent {
+                    if libc::getppid() != parent {
                         _exit(1);
                     }
                     Ok(())
@@ -362,6 +480,8 @@ pub fn execute(
     let mut lock = Lock::load(&lock_path)?;
     #[cfg(unix)]
     interrupt::install();
+    #[cfg(target_os = "linux")]
+    interrupt::warden::start();
     let hasher = Arc::new(Hasher::new(&pipeline.dir, &cache_path));
     let stages = &pipeline.stages;
     let n = stages.len();

@@ -7,17 +7,17 @@
 //!
 //! [params]
 //! seed = 1
-//! episodes = 4
+//! seconds = 30
 //! sensors = ["rgb", "depth"]
 //!
 //! [stages.record]
-//! cmd = ["${fil}", "record", "--episodes", "${episodes}", "--seed", "${seed}", "--out", "data/run.mcap"]
+//! cmd = ["${fil}", "record", "--duration", "${seconds}", "--seed", "${seed}", "-o", "data/run.mcap"]
 //! outs = ["data/run.mcap"]
 //!
 //! [stages.train]
 //! matrix = { sensor = "${sensors}" }   # or a literal list: ["rgb", "depth"]
-//! cmd = ["${fil}", "train-local", "--sensor", "${sensor}", "data/run.mcap", "-o", "models/${sensor}.st"]
-//! deps = ["data/run.mcap"]
+//! cmd = ["${fil}", "train-local", "--sensor", "${sensor}", "--data", "data/frames.parquet", "-o", "models/${sensor}.st"]
+//! deps = ["data/frames.parquet"]               # written by a `fil render` stage
 //! outs = ["models/${sensor}.st"]
 //! params = ["train.lr"]                # params read other than through ${...}
 //! ```
@@ -82,7 +82,8 @@ pub struct RunArgs {
     /// Override a param: --set key=value (repeatable)
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
-    /// Also pass this seed as param `seed` (every command takes --seed).
+    /// Also pass this seed as the param `seed` (`${seed}` in the stages' commands; the README
+    /// lists the fil commands that take --seed).
     #[arg(long)]
     pub seed: Option<u64>,
 }
@@ -107,14 +108,11 @@ pub fn run(args: &RunArgs) -> Result<()> {
             "dot" => graph.to_dot(&pipeline),
             other => bail!("--dag {other}: expected mermaid or dot"),
         };
-        print!("{text}");
+        crate::out::print(&text)?;
         return Ok(());
     }
     if args.status || args.dry_run {
-        print!(
-            "{}",
-            describe_plan(&pipeline, &graph, &force, args.dry_run)?
-        );
+        crate::out::print(&describe_plan(&pipeline, &graph, &force, args.dry_run)?)?;
         return Ok(());
     }
 

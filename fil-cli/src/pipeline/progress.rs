@@ -1,7 +1,7 @@
 //! Progress output of a pipeline run: one plain line per stage event on stderr, plus a spinner per
 //! running stage (showing its latest stderr line) when stderr is a terminal.
 
-use std::io::{IsTerminal, Write};
+use std::io::IsTerminal;
 use std::time::Duration;
 
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
@@ -74,10 +74,8 @@ impl Reporter {
     /// Forwards bytes a stage wrote to its stdout to ours, without tearing the bars.
     pub fn stdout(&self, bytes: &[u8]) {
         let write = || {
-            let mut out = std::io::stdout().lock();
-            // A closed stdout (e.g. `| head`) must not fail the stage.
-            let _ = out.write_all(bytes);
-            let _ = out.flush();
+            // A closed stdout (e.g. `| head`) must not fail the stage, nor stop the runner.
+            let _ = crate::out::write_bytes(bytes);
         };
         match &self.multi {
             Some(m) => m.suspend(write),
