@@ -358,14 +358,16 @@ outs = ["${{out}}/report/report.md"]""")
 
 # The fusion ablation (issue 29): the quickstart's robots, uploads and cloud scenes (one lock, so the stages they share
 # run once), fused by every rule; per rule, a guide per sensor and training seed and Table 1 on the same held-out seeds.
-FUSION_RULES = [("domain", "domain-median"), ("abstain", "abstain"), ("crh", "crh:10"), ("calibrated", "calibrated:100"),
-                ("oracle", "oracle")]
+# calibrated:30 labels 1 % of the quickstart's 3,000 cloud scenes, calibrated:300 10 %.
+FUSION_RULES = [("domain", "domain-median"), ("abstain", "abstain"), ("crh", "crh:10"), ("calibrated30", "calibrated:30"),
+                ("calibrated300", "calibrated:300"), ("oracle", "oracle")]
 STYLES = ["town", "suburb", "industrial", "countryside", "downtown"]
 
 def ablation_fusion():
     """pipelines/ablation-fusion.toml: quickstart.toml's pipeline plus, for each fusion rule beside the median, its
     fused labels, guides, Table 1 evaluation and report."""
-    ps = params("../runs/quickstart", dagger_rounds=1, dagger_s=30, n_train_seeds=2)
+    # Every rule's controllers, the median's included, drive the same three held-out seeds of every style.
+    ps = params("../runs/quickstart", dagger_rounds=1, dagger_s=30, n_train_seeds=2, ablation_seeds="100,101,102")
     text = pipeline("ablation-fusion", "Fusion ablation (issue 29): Table 1 for each knowledge-fusion rule, the quickstart's robots and cloud.",
                     ps, table1=True, table2=False, lock="quickstart.lock")
     # The shared stages must be byte-identical to quickstart.toml's; the report of this file is report_fusion.
@@ -374,8 +376,25 @@ def ablation_fusion():
     o = [text]
     ups = lambda: ", ".join(f'"${{out}}/uploads/upload_{s}_s${{ts}}.safetensors"' for s, _, _ in ROBOTS)
     locals_ = [f'"${{out}}/models/private_{s}_s${{train_seeds}}.safetensors"' for s in ["rgb", "depth", "semantic"]]
-    for slug, rule in FUSION_RULES:
+    for slug, rule in [("median", "median")] + FUSION_RULES:
         guides = [f'"${{out}}/models/guide-{slug}_{s}_s${{train_seeds}}.safetensors"' for s in ["rgb", "depth", "semantic"]]
+        if slug == "median":
+            # The quickstart's own fusion and guides, on the ablation's seeds.
+            guides = [f'"${{out}}/models/guide_{s}_s${{train_seeds}}.safetensors"' for s in ["rgb", "depth", "semantic"]]
+            o.append(f"""
+# ---- the paper's median: the quickstart's own fused labels and guides, on the ablation's seeds ----
+[stages.eval_table1_median]
+matrix = {{ style = {q(STYLES)} }}
+cmd = ["${{fil}}", "evaluate", "--model", {", ".join(locals_ + guides)}, "--style", "${{style}}", "--seed", "${{ablation_seeds}}", "--laps", "${{laps}}", "--weather", "clear", "-o", "${{out}}/results/table1-median-${{style}}.parquet"]
+deps = [{", ".join(locals_ + guides)}]
+outs = ["${{out}}/results/table1-median-${{style}}.parquet"]
+
+[stages.report_fusion_median]
+desc = "Table 1 with the median's guides, on the ablation's seeds"
+cmd = ["${{fil}}", "report", "${{out}}/cloud/fused_s${{train_seeds}}.quality.json", {", ".join(f'"${{out}}/results/table1-median-{st}.parquet"' for st in STYLES)}, "-o", "${{out}}/report-fusion-median"]
+deps = ["${{out}}/cloud/fused_s${{train_seeds}}.quality.json", {", ".join(f'"${{out}}/results/table1-median-{st}.parquet"' for st in STYLES)}]
+outs = ["${{out}}/report-fusion-median"]""")
+            continue
         note = " (the withheld truth: the ceiling, not available to a real cloud)" if rule == "oracle" else ""
         o.append(f"""
 # ---- fusion rule {rule}{note} ----
@@ -394,7 +413,7 @@ outs = ["${{out}}/models/guide-{slug}_${{sensor}}_s${{ts}}.safetensors", "${{out
 
 [stages.eval_table1_{slug}]
 matrix = {{ style = {q(STYLES)} }}
-cmd = ["${{fil}}", "evaluate", "--model", {", ".join(locals_ + guides)}, "--style", "${{style}}", "--seed", "${{table1_seeds}}", "--laps", "${{laps}}", "--weather", "clear", "-o", "${{out}}/results/table1-{slug}-${{style}}.parquet"]
+cmd = ["${{fil}}", "evaluate", "--model", {", ".join(locals_ + guides)}, "--style", "${{style}}", "--seed", "${{ablation_seeds}}", "--laps", "${{laps}}", "--weather", "clear", "-o", "${{out}}/results/table1-{slug}-${{style}}.parquet"]
 deps = [{", ".join(locals_ + guides)}]
 outs = ["${{out}}/results/table1-{slug}-${{style}}.parquet"]
 

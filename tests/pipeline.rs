@@ -349,3 +349,65 @@ outs = ["out.txt"]
     );
     assert!(!d.join("out.txt").exists(), "the stage finished");
 }
+
+/// Every pipeline file is what `pipelines/generate.py` writes (where python3 is here), and each
+/// plans (`fil run --dry-run`). The fusion ablation shares the quickstart's lock: each stage the
+/// two files have in common has the same text in both, so it runs once for both.
+#[test]
+fn pipeline_files_are_generated_and_plan() {
+    use std::process::Command;
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("../pipelines");
+    let root = scratch("e2e-generated");
+    let gen = mkdir(&root, "pipelines");
+    let names = [
+        "smoke.toml",
+        "quickstart.toml",
+        "paper-table1.toml",
+        "paper-table2.toml",
+        "online.toml",
+        "ablation-fusion.toml",
+    ];
+    std::fs::copy(src.join("generate.py"), gen.join("generate.py")).expect("copy generate.py");
+    match Command::new("python3").arg("generate.py").current_dir(&gen).output() {
+        Ok(o) if o.status.success() => {
+            for n in names {
+                let (want, got) = (read(&src.join(n)), read(&gen.join(n)));
+                assert!(
+                    want == got,
+                    "pipelines/{n} differs from what generate.py writes: rerun `python3 pipelines/generate.py`"
+                );
+            }
+        }
+        Ok(o) => panic!(
+            "generate.py failed: {}",
+            String::from_utf8_lossy(&o.stderr)
+        ),
+        Err(e) => eprintln!("generated pipelines not compared: no python3 ({e})"),
+    }
+    for n in names {
+        std::fs::copy(src.join(n), gen.join(n)).expect("copy pipeline");
+    }
+    for n in names {
+        let out = ok(&root, &["run", &format!("pipelines/{n}"), "--dry-run"]);
+        let plan = String::from_utf8_lossy(&out.stdout);
+        assert!(plan.contains("would run"), "{n}: {plan}");
+    }
+    // Stages of the same name in the ablation and the quickstart are the same text.
+    let stages = |n: &str| -> BTreeMap<String, String> {
+        let text = String::from_utf8_lossy(&read(&src.join(n))).into_owned();
+        let mut out = BTreeMap::new();
+        for block in text.split("\n[stages.").skip(1) {
+            let (name, body) = block.split_once("]\n").expect("a stage header");
+            // The stage's own lines (a comment heading the next section is not part of it).
+            let own: Vec<&str> = body.lines().filter(|l| !l.starts_with('#')).collect();
+            out.insert(name.to_string(), own.join("\n").trim_end().to_string());
+        }
+        out
+    };
+    let (quick, ablation) = (stages("quickstart.toml"), stages("ablation-fusion.toml"));
+    let shared: Vec<&String> = ablation.keys().filter(|k| quick.contains_key(*k)).collect();
+    assert!(shared.len() >= 20, "only {} shared stages", shared.len());
+    for name in shared {
+        assert_eq!(quick[name], ablation[name], "stage {name} differs between the two files");
+    }
+}

@@ -258,8 +258,9 @@ do not carry: export each with `fil export-weights MODEL --data ITS_TRAINING_DAT
         FusionMethod::Calibrated { scenes: k } => {
             let t = truth(&method.to_string())?;
             labelled = calibration_scenes(ev.scenes, t, *k, ev.seed);
-            // Each teacher's MAE per cluster on the labelled scenes, and overall (for a cluster
-            // with fewer than 3 of them).
+            // Each teacher's mean squared error per cluster on the labelled scenes, and overall
+            // (for a cluster with fewer than 3 of them); the label of an unlabelled scene is the
+            // inverse-error weighted mean (the least-variance combination of independent errors).
             let mut err = vec![vec![(0f64, 0u64); teachers]; clusters.len() + 1];
             for (i, scene) in ev.scenes.iter().enumerate() {
                 if !labelled.contains(scene) {
@@ -269,7 +270,7 @@ do not carry: export each with `fil export-weights MODEL --data ITS_TRAINING_DAT
                 for (k, p) in ev.preds.iter().enumerate() {
                     if let Some(v) = p.get(scene) {
                         for c in [cluster_of[i], clusters.len()] {
-                            err[c][k].0 += f64::from((v - y).abs());
+                            err[c][k].0 += f64::from(v - y).powi(2);
                             err[c][k].1 += 1;
                         }
                     }
@@ -280,7 +281,7 @@ do not carry: export each with `fil export-weights MODEL --data ITS_TRAINING_DAT
                 if n == 0 {
                     1.0
                 } else {
-                    1.0 / (s / n as f64 + 0.01).powi(2)
+                    1.0 / (s / n as f64 + 1e-4)
                 }
             };
             rows_from(ev.scenes, ev.preds, |i, present| {
@@ -299,7 +300,7 @@ do not carry: export each with `fil export-weights MODEL --data ITS_TRAINING_DAT
                     })
                     .collect();
                 scene_weights[i] = Some(w);
-                weighted_median(&vals, &ws).map(Some)
+                fil_train::weighted_mean(&vals, &ws).map(Some)
             })?
         }
         FusionMethod::Oracle => {
@@ -631,6 +632,9 @@ fn domain_of(path: &std::path::Path) -> Result<Option<DomainStats>> {
 /// The withheld labels of `truth` by scene id; at least one of them for a scene of the data.
 fn read_truth(truth: &std::path::Path, scenes: &[String]) -> Result<BTreeMap<String, f32>> {
     let t = FrameReader::open(truth).with_context(|| format!("opening {}", truth.display()))?;
+    // One full pass first, as for the data: the stored content hash and every label's range.
+    t.verify()
+        .with_context(|| format!("verifying {}", truth.display()))?;
     let labels: BTreeMap<String, f32> = t
         .read_meta()
         .with_context(|| format!("reading {}", truth.display()))?
@@ -649,7 +653,7 @@ fn read_truth(truth: &std::path::Path, scenes: &[String]) -> Result<BTreeMap<Str
 /// The fusion methods the quality table scores beside the one chosen: the per-scene rules, CRH,
 /// calibration at several budgets and, where the uploads carry domain statistics, the domain rules.
 fn scored_methods(domain: bool) -> Vec<FusionMethod> {
-    let mut m: Vec<FusionMethod> = ["median", "mean", "trimmed-mean:0.2", "crh:10", "calibrated:20", "calibrated:100", "calibrated:400"]
+    let mut m: Vec<FusionMethod> = ["median", "mean", "trimmed-mean:0.2", "crh:10", "calibrated:30", "calibrated:100", "calibrated:300"]
         .iter()
         .filter_map(|s| s.parse().ok())
         .collect();
@@ -718,7 +722,8 @@ fn quality(
             .collect()
     };
     let mut methods = scored_methods(ev.domain.is_some());
-    if !methods.contains(chosen) && *chosen != FusionMethod::Oracle {
+    // The chosen method is always scored (the oracle too: its row shows the ceiling is the truth).
+    if !methods.contains(chosen) {
         methods.push(chosen.clone());
     }
     for m in methods {
@@ -742,8 +747,32 @@ fn quality(
         .filter_map(|(i, s)| Some((i, mean_label as f32, *labels.get(s)?)))
         .collect();
     sources.push(entry("predict-the-mean".into(), "baseline", pairs));
+    // Where the uploads describe their domains: each teacher's median domain score per style, as
+    // a multiple of its own training frames' 90th percentile (about 0.8 on its own domain).
+    let mut domain_scores = serde_json::Map::new();
+    if let Some(d) = ev.domain {
+        for (id, (stats, scores)) in ids.iter().zip(d) {
+            let mut by: BTreeMap<&str, Vec<f64>> = BTreeMap::new();
+            for (i, s) in ev.scenes.iter().enumerate() {
+                if let Some(v) = scores.get(s) {
+                    by.entry(ev.styles[i].as_str())
+                        .or_default()
+                        .push(f64::from(*v) / f64::from(stats.quantiles[1]));
+                }
+            }
+            let med: BTreeMap<&str, f64> = by
+                .into_iter()
+                .map(|(st, mut v)| {
+                    v.sort_by(f64::total_cmp);
+                    (st, v[v.len() / 2])
+                })
+                .collect();
+            domain_scores.insert(id.clone(), serde_json::to_value(med)?);
+        }
+    }
     Ok(serde_json::json!({
         "truth": truth.display().to_string(),
+        "domain_score_by_style": domain_scores,
         "scenes_scored": shared,
         "method": chosen.to_string(),
         "teachers": ids,

@@ -293,6 +293,22 @@ pub fn weighted_median(values: &[f32], weights: &[f64]) -> Result<f32, TrainErro
     Ok(pairs.last().map_or(0.0, |p| p.0) as f32)
 }
 
+/// The weighted mean of `values`. Errors like [`weighted_median`].
+pub fn weighted_mean(values: &[f32], weights: &[f64]) -> Result<f32, TrainError> {
+    fuse(values, &FusionRule::Mean)?;
+    if weights.len() != values.len() {
+        return Err(TrainError::Fusion(format!(
+            "{} weights for {} predictions",
+            weights.len(),
+            values.len()
+        )));
+    }
+    check_weights(weights).map_err(TrainError::Fusion)?;
+    let total: f64 = weights.iter().sum();
+    let sum: f64 = values.iter().zip(weights).map(|(&v, &w)| f64::from(v) * w).sum();
+    Ok((sum / total) as f32)
+}
+
 /// What [`crh`] found: a label per scene (`None` where no teacher saw it) and each teacher's
 /// reliability weight per cluster (`weights[cluster][teacher]`).
 #[derive(Clone, Debug, PartialEq)]
@@ -303,10 +319,12 @@ pub struct CrhOutcome {
     pub weights: Vec<Vec<f64>>,
 }
 
-/// CRH truth discovery for absolute loss: `preds[scene][teacher]` (None: the teacher has no
-/// prediction there), `cluster[scene]` in `0..clusters`. Per cluster, alternates teacher weights
-/// `w_k = -ln(e_k / Σ e)` (e_k: the teacher's mean absolute deviation from the labels, floored)
-/// and weighted-median labels, starting from the median.
+/// CRH truth discovery for squared loss (Li et al., SIGMOD 2014): `preds[scene][teacher]` (None:
+/// the teacher has no prediction there), `cluster[scene]` in `0..clusters`. Per cluster,
+/// alternates teacher weights `w_k = -ln(e_k / Σ e)` (e_k: the teacher's mean squared deviation
+/// from the labels, floored) and weighted-mean labels, starting from the median. (With absolute
+/// loss and weighted medians, measured on the quickstart's cloud, the labels stay the median's
+/// wherever two teachers agree; the weighted mean averages the teachers' independent errors.)
 pub fn crh(
     preds: &[Vec<Option<f32>>],
     cluster: &[usize],
@@ -344,7 +362,7 @@ pub fn crh(
             let Some(l) = l else { continue };
             for (k, v) in p.iter().enumerate() {
                 if let Some(v) = v {
-                    dev[c][k].0 += f64::from((v - l).abs());
+                    dev[c][k].0 += f64::from(v - l).powi(2);
                     dev[c][k].1 += 1;
                 }
             }
@@ -352,7 +370,7 @@ pub fn crh(
         for (c, d) in dev.iter().enumerate() {
             let e: Vec<Option<f64>> = d
                 .iter()
-                .map(|&(s, n)| (n > 0).then(|| (s / n as f64).max(1e-4)))
+                .map(|&(s, n)| (n > 0).then(|| (s / n as f64).max(1e-8)))
                 .collect();
             let total: f64 = e.iter().flatten().sum();
             let seen = e.iter().flatten().count();
@@ -376,7 +394,7 @@ pub fn crh(
                 if v.is_empty() {
                     Ok(None)
                 } else {
-                    weighted_median(&v, &w).map(Some)
+                    weighted_mean(&v, &w).map(Some)
                 }
             })
             .collect::<Result<_, _>>()?;

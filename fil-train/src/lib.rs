@@ -36,7 +36,7 @@ pub use balance::{Balance, FrameKind};
 pub use bench::{bench, fma_peak_flops, Measure, TrainBench};
 pub use error::TrainError;
 pub use domain::DomainStats;
-pub use fusion::{crh, fuse, spread, weighted_median, CrhOutcome, FusionMethod, FusionRule};
+pub use fusion::{crh, fuse, spread, weighted_mean, weighted_median, CrhOutcome, FusionMethod, FusionRule};
 pub use loader::CHANNEL_DEPTH;
 pub use policy::{
     check_dataset, output_json, predict_dataset, predict_dataset_features, Policy, SceneFeatures,
