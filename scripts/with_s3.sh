@@ -2,6 +2,8 @@
 # Runs a command against a local S3-compatible server: starts a moto server on a free port of
 # 127.0.0.1, creates the bucket `fil-ci`, exports the AWS_* settings any S3 client (and fil's
 # s3:// exchanges) reads plus FIL_S3_URL=s3://fil-ci/fleet, runs "$@", and stops the server.
+#
+# usage: scripts/with_s3.sh COMMAND [ARGS...]
 #   scripts/with_s3.sh cargo test -p fil-cli --features fil-exchange/s3 --test fleet
 #
 # packages: moto with its server, and boto3 (pip install 'moto[server]' boto3).

@@ -19,6 +19,7 @@ pub mod evaluate;
 pub mod export;
 pub mod fuse;
 pub mod generation;
+mod guide;
 pub mod progress;
 pub mod replay;
 pub mod robot;

@@ -27,34 +27,6 @@ use crate::progress;
 use crate::traffic::{Entry, Ledger};
 use crate::train::{self, TrainLocalArgs, TrainOpts, TransferArgs};
 
-/// Largest guide a robot downloads, in bytes.
-const MAX_GUIDE_BYTES: u64 = 256 << 20;
-
-/// Saves a generation's guide as `dir/guide_<sensor>_g<N>.safetensors` (downloaded, sha256
-/// checked, written atomically; a file already there with the right sha256 is kept) and logs it.
-pub(crate) fn save_guide(ex: &Exchange, g: &GenerationManifest, dir: &Path) -> Result<PathBuf> {
-    let sensor = &g.sensor;
-    let path = dir.join(format!("guide_{sensor}_g{}.safetensors", g.generation));
-    if fil_formats::file_sha256(&path).ok().as_deref() != Some(g.guide.sha256.as_str()) {
-        let bytes = ex.guide(g, MAX_GUIDE_BYTES).with_context(|| {
-            format!(
-                "downloading generation {} of the {sensor} guide",
-                g.generation
-            )
-        })?;
-        fil_formats::write_bytes_atomic(&path, &bytes)
-            .with_context(|| format!("writing {}", path.display()))?;
-    }
-    progress::log(format!(
-        "guide {sensor}/{} (sha256 {}, {} uploads fused) -> {}",
-        g.generation,
-        &g.guide.sha256[..16],
-        g.uploads.len(),
-        path.display()
-    ));
-    Ok(path)
-}
-
 /// Arguments of `fil robot`.
 #[derive(Args, Debug)]
 pub struct RobotArgs {
@@ -373,6 +345,6 @@ fn ask_for_guide(
     let Some(g) = latest else {
         return Ok(None);
     };
-    let path = save_guide(ex, &g, &a.output)?;
+    let path = crate::guide::save_guide(ex, &g, &a.output)?;
     Ok(Some((g, path)))
 }

@@ -493,42 +493,10 @@ pub fn train_guide(a: &TrainGuideArgs) -> Result<()> {
     )
 }
 
-/// The guide file `--guide` names: the path itself, or for an exchange reference the generation's
-/// guide, downloaded into the folder of `output`, its traffic appended to `traffic.parquet` there
-/// (side `robot`, activity `guide`, the robot being `--model-id` when given).
-fn resolve_guide(guide: &Path, output: &Path, robot: Option<&str>) -> Result<PathBuf> {
-    let text = guide.to_string_lossy();
-    let Some(r) = fil_exchange::GuideRef::parse(&text) else {
-        return Ok(guide.to_path_buf());
-    };
-    let r = r.with_context(|| format!("--guide {text}"))?;
-    let (ex, g) = r
-        .manifest()
-        .with_context(|| format!("--guide {text}: reading the generation"))?;
-    let dir = match output.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
-        _ => PathBuf::from("."),
-    };
-    let path =
-        crate::robot::save_guide(&ex, &g, &dir).with_context(|| format!("--guide {text}"))?;
-    let mut ledger = crate::traffic::Ledger::open_from(&dir, "robot", Default::default())?;
-    ledger.book(
-        &ex,
-        crate::traffic::Entry {
-            robot: robot.map(str::to_string),
-            sensor: Some(g.sensor.clone()),
-            generation: Some(g.generation),
-            ..crate::traffic::Entry::of("guide")
-        },
-    );
-    ledger.write()?;
-    Ok(path)
-}
-
 /// Runs `fil transfer` (and its `--from-scratch` baseline).
 pub fn transfer(a: &TransferArgs) -> Result<()> {
     check_outputs(&a.output, &a.opts)?;
-    let guide_path = resolve_guide(&a.guide, &a.output, a.opts.model_id.as_deref())?;
+    let guide_path = crate::guide::resolve_guide(&a.guide, &a.output, a.opts.model_id.as_deref())?;
     let (guide, guide_meta) = Policy::load(&guide_path)
         .with_context(|| format!("loading guide {}", guide_path.display()))?;
     let sensor = guide.sensor();

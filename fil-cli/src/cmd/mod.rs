@@ -2,8 +2,6 @@
 //! directly): each holds its clap arguments and a `run` function.
 
 pub mod bench;
-pub mod bench_exchange;
-pub mod bench_memory;
 pub mod cloud;
 pub mod evaluate;
 pub mod inspect;

@@ -29,8 +29,8 @@ use fil_steps::generation;
 use fil_steps::robot::RobotArgs;
 use fil_train::{Normaliser, Policy, PolicySpec};
 
+use super::synthetic::synthetic_frames;
 use crate::args::parse_size;
-use crate::cmd::bench::synthetic_frames;
 
 /// Arguments of `fil bench exchange`.
 #[derive(Args, Debug)]

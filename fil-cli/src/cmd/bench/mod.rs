@@ -1,10 +1,14 @@
 //! `fil bench`: throughput figures of the simulator, training, fusion and closed-loop evaluation.
 //! Figures are medians over repeated runs; `--json` prints one JSON object for scripts.
 
+mod exchange;
+mod memory;
+mod synthetic;
+
 use crate::args::parse_size;
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
-use fil_formats::{Frame, FrameMeta, FrameReader, FrameWriter, ImageSpec, Sensor};
+use fil_formats::{FrameReader, Sensor};
 use fil_sim::{
     CameraConfig, Degradation, DriveConfig, ExpertTimes, Style, Weather, World, WorldSpec,
 };
@@ -111,12 +115,12 @@ pub enum BenchWhat {
     },
     /// Peak RSS and samples/s of one training epoch per sensor on a large frame dataset (built
     /// from long drives, default 10 GiB; measured once).
-    Memory(crate::cmd::bench_memory::MemoryArgs),
+    Memory(memory::MemoryArgs),
     /// Online FIL's bookkeeping with 100 robots on a file:// exchange: uploads/s, the latency from
     /// upload to ack, and what a generation's pass spends beyond fusion and guide training.
     Exchange {
         #[command(flatten)]
-        args: crate::cmd::bench_exchange::ExchangeArgs,
+        args: exchange::ExchangeArgs,
         #[command(flatten)]
         runs: Repeat,
     },
@@ -205,7 +209,7 @@ fn medians(runs: Vec<BTreeMap<&'static str, f64>>) -> BTreeMap<&'static str, f64
 /// Runs `fil bench`.
 pub fn run(a: &BenchArgs) -> Result<()> {
     if let BenchWhat::Memory(m) = &a.what {
-        let figures = crate::cmd::bench_memory::run(m, a.seed)?;
+        let figures = memory::run(m, a.seed)?;
         if a.json {
             crate::out::line(&serde_json::to_string(&figures)?)?;
         } else {
@@ -228,74 +232,6 @@ pub fn run(a: &BenchArgs) -> Result<()> {
             crate::out::line(&format!("{k:<24} {v:>12.1}   (median of {repeat})"))?;
         }
     }
-    Ok(())
-}
-
-/// Writes a frame dataset of `scenes` random images per sensor (depth in a plausible range,
-/// semantic from a few tags; labelled with random steering if `labelled`), seeded by `seed`.
-pub(crate) fn synthetic_frames(
-    path: &std::path::Path,
-    sensors: &[Sensor],
-    (h, w): (u32, u32),
-    scenes: usize,
-    labelled: bool,
-    seed: u64,
-) -> Result<()> {
-    let specs: Vec<ImageSpec> = sensors.iter().map(|s| ImageSpec::new(*s, h, w)).collect();
-    let mut wr = FrameWriter::create(
-        path,
-        specs.clone(),
-        labelled,
-        serde_json::json!({"bench": true}),
-    )?;
-    let mut x = seed | 1;
-    let mut next = move || {
-        x ^= x << 13;
-        x ^= x >> 7;
-        x ^= x << 17;
-        (x >> 56) as u8
-    };
-    for i in 0..scenes {
-        let mut images = BTreeMap::new();
-        for s in &specs {
-            let mut bytes = vec![0u8; s.byte_len()];
-            for b in bytes.iter_mut() {
-                *b = next();
-            }
-            if s.sensor == Sensor::Depth {
-                for c in bytes.chunks_mut(4) {
-                    c.copy_from_slice(&(5.0f32 + f32::from(c[0]) / 4.0).to_le_bytes());
-                }
-            }
-            if s.sensor == Sensor::Semantic {
-                for b in bytes.iter_mut() {
-                    *b = [1u8, 2, 3, 9, 10, 11, 14, 24][(*b % 8) as usize];
-                }
-            }
-            images.insert(s.sensor, bytes);
-        }
-        let meta = FrameMeta {
-            scene_id: format!("bench-{i:06}"),
-            episode_index: 0,
-            frame_index: i as u32,
-            timestamp_ns: i as u64 * 100_000_000,
-            style: "town".into(),
-            world_seed: 0,
-            weather: "clear".into(),
-        };
-        let labels = labelled.then(|| fil_formats::FrameLabels {
-            steering: f32::from(next()) / 127.5 - 1.0,
-            throttle: 0.5,
-            speed: 8.0,
-            challenge: None,
-        });
-        wr.push(&Frame {
-            meta,
-            labels,
-            images,
-        })?;
-    }
-    wr.finish()?;
     Ok(())
 }
 
@@ -381,7 +317,7 @@ fn once(a: &BenchArgs) -> Result<BTreeMap<&'static str, f64>> {
             let dir = std::env::temp_dir().join(format!("fil-bench-fuse-{}", std::process::id()));
             std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
             let path = dir.join("cloud.parquet");
-            synthetic_frames(
+            synthetic::synthetic_frames(
                 &path,
                 Sensor::ALL.as_slice(),
                 (h, w),
@@ -523,7 +459,7 @@ fn once(a: &BenchArgs) -> Result<BTreeMap<&'static str, f64>> {
                 );
             }
         }
-        BenchWhat::Exchange { args, .. } => out = crate::cmd::bench_exchange::run(args, a.seed)?,
+        BenchWhat::Exchange { args, .. } => out = exchange::run(args, a.seed)?,
         BenchWhat::Memory(_) => anyhow::bail!("bench memory runs once, outside the repetitions"),
     }
     Ok(out)

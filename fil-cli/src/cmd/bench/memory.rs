@@ -28,7 +28,7 @@ use crate::args::parse_sensors;
 use fil_steps::units::show_bytes;
 
 /// The quickstart pipeline, measured by the `quickstart` stage unless `--pipeline` names another.
-const QUICKSTART: &str = include_str!("../../../pipelines/quickstart.toml");
+const QUICKSTART: &str = include_str!("../../../../pipelines/quickstart.toml");
 
 /// What `fil bench memory` measures, in the order it runs them.
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
