@@ -10,9 +10,14 @@ discordant pairs.
 A direction of Table 1 (sensor x challenge kind) holds where the cloud controllers fail no more often than the
 local ones; it is reversed where they fail more often with p < 0.05.
 
+With --robots, the robots ablation (pipelines/ablation-robots.toml) instead: per number of robots, each rule's
+fused-label MAE with a 95 % interval (clean, and with one upload broken), the best single teacher's, and the failure
+rate of the guides and of the local controllers with Wilson intervals; an SVG chart of both beside OUT.md.
+
 usage: python3 scripts/fusion_ablation.py RUN_DIR [-o OUT.md]
        RUN_DIR: the ablation's output folder (runs/quickstart), holding results/table1-<rule>-<style>.parquet
        and cloud/fused[-<rule>]_s<seed>.quality.json
+       python3 scripts/fusion_ablation.py --robots RUN_DIR [-o OUT.md]   (runs/ablation-robots)
 
 packages: pyarrow (pip install pyarrow).
 """
@@ -63,6 +68,9 @@ def main():
             sys.exit("-o needs a file name\n" + __doc__)
         out = args[i + 1]
         del args[i : i + 2]
+    robots = "--robots" in args
+    if robots:
+        args.remove("--robots")
     if len(args) != 1:
         sys.exit(__doc__)
     try:
@@ -70,6 +78,8 @@ def main():
     except ImportError:
         sys.exit("fusion_ablation.py needs pyarrow: pip install pyarrow")
     run = args[0]
+    if robots:
+        return robots_ablation(pq, run, out)
     files = sorted(glob.glob(os.path.join(run, "results", "table1-*-*.parquet")))
     if not files:
         sys.exit(f"{run}/results holds no table1-<rule>-<style>.parquet: run pipelines/ablation-fusion.toml first")
@@ -180,6 +190,154 @@ def main():
     if out:
         with open(out, "w") as f:
             f.write(text)
+    sys.stdout.write(text)
+
+
+def wilson(f, n):
+    if n == 0:
+        return (math.nan, math.nan)
+    z, p = 1.96, f / n
+    d = 1 + z * z / n
+    c = (p + z * z / (2 * n)) / d
+    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
+    return (c - h, c + h)
+
+
+def svg_chart(path, panels):
+    """panels: [(title, y label, {series: [(x, y, lo, hi)]})] side by side, x on a log2 axis."""
+    W, H, L, B, T = 420, 300, 60, 40, 30
+    colours = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b"]
+    out = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{W * len(panels)}" height="{H}" font-family="sans-serif" font-size="11">']
+    for pi, (title, ylab, series) in enumerate(panels):
+        x0 = pi * W
+        pts = [p for v in series.values() for p in v if not math.isnan(p[1])]
+        if not pts:
+            continue
+        xs = sorted({p[0] for p in pts})
+        ymax = max(p[3] if not math.isnan(p[3]) else p[1] for p in pts) * 1.1 or 1
+        lx = lambda x: x0 + L + (math.log2(x) - math.log2(xs[0])) / max(1e-9, math.log2(xs[-1]) - math.log2(xs[0])) * (W - L - 20)
+        ly = lambda y: T + (1 - y / ymax) * (H - T - B)
+        out.append(f'<text x="{x0 + W / 2}" y="16" text-anchor="middle" font-size="13">{title}</text>')
+        out.append(f'<line x1="{x0 + L}" y1="{H - B}" x2="{x0 + W - 20}" y2="{H - B}" stroke="black"/>')
+        out.append(f'<line x1="{x0 + L}" y1="{T}" x2="{x0 + L}" y2="{H - B}" stroke="black"/>')
+        for x in xs:
+            out.append(f'<text x="{lx(x)}" y="{H - B + 14}" text-anchor="middle">{x}</text>')
+        for k in range(5):
+            y = ymax * k / 4
+            out.append(f'<text x="{x0 + L - 4}" y="{ly(y) + 4}" text-anchor="end">{y:.3g}</text>')
+        out.append(f'<text x="{x0 + W / 2}" y="{H - 6}" text-anchor="middle">robots</text>')
+        out.append(f'<text x="{x0 + 12}" y="{H / 2}" transform="rotate(-90 {x0 + 12} {H / 2})" text-anchor="middle">{ylab}</text>')
+        for si, (name, v) in enumerate(series.items()):
+            c = colours[si % len(colours)]
+            v = [p for p in v if not math.isnan(p[1])]
+            out.append('<polyline fill="none" stroke="%s" stroke-width="1.5" points="%s"/>' % (c, " ".join(f"{lx(x):.1f},{ly(y):.1f}" for x, y, _, _ in v)))
+            for x, y, lo, hi in v:
+                if not math.isnan(lo):
+                    out.append(f'<line x1="{lx(x):.1f}" y1="{ly(lo):.1f}" x2="{lx(x):.1f}" y2="{ly(hi):.1f}" stroke="{c}"/>')
+                out.append(f'<circle cx="{lx(x):.1f}" cy="{ly(y):.1f}" r="2.5" fill="{c}"/>')
+            out.append(f'<text x="{x0 + L + 8}" y="{T + 12 + 13 * si}" fill="{c}">{name}</text>')
+    out.append("</svg>")
+    with open(path, "w") as f:
+        f.write("\n".join(out) + "\n")
+
+
+def robots_ablation(pq, run, out):
+    truth = pq.read_table(os.path.join(run, "cloud", "truth.parquet"), columns=["scene_id", "action.steering"]).to_pydict()
+    y = dict(zip(truth["scene_id"], truth["action.steering"]))
+    lines = []
+    say = lines.append
+    mae_series = collections.defaultdict(list)
+    say("### Fused labels against the number of robots\n")
+    say("MAE of the fused labels against the withheld truth with a 95 % interval (normal, over the scenes scored), and "
+        "the best single teacher's; with one upload broken (rgb's first robot stuck at +1) beside it.\n")
+    say("| robots | rule | MAE [95 %] | broken upload | best teacher |")
+    say("|---|---|---|---|---|")
+    sizes = sorted({int(m.group(1)) for f in glob.glob(os.path.join(run, "cloud", "fused-n*-*.quality.json"))
+                    for m in [re.search(r"fused-n(\d+)-", f)] if m})
+    if not sizes:
+        sys.exit(f"{run}/cloud holds no fused-n<N>-<rule>.quality.json: run pipelines/ablation-robots.toml first")
+
+    def mae_ci(path, skip=()):
+        t = pq.read_table(path, columns=["scene_id", "label"]).to_pydict()
+        e = [abs(l - y[s]) for s, l in zip(t["scene_id"], t["label"]) if l is not None and s in y and s not in skip]
+        n = len(e)
+        m = sum(e) / n
+        sd = math.sqrt(sum((x - m) ** 2 for x in e) / (n - 1))
+        return m, m - 1.96 * sd / math.sqrt(n), m + 1.96 * sd / math.sqrt(n)
+
+    for n in sizes:
+        for f in sorted(glob.glob(os.path.join(run, "cloud", f"fused-n{n}-*.quality.json"))):
+            m = re.search(rf"fused-n{n}-([a-z0-9]+)\.quality\.json$", f)
+            if not m:
+                continue
+            slug = m.group(1)
+            q = json.load(open(f))
+            teachers = [r for r in q["sources"] if r["kind"] == "model"]
+            best = min(teachers, key=lambda r: r["mae"])
+            mid = q["method"]
+            row = {r["source"]: r for r in q["sources"]}[mid]
+            # calibrated: scored on the scenes it did not label (as its quality row is).
+            skip = set()
+            if mid.startswith("calibrated"):
+                k = row["scenes"]
+                skip = None
+            m_, lo, hi = mae_ci(f.replace(".quality.json", ".parquet")) if skip is not None else (row["mae"], math.nan, math.nan)
+            mae_series[slug].append((n, m_, lo, hi))
+            broken = f.replace(".quality.json", "-broken.quality.json")
+            btxt = "–"
+            if os.path.exists(broken):
+                qb = json.load(open(broken))
+                rb = {r["source"]: r for r in qb["sources"]}[qb["method"]]
+                bm, blo, bhi = mae_ci(broken.replace(".quality.json", ".parquet"))
+                btxt = f"{bm:.4f} [{blo:.4f}, {bhi:.4f}]"
+                mae_series[slug + " (broken upload)"].append((n, bm, blo, bhi))
+            ci = f" [{lo:.4f}, {hi:.4f}]" if not math.isnan(lo) else ""
+            say(f"| {n} | {slug} (`{mid}`) | {m_:.4f}{ci} | {btxt} | {best['mae']:.4f} ({best['source']}) |")
+        mae_series["best teacher"].append((n, best["mae"], math.nan, math.nan))
+    say("")
+
+    # Closed loop: the guides per size and rule, the local controllers of each size.
+    fails = collections.defaultdict(lambda: [0, 0])
+    for f in sorted(glob.glob(os.path.join(run, "results", "robots-*.parquet"))):
+        t = pq.read_table(f, columns=["model_id", "style", "passed"]).to_pydict()
+        for mid, st, ok in zip(t["model_id"], t["style"], t["passed"]):
+            for key in [(mid, None), (mid, st)]:
+                fails[key][0] += 1
+                fails[key][1] += not ok
+    fail_series = collections.defaultdict(list)
+    if fails:
+        say("### Closed loop against the number of robots\n")
+        say("Failure rate over every challenge of the held-out seeds of every style (countryside beside it), with Wilson "
+            "95 % intervals: the guides of each size and rule (the three sensors pooled), and that size's local "
+            "controllers (pooled).\n")
+        say("| robots | controllers | failures [95 %] | countryside |")
+        say("|---|---|---|---|")
+        ids = {m for m, _ in fails}
+        for n in sizes:
+            groups = {}
+            per = n // 3
+            groups["local"] = [m for m in ids if (mm := re.fullmatch(r"local-([a-z]+)(\d+)_[a-z]+_s0", m)) and int(mm.group(2)) < per]
+            for slug in sorted({mm.group(1) for m in ids if (mm := re.fullmatch(rf"cloud-n{n}([a-z0-9]+)_[a-z]+_s0", m))}):
+                groups[slug] = [m for m in ids if re.fullmatch(rf"cloud-n{n}{slug}_[a-z]+_s0", m)]
+            for g, ms in groups.items():
+                if not ms:
+                    continue
+                N = sum(fails[(m, None)][0] for m in ms)
+                F = sum(fails[(m, None)][1] for m in ms)
+                Nc = sum(fails[(m, "countryside")][0] for m in ms)
+                Fc = sum(fails[(m, "countryside")][1] for m in ms)
+                lo, hi = wilson(F, N)
+                fail_series[g].append((n, F / N, lo, hi))
+                say(f"| {n} | {g} ({len(ms)}) | {pct(F, N)} [{100 * lo:.1f}, {100 * hi:.1f}] | {pct(Fc, Nc)} |")
+        say("")
+    text = "\n".join(lines) + "\n"
+    if out:
+        with open(out, "w") as f:
+            f.write(text)
+        svg_chart(os.path.splitext(out)[0] + ".svg", [
+            ("Fused-label MAE", "MAE", dict(mae_series)),
+            ("Closed-loop failure rate", "share of challenges failed", dict(fail_series)),
+        ])
     sys.stdout.write(text)
 
 

@@ -300,16 +300,25 @@ fn a_shuffle_buffer_over_max_memory_is_refused_before_training() {
         );
         a
     };
-    let args = train(&["--max-memory", "4M"]);
+    // 150 semantic frames of 2,048 bytes: whatever the buffer, training holds at most the 300 KiB
+    // of the dataset. Below that, no buffer fits (the loader's queue alone holds more than the
+    // dataset), and the refusal says so instead of advising a buffer.
+    let args = train(&["--max-memory", "200K"]);
     let refs: Vec<&str> = args.iter().map(String::as_str).collect();
-    let stderr = common::refuses_all(&dir, &refs, &["--max-memory 4.0 MiB", "--shuffle-buffer"]);
+    let stderr = common::refuses_all(
+        &dir,
+        &refs,
+        &["--max-memory", "150 frames in the dataset", "even a shuffle buffer of 1"],
+    );
     assert!(stderr.contains("4096"), "names the buffer size:\n{stderr}");
+    assert!(!stderr.contains("--shuffle-buffer 0"), "advises what is refused:\n{stderr}");
     for bad in ["0", "lots", "2X"] {
         let args = train(&["--max-memory", bad]);
         let refs: Vec<&str> = args.iter().map(String::as_str).collect();
         common::refuses_all(&dir, &refs, &["--max-memory"]);
     }
-    let args = train(&["--max-memory", "4M", "--shuffle-buffer", "16"]);
+    // The default 4,096-frame buffer fits in 4 MiB: it never holds more than the dataset's rows.
+    let args = train(&["--max-memory", "4M"]);
     let refs: Vec<&str> = args.iter().map(String::as_str).collect();
     ok(&dir, &refs);
     assert!(dir.join("m.safetensors").exists());

@@ -23,7 +23,7 @@ use parquet::arrow::ArrowWriter;
 use parquet::file::metadata::KeyValue;
 use parquet::file::properties::WriterProperties;
 
-use common::{fil, listing, ok, read, record, refuses_all, scratch};
+use common::{fil, listing, mkdir, ok, read, record, refuses_all, scratch};
 
 // ---------------------------------------------------------------------------------------------------------
 // Running the binary: `common` (`refuses_all`: a clean failure naming every needle, nothing left behind)
@@ -607,6 +607,344 @@ fn flipped_datasets_never_train_another_model() {
         std::fs::remove_file(d.join("flipped.parquet")).expect("rm");
     }
     assert!(refused > 0, "no flip was refused ({same} inert)");
+}
+
+// ---------------------------------------------------------------------------------------------------------
+// The last readers verify (issue 30): fused labels, withheld truth, `evaluate --data`, report's tables
+
+/// `b` with the value at `row` of `column` changed in its lowest bit, as a flipped bit of a data page
+/// that still decodes would (a steering of exactly +-1 is halved instead, to stay in range).
+fn flip_value(b: RecordBatch, column: &str, row: usize) -> RecordBatch {
+    let schema = b.schema();
+    let i = schema.index_of(column).expect("column");
+    let col = b.column(i).clone();
+    let new: ArrayRef = match col.data_type() {
+        DataType::Float32 => {
+            let a = col.as_any().downcast_ref::<Float32Array>().expect("f32");
+            let v = a.value(row);
+            let flipped = if v.abs() == 1.0 {
+                v * 0.5
+            } else {
+                f32::from_bits(v.to_bits() ^ 1)
+            };
+            return set_f32(b, column, row, flipped);
+        }
+        DataType::Float64 => {
+            let a = col
+                .as_any()
+                .downcast_ref::<arrow_array::Float64Array>()
+                .expect("f64");
+            Arc::new(arrow_array::Float64Array::from_iter(
+                a.iter().enumerate().map(|(r, v)| {
+                    v.map(|v| {
+                        if r == row {
+                            f64::from_bits(v.to_bits() ^ 1)
+                        } else {
+                            v
+                        }
+                    })
+                }),
+            ))
+        }
+        DataType::UInt64 => {
+            let a = col
+                .as_any()
+                .downcast_ref::<arrow_array::UInt64Array>()
+                .expect("u64");
+            Arc::new(arrow_array::UInt64Array::from_iter(
+                a.iter()
+                    .enumerate()
+                    .map(|(r, v)| v.map(|v| if r == row { v ^ 1 } else { v })),
+            ))
+        }
+        other => panic!("flip_value: column {column} is {other}"),
+    };
+    let mut cols = b.columns().to_vec();
+    cols[i] = new;
+    RecordBatch::try_new(schema, cols).expect("batch")
+}
+
+/// `src` copied to `d/name` with one value's lowest bit flipped (its metadata, and so its stored
+/// content hash, kept); returns the copy's path as a string.
+fn flipped(src: &Path, d: &Path, name: &str, column: &str, row: usize) -> String {
+    let dst = d.join(name);
+    rewrite(src, &dst, |b| flip_value(b, column, row), str::to_string);
+    dst.to_string_lossy().into_owned()
+}
+
+#[test]
+fn train_guide_refuses_flipped_and_out_of_range_fused_labels() {
+    let b = base();
+    let d = scratch("integrity-fused-labels");
+    let cloud = abs("cloud.parquet");
+    let guide = |labels: &str| -> Vec<String> {
+        let mut args: Vec<String> = [
+            "train-guide",
+            "--data",
+            &cloud,
+            "--labels",
+            labels,
+            "--sensor",
+            "rgb",
+            "-o",
+            "g.safetensors",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        args.extend(TRAIN.iter().map(|s| s.to_string()));
+        args
+    };
+    let run = |extra: &[&str], labels: &str, needles: &[&str]| {
+        let mut args: Vec<String> = extra.iter().map(|s| s.to_string()).collect();
+        args.extend(guide(labels));
+        let refs: Vec<&str> = args.iter().map(String::as_str).collect();
+        refuses_all(&d, &refs, needles);
+    };
+    // One bit of one fused label: a valid value, but not the content the hash was taken over.
+    let labels = flipped(
+        &b.join("fused.parquet"),
+        &d,
+        "fused-flipped.parquet",
+        "label",
+        2,
+    );
+    run(&[], &labels, &["fused-flipped.parquet", "content_hash"]);
+    // A label of 5.0: refused by value, with --no-verify as without.
+    rewrite(
+        &b.join("fused.parquet"),
+        &d.join("fused-five.parquet"),
+        |x| set_f32(x, "label", 4, 5.0),
+        str::to_string,
+    );
+    let five = d.join("fused-five.parquet").to_string_lossy().into_owned();
+    for extra in [&[][..], &["--no-verify"][..]] {
+        run(
+            extra,
+            &five,
+            &["fused-five.parquet", "row 4", "label", "[-1, 1]"],
+        );
+    }
+    // The intact labels still train (the hash is over the decoded rows: a re-encoded copy reads).
+    rewrite(
+        &b.join("fused.parquet"),
+        &d.join("fused-copy.parquet"),
+        |x| x,
+        str::to_string,
+    );
+    let copy = d.join("fused-copy.parquet").to_string_lossy().into_owned();
+    let args = guide(&copy);
+    let refs: Vec<&str> = args.iter().map(String::as_str).collect();
+    ok(&d, &refs);
+    assert!(d.join("g.safetensors").is_file());
+}
+
+#[test]
+fn withheld_truth_with_a_flipped_label_is_refused_by_fuse_label_and_cloud_serve() {
+    let b = base();
+    let d = scratch("integrity-truth");
+    let truth = flipped(
+        &b.join("truth.parquet"),
+        &d,
+        "truth-flipped.parquet",
+        "action.steering",
+        3,
+    );
+    let (cloud, upload) = (abs("cloud.parquet"), abs("upload.safetensors"));
+    let fuse = |extra: &[&'static str]| -> Vec<String> {
+        let mut v: Vec<String> = extra.iter().map(|s| s.to_string()).collect();
+        v.extend(
+            [
+                "fuse-label",
+                "--data",
+                &cloud,
+                "--models",
+                &upload,
+                "--truth",
+                &truth,
+                "-o",
+                "fused.parquet",
+            ]
+            .iter()
+            .map(|s| s.to_string()),
+        );
+        v
+    };
+    let args = fuse(&[]);
+    let refs: Vec<&str> = args.iter().map(String::as_str).collect();
+    refuses_all(&d, &refs, &["truth-flipped.parquet", "content_hash"]);
+    // --no-verify reads it (and says so); the labels and their quality JSON are written.
+    let args = fuse(&["--no-verify"]);
+    let refs: Vec<&str> = args.iter().map(String::as_str).collect();
+    let out = ok(&d, &refs);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--no-verify"));
+    assert!(d.join("fused.parquet").is_file());
+    std::fs::remove_file(d.join("fused.parquet")).expect("rm");
+    for e in listing(&d) {
+        if e.ends_with(".quality.json") {
+            std::fs::remove_file(d.join(e)).expect("rm");
+        }
+    }
+    // `cloud serve --truth` checks it before it opens the exchange or makes its working folder.
+    refuses_all(
+        &d,
+        &[
+            "cloud",
+            "serve",
+            "--exchange",
+            "ex",
+            "--data",
+            &cloud,
+            "--truth",
+            &truth,
+            "--once",
+            "--work",
+            "work",
+        ],
+        &["truth-flipped.parquet", "content_hash"],
+    );
+}
+
+#[test]
+fn evaluate_refuses_a_flipped_data_file_before_driving() {
+    let b = base();
+    let d = scratch("integrity-evaluate-data");
+    let data = flipped(
+        &b.join("frames.parquet"),
+        &d,
+        "frames-flipped.parquet",
+        "action.steering",
+        6,
+    );
+    let model = abs("model.safetensors");
+    let started = Instant::now();
+    refuses_all(
+        &d,
+        &[
+            "evaluate",
+            "--model",
+            &model,
+            "--style",
+            "town",
+            "--seed",
+            "100",
+            "--laps",
+            "1",
+            "--data",
+            &data,
+            "--traces",
+            "traces",
+            "-o",
+            "results.parquet",
+        ],
+        &["frames-flipped.parquet", "content_hash"],
+    );
+    assert!(
+        started.elapsed() < Duration::from_secs(60),
+        "the data was refused only after {:?}",
+        started.elapsed()
+    );
+}
+
+#[test]
+fn report_refuses_each_kind_of_table_with_a_flipped_value() {
+    let b = base();
+    let d = scratch("integrity-report-tables");
+    // An evaluation table and a traffic table from the library's writers (the ones `evaluate` and
+    // the exchange ledger use); the training log and fused labels are the base's own.
+    let eval = d.join("eval.parquet");
+    let rows: Vec<fil_formats::EvalRow> = (0..4u32)
+        .map(|i| fil_formats::EvalRow {
+            model_id: "m".into(),
+            sensor: "rgb".into(),
+            role: "private".into(),
+            style: "town".into(),
+            seed: 100,
+            weather: "clear".into(),
+            lap: 0,
+            challenge_kind: ["turn", "straight"][i as usize % 2].into(),
+            challenge_id: i,
+            passed: i != 1,
+            failure_reason: (i == 1).then(|| "off_road".into()),
+            distance_m: 20.25 + f64::from(i),
+            training_world: false,
+            obstacle_kind: None,
+        })
+        .collect();
+    fil_formats::write_eval(&eval, &rows, serde_json::Value::Null).expect("eval");
+    let traffic = d.join("traffic.parquet");
+    let rows: Vec<fil_formats::TrafficRow> = (0..2u64)
+        .map(|i| fil_formats::TrafficRow {
+            run: 1,
+            side: "robot".into(),
+            activity: ["upload", "guide"][i as usize].into(),
+            exchange: "file:///srv/ex".into(),
+            robot: Some("r1".into()),
+            sensor: Some("rgb".into()),
+            generation: Some(1),
+            round: Some(1),
+            upload_seq: (i == 0).then_some(1),
+            requests: 3 + i,
+            bytes_up: 1000 * (1 - i),
+            bytes_down: 1000 * i,
+        })
+        .collect();
+    fil_formats::write_traffic(&traffic, &rows, serde_json::Value::Null).expect("traffic");
+    let log = b.join("model.log.parquet");
+    let bad = mkdir(&d, "bad");
+    for (src, name, column, row) in [
+        (eval.as_path(), "eval-flipped.parquet", "distance_m", 2),
+        (log.as_path(), "log-flipped.parquet", "train_loss", 0),
+        (traffic.as_path(), "traffic-flipped.parquet", "bytes_up", 0),
+    ] {
+        // The intact table reads.
+        ok(&d, &["report", &src.to_string_lossy(), "-o", "r"]);
+        std::fs::remove_dir_all(d.join("r")).expect("rm");
+        let p = flipped(src, &bad, name, column, row);
+        refuses_all(&d, &["report", &p, "-o", "r"], &[name, "content_hash"]);
+        // --no-verify is the one way past it.
+        ok(&d, &["--no-verify", "report", &p, "-o", "r"]);
+        std::fs::remove_dir_all(d.join("r")).expect("rm");
+        std::fs::remove_file(&p).expect("rm");
+    }
+    // Fused labels in a results folder are read (to tell their kind) with the same checks.
+    let folder = mkdir(&d, "results");
+    std::fs::copy(&log, folder.join("model.log.parquet")).expect("copy");
+    flipped(
+        &b.join("fused.parquet"),
+        &folder,
+        "fused.parquet",
+        "label",
+        1,
+    );
+    refuses_all(
+        &d,
+        &["report", "results", "-o", "r"],
+        &["fused.parquet", "content_hash"],
+    );
+    // A table written before tables stored a content hash: refused, saying so; --no-verify reads it.
+    let old = bad.join("old-log.parquet");
+    rewrite(
+        &log,
+        &old,
+        |x| x,
+        |doc| {
+            let mut v: serde_json::Map<String, serde_json::Value> =
+                serde_json::from_str(doc).expect("fil.table");
+            assert!(
+                v.remove("content_hash").is_some(),
+                "the writer stores no content_hash"
+            );
+            fil_formats::json::to_canonical_string(&v).expect("json")
+        },
+    );
+    let old = old.to_string_lossy().into_owned();
+    refuses_all(
+        &d,
+        &["report", &old, "-o", "r"],
+        &["old-log.parquet", "no content_hash", "--no-verify"],
+    );
+    ok(&d, &["--no-verify", "report", &old, "-o", "r"]);
 }
 
 // ---------------------------------------------------------------------------------------------------------

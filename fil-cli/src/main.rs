@@ -22,9 +22,10 @@ use clap::{Parser, Subcommand};
 struct Cli {
     #[command(subcommand)]
     command: Command,
-    /// Do not compare the stored hashes of the models and datasets this command reads with their
-    /// contents (model_hash, metadata_hash, content_hash), and say so; structure, sizes and values
-    /// are still checked. Also lets export-weights export a model that stores no hashes.
+    /// Do not compare the stored hashes of the models, datasets and tables this command reads with
+    /// their contents (model_hash, metadata_hash, content_hash), and say so; structure, sizes and
+    /// values are still checked. Also lets export-weights export a model that stores no hashes, and
+    /// the readers read tables written before tables stored a content_hash.
     #[arg(long, global = true)]
     no_verify: bool,
 }
@@ -111,7 +112,27 @@ fn error_line(err: &anyhow::Error) -> String {
             line.push_str(rest);
         }
     }
-    line
+    once_each(&line)
+}
+
+/// `line` without a segment (between `": "`) that only repeats the end of the one before it:
+/// the steps' contexts carry their whole chain in one message, so `opening X` and `X: bad
+/// footer` arrive as one text, `opening X: X: bad footer`.
+fn once_each(line: &str) -> String {
+    let mut kept: Vec<&str> = Vec::new();
+    for seg in line.split(": ") {
+        if let Some(prev) = kept.last() {
+            let repeats = *prev == seg
+                || prev
+                    .strip_suffix(seg)
+                    .is_some_and(|head| head.ends_with([' ', '(', '`', '\'', '"']));
+            if repeats && !seg.trim().is_empty() {
+                continue;
+            }
+        }
+        kept.push(seg);
+    }
+    kept.join(": ")
 }
 
 /// What `text` adds to `line`: `text` without its longest leading segments (up to a `": "`)
@@ -144,7 +165,7 @@ fn main() -> std::process::ExitCode {
     if cli.no_verify {
         fil_formats::hash::skip_hash_checks();
         fil_steps::progress::log(
-            "--no-verify: not checking the stored hashes of the models and datasets read \
+            "--no-verify: not checking the stored hashes of the models, datasets and tables read \
 (their structure, sizes and values still are)",
         );
     }
@@ -223,6 +244,21 @@ mod tests {
         let e = anyhow::Error::new(E("/d/f.parquet: bad footer", None))
             .context("inspecting /d/f.parquet");
         assert_eq!(error_line(&e), "inspecting /d/f.parquet: bad footer");
+    }
+
+    #[test]
+    fn a_file_named_twice_within_one_message_is_named_once() {
+        let e = anyhow::Error::new(E(
+            "verifying /d/s.parquet: /d/s.parquet: stored content_hash a but the contents hash to b",
+            None,
+        ));
+        assert_eq!(
+            error_line(&e),
+            "verifying /d/s.parquet: stored content_hash a but the contents hash to b"
+        );
+        // A segment that ends like the one before it only in part is kept.
+        let e = anyhow::Error::new(E("reading ab.parquet: b.parquet: gone", None));
+        assert_eq!(error_line(&e), "reading ab.parquet: b.parquet: gone");
     }
 
     #[test]

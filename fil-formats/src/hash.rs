@@ -12,7 +12,8 @@ static HASH_CHECKS_SKIPPED: AtomicBool = AtomicBool::new(false);
 
 /// Stops, for the rest of the process, the comparison of stored hashes with the contents they
 /// describe (a model's `model_hash` and `metadata_hash`, a dataset's `metadata_hash` and
-/// `content_hash`): the CLI's `--no-verify`, which says so. Everything else a reader checks
+/// `content_hash`, a table's `content_hash`, which a table written before tables stored one then
+/// needs no more): the CLI's `--no-verify`, which says so. Everything else a reader checks
 /// (structure, declared sizes, finite and in-range values) is still checked.
 pub fn skip_hash_checks() {
     HASH_CHECKS_SKIPPED.store(true, Ordering::Relaxed);

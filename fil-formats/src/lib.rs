@@ -9,7 +9,7 @@
 //!
 //! Every reader fails with a [`FormatError`] naming the file and the problem, and refuses the
 //! values its writer refuses (NaN, out-of-range labels, sizes beyond the limits); stored hashes are
-//! checked where reading covers what they hash (models on every read; datasets in
+//! checked where reading covers what they hash (models and tables on every read; datasets in
 //! [`FrameReader::verify`]). Every writer goes through [`atomic`] so a failed write leaves no file
 //! behind, and outputs that belong together commit as one ([`OutputSet`]).
 

@@ -5,7 +5,9 @@
 //! gigabytes (and spend seconds) before it refuses the file. [`check_pages`] walks every column
 //! chunk's page headers (Thrift compact protocol, parsed here with a depth limit) and refuses a
 //! page that does not fit its chunk: a header running past the chunk, compressed bytes beyond its
-//! end, or more uncompressed bytes than the whole chunk declares.
+//! end, or more uncompressed bytes than the whole chunk declares; and, because the crate's decoders
+//! panic on them, a data page in an encoding the chunk's metadata does not list, or a
+//! dictionary-encoded one with no dictionary page before it.
 
 use std::fs::File;
 use std::path::Path;
@@ -20,6 +22,19 @@ pub(crate) struct PageSizes {
     pub uncompressed: i64,
     pub compressed: i64,
     pub header_len: usize,
+    /// The page type (0 data, 1 index, 2 dictionary, 3 data v2), when the header says.
+    pub page_type: Option<i64>,
+    /// A data page's value encoding (v1 or v2 header), when it has one.
+    pub encoding: Option<i64>,
+}
+
+/// Page type of a dictionary page.
+const DICTIONARY_PAGE: i64 = 2;
+
+/// Whether `encoding` reads its values from the chunk's dictionary page (PLAIN_DICTIONARY,
+/// RLE_DICTIONARY).
+fn uses_dictionary(encoding: i64) -> bool {
+    encoding == 2 || encoding == 8
 }
 
 /// Nesting deeper than this is not a Parquet page header.
@@ -183,14 +198,31 @@ impl FieldValue<'_, '_> {
 pub(crate) fn parse_page_header(buf: &[u8]) -> Option<PageSizes> {
     let mut c = Compact { buf, pos: 0 };
     let (mut uncompressed, mut compressed) = (None, None);
-    c.skip_struct(0, |id, _, v| match id {
-        2 => {
+    let (mut page_type, mut encoding) = (None, None);
+    c.skip_struct(0, |id, t, v| match (id, t) {
+        (1, _) => {
+            page_type = Some(v.int()?);
+            Some(())
+        }
+        (2, _) => {
             uncompressed = Some(v.int()?);
             Some(())
         }
-        3 => {
+        (3, _) => {
             compressed = Some(v.int()?);
             Some(())
+        }
+        // The data page header (v1: encoding is its field 2; v2: its field 4).
+        (5 | 8, 12) => {
+            let want = if id == 5 { 2 } else { 4 };
+            v.c.skip_struct(v.depth + 1, |fid, _, w| {
+                if fid == want {
+                    encoding = Some(w.int()?);
+                    Some(())
+                } else {
+                    w.skip_value()
+                }
+            })
         }
         _ => v.skip_value(),
     })?;
@@ -198,6 +230,8 @@ pub(crate) fn parse_page_header(buf: &[u8]) -> Option<PageSizes> {
         uncompressed: uncompressed?,
         compressed: compressed?,
         header_len: c.pos,
+        page_type,
+        encoding,
     })
 }
 
@@ -237,7 +271,10 @@ pub(crate) fn check_pages(path: &Path, file: &File, meta: &ArrowReaderMetadata) 
                     format!("row group {g}, column {c}: page at offset {pos}: {detail}"),
                 )
             };
+            // Encodings the footer lists for the chunk's pages (bit n: encoding n).
+            let listed = col.encodings_mask().as_i32();
             let mut pos = start;
+            let mut dictionary = false;
             while pos < end {
                 let rest = usize::try_from(end - pos).unwrap_or(usize::MAX);
                 let mut len = FIRST_READ.min(rest);
@@ -281,6 +318,28 @@ pub(crate) fn check_pages(path: &Path, file: &File, meta: &ArrowReaderMetadata) 
                             "declares {} uncompressed bytes, more than the whole column chunk's {limit}",
                             h.uncompressed
                         ),
+                    ));
+                }
+                // The parquet crate panics inside its decoders on a page encoded otherwise than the
+                // footer lists for the chunk, and on a dictionary-encoded page it has no dictionary
+                // for.
+                if let Some(e) = h.encoding {
+                    let known = (0..32).contains(&e) && listed & (1 << e) != 0;
+                    if listed != 0 && !known {
+                        return Err(bad(
+                            pos,
+                            format!(
+                                "a data page in encoding {e}, which the column chunk does not list"
+                            ),
+                        ));
+                    }
+                }
+                if h.page_type == Some(DICTIONARY_PAGE) {
+                    dictionary = true;
+                } else if h.encoding.is_some_and(uses_dictionary) && !dictionary {
+                    return Err(bad(
+                        pos,
+                        "a dictionary-encoded data page with no dictionary page before it".into(),
                     ));
                 }
                 pos = next;
@@ -342,7 +401,9 @@ mod tests {
             Some(PageSizes {
                 uncompressed: 300,
                 compressed: 120,
-                header_len: h.len()
+                header_len: h.len(),
+                page_type: Some(0),
+                encoding: Some(0),
             })
         );
     }

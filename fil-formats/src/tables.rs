@@ -2,13 +2,23 @@
 //!
 //! Each file is ZSTD-compressed and carries the key/value metadata key [`TABLE_METADATA_KEY`]
 //! holding canonical JSON `{"kind": ..., "schema_version": 1, ...}` plus the caller's `extra`
-//! fields merged at the top level (an object; keys `kind` and `schema_version`, and for fusion
-//! tables `model_ids` and `method`, are reserved).
+//! fields merged at the top level (an object; keys `kind`, `schema_version` and `content_hash`, and
+//! for fusion tables `model_ids` and `method`, are reserved).
+//!
+//! **Content hash.** The document's `content_hash` is the SHA-256 (hex) of the table as decoded: the
+//! canonical JSON of the `fil.table` document without `content_hash`, then every column in file
+//! order (see [`table_hash`] for the byte stream). It depends on neither the Parquet encoding,
+//! compression nor row grouping, so the same rows and metadata always give the same hash (and the
+//! writer's bytes stay deterministic). Every reader checks it after the values, so a flipped data
+//! page that still decodes is refused as a `HashMismatch` naming the file; a table that stores none
+//! (written before tables carried one) is refused with a message saying so, and is read only with
+//! hash checks skipped (the CLI's `--no-verify`, [`crate::hash::skip_hash_checks`]).
 //!
 //! **Fusion** (`kind = "fusion"`): `scene_id` Utf8, then one `pred.<model_id>` Float32 (nullable)
 //! per model in `model_ids` order, `label` Float32 nullable (the fused label), `spread` Float32
 //! nullable (disagreement between models), `n_models` UInt32 (predictions that were present),
-//! `method` Utf8 (fusion rule, e.g. `median`).
+//! `method` Utf8 (fusion rule, e.g. `median`). Predictions and labels are steering values, finite
+//! and in [-1, 1]; the spread is finite and in [0, 2]; `n_models` counts the predictions present.
 //!
 //! **Evaluation** (`kind = "eval"`): `model_id`, `sensor`, `role`, `style` Utf8, `seed` UInt64,
 //! `weather` Utf8, `lap` UInt32, `challenge_kind` Utf8, `challenge_id` UInt32, `passed` Boolean,
@@ -22,7 +32,8 @@
 //! `train_loss`, `val_loss`, `val_mae`, `val_mae_obstacle`, `val_mae_turn`, `val_mae_straight`,
 //! `wall_s` Float64 (a per-kind MAE is NaN when the validation split has no frame of that challenge
 //! kind). `wall_s` is a measurement, so it is the one column that differs between otherwise
-//! identical runs.
+//! identical runs. Losses and MAEs are >= 0 or NaN (nothing to measure), never infinite; `wall_s`
+//! is finite and >= 0.
 //!
 //! **Traffic** (`kind = "traffic"`): `run` UInt32 (1 for the first run that wrote the table, one
 //! more for each run that appended to it), `side` Utf8 (`robot` or `cloud`), `activity` Utf8 (what
@@ -36,14 +47,15 @@ use std::path::Path;
 use std::sync::Arc;
 
 use arrow_array::{
-    ArrayRef, BooleanArray, Float32Array, Float64Array, RecordBatch, StringArray, UInt32Array,
-    UInt64Array,
+    Array, ArrayRef, BooleanArray, Float32Array, Float64Array, RecordBatch, StringArray,
+    UInt32Array, UInt64Array,
 };
 use arrow_schema::{DataType, Schema};
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use parquet::arrow::ArrowWriter;
 use parquet::file::metadata::KeyValue;
 use serde_json::{Map, Value};
+use sha2::{Digest, Sha256};
 
 use crate::atomic::write_atomic;
 use crate::error::{FormatError, Result};
@@ -52,6 +64,8 @@ use crate::pq::{self, Columns};
 
 /// Parquet key/value metadata key of every table.
 pub const TABLE_METADATA_KEY: &str = "fil.table";
+/// Member of the `fil.table` document holding the table's content hash (see the module docs).
+pub const CONTENT_HASH_FIELD: &str = "content_hash";
 /// Version of the table layouts written by this build.
 pub const TABLE_SCHEMA_VERSION: u32 = 1;
 /// `kind` of fusion tables.
@@ -180,7 +194,13 @@ pub struct TrafficRow {
     pub bytes_down: u64,
 }
 
-fn table_json(path: &Path, kind: &str, fixed: Vec<(&str, Value)>, extra: &Value) -> Result<String> {
+/// The `fil.table` document of a table (without its content hash, which [`write_table`] adds).
+fn table_json(
+    path: &Path,
+    kind: &str,
+    fixed: Vec<(&str, Value)>,
+    extra: &Value,
+) -> Result<Map<String, Value>> {
     let mut map = Map::new();
     map.insert("kind".into(), Value::from(kind));
     map.insert("schema_version".into(), Value::from(TABLE_SCHEMA_VERSION));
@@ -191,7 +211,7 @@ fn table_json(path: &Path, kind: &str, fixed: Vec<(&str, Value)>, extra: &Value)
         Value::Null => {}
         Value::Object(e) => {
             for (k, v) in e {
-                if map.contains_key(k) {
+                if map.contains_key(k) || k == CONTENT_HASH_FIELD {
                     return Err(FormatError::invalid(
                         path,
                         format!("extra metadata key {k:?} is reserved"),
@@ -207,16 +227,111 @@ fn table_json(path: &Path, kind: &str, fixed: Vec<(&str, Value)>, extra: &Value)
             ))
         }
     }
-    to_canonical_string(&Value::Object(map)).map_err(|e| FormatError::invalid(path, e))
+    Ok(map)
+}
+
+fn hash_bytes(h: &mut Sha256, b: &[u8]) {
+    h.update((b.len() as u64).to_le_bytes());
+    h.update(b);
+}
+
+/// The content hash of a table (lower-case hex SHA-256) over its decoded content, independent of
+/// how the rows are encoded, compressed or split into row groups and batches. The byte stream:
+/// the canonical JSON of `doc` (the `fil.table` document; any `content_hash` member left out),
+/// length-prefixed; the total row count and the column count (u64 LE); then for each column of
+/// `schema` in order, its name (length-prefixed) and a one-byte type tag (`s` Utf8, `b` Boolean,
+/// `u` UInt32, `U` UInt64, `f` Float32, `F` Float64), followed by its values in row order, each
+/// as `0` (null) or `1` and the value: a string length-prefixed, a boolean as one byte, a number
+/// as its little-endian bits. Length prefixes are u64 LE.
+pub(crate) fn table_hash(
+    path: &Path,
+    doc: &Map<String, Value>,
+    schema: &Schema,
+    batches: &[RecordBatch],
+) -> Result<String> {
+    let mut doc = doc.clone();
+    doc.remove(CONTENT_HASH_FIELD);
+    let json =
+        to_canonical_string(&Value::Object(doc)).map_err(|e| FormatError::invalid(path, e))?;
+    let mut h = Sha256::new();
+    hash_bytes(&mut h, json.as_bytes());
+    let rows: usize = batches.iter().map(RecordBatch::num_rows).sum();
+    h.update((rows as u64).to_le_bytes());
+    h.update((schema.fields().len() as u64).to_le_bytes());
+    for (i, field) in schema.fields().iter().enumerate() {
+        hash_bytes(&mut h, field.name().as_bytes());
+        let tag: u8 = match field.data_type() {
+            DataType::Utf8 => b's',
+            DataType::Boolean => b'b',
+            DataType::UInt32 => b'u',
+            DataType::UInt64 => b'U',
+            DataType::Float32 => b'f',
+            DataType::Float64 => b'F',
+            other => {
+                return Err(FormatError::invalid(
+                    path,
+                    format!(
+                        "column {} has type {other}, which no table holds",
+                        field.name()
+                    ),
+                ))
+            }
+        };
+        h.update([tag]);
+        for batch in batches {
+            let col = batch.column(i);
+            let wrong = || FormatError::WrongType {
+                path: path.to_path_buf(),
+                column: field.name().clone(),
+                expected: field.data_type().to_string(),
+                found: col.data_type().to_string(),
+            };
+            macro_rules! each {
+                ($t:ty, $put:expr) => {{
+                    let a = col.as_any().downcast_ref::<$t>().ok_or_else(wrong)?;
+                    for r in 0..a.len() {
+                        if a.is_null(r) {
+                            h.update([0u8]);
+                        } else {
+                            h.update([1u8]);
+                            #[allow(clippy::redundant_closure_call)]
+                            ($put)(&mut h, a.value(r));
+                        }
+                    }
+                }};
+            }
+            match tag {
+                b's' => each!(StringArray, |h: &mut Sha256, v: &str| hash_bytes(
+                    h,
+                    v.as_bytes()
+                )),
+                b'b' => each!(BooleanArray, |h: &mut Sha256, v: bool| h
+                    .update([u8::from(v)])),
+                b'u' => each!(UInt32Array, |h: &mut Sha256, v: u32| h
+                    .update(v.to_le_bytes())),
+                b'U' => each!(UInt64Array, |h: &mut Sha256, v: u64| h
+                    .update(v.to_le_bytes())),
+                b'f' => each!(Float32Array, |h: &mut Sha256, v: f32| h
+                    .update(v.to_bits().to_le_bytes())),
+                _ => each!(Float64Array, |h: &mut Sha256, v: f64| h
+                    .update(v.to_bits().to_le_bytes())),
+            }
+        }
+    }
+    Ok(crate::hash::hex(&h.finalize()))
 }
 
 fn write_table(
     path: &Path,
     schema: Arc<Schema>,
     cols: Vec<ArrayRef>,
-    meta_json: String,
+    mut doc: Map<String, Value>,
 ) -> Result<()> {
     let batch = RecordBatch::try_new(schema.clone(), cols).map_err(|e| pq::arrow_err(path, e))?;
+    let hash = table_hash(path, &doc, &schema, std::slice::from_ref(&batch))?;
+    doc.insert(CONTENT_HASH_FIELD.into(), Value::from(hash));
+    let meta_json =
+        to_canonical_string(&Value::Object(doc)).map_err(|e| FormatError::invalid(path, e))?;
     write_atomic(path, |w| {
         let props = pq::writer_properties(vec![KeyValue::new(
             TABLE_METADATA_KEY.to_string(),
@@ -230,13 +345,56 @@ fn write_table(
     })
 }
 
-/// Reads a table of `kind`: checks the metadata, the columns `(name, type)` and returns the batches
-/// and the table JSON object.
-fn read_table(
-    path: &Path,
-    kind: &str,
-    columns: &[(String, DataType)],
-) -> Result<(Vec<RecordBatch>, Map<String, Value>)> {
+/// A table as read by [`read_table`], its content not yet checked against its hash.
+struct ReadTable {
+    batches: Vec<RecordBatch>,
+    /// The `fil.table` document.
+    obj: Map<String, Value>,
+    /// The file's schema (every batch has it; an empty table may have no batch).
+    schema: Arc<Schema>,
+}
+
+impl ReadTable {
+    /// Checks the stored content hash against the content read (after the caller has checked the
+    /// values, so a bad value is reported as such) and returns the document without it. A table
+    /// without one is refused unless hash checks are skipped.
+    fn verified(self, path: &Path) -> Result<(Vec<RecordBatch>, Map<String, Value>)> {
+        let ReadTable {
+            batches,
+            mut obj,
+            schema,
+        } = self;
+        let stored = obj.remove(CONTENT_HASH_FIELD);
+        if crate::hash::hash_checks_skipped() {
+            return Ok((batches, obj));
+        }
+        match stored {
+            Some(Value::String(stored)) => {
+                let computed = table_hash(path, &obj, &schema, &batches)?;
+                crate::hash::check_stored(path, CONTENT_HASH_FIELD, &stored, &computed)?;
+            }
+            Some(other) => {
+                return Err(FormatError::bad_metadata(
+                    path,
+                    format!("content_hash is {other}, not a string"),
+                ))
+            }
+            None => {
+                return Err(FormatError::bad_metadata(
+                    path,
+                    "no content_hash (the table was written before tables stored one): write it \
+again, or read it unchecked with --no-verify",
+                ))
+            }
+        }
+        Ok((batches, obj))
+    }
+}
+
+/// Reads a table of `kind`: checks the metadata and the columns `(name, type)`, and returns the
+/// batches, the table JSON object and the schema, for the caller to check the values and then the
+/// content hash ([`ReadTable::verified`]).
+fn read_table(path: &Path, kind: &str, columns: &[(String, DataType)]) -> Result<ReadTable> {
     let (file, meta) = pq::open(path)?;
     let json = pq::kv_value(&meta, TABLE_METADATA_KEY).ok_or_else(|| FormatError::NoMetadata {
         path: path.to_path_buf(),
@@ -260,7 +418,11 @@ fn read_table(
     for b in reader {
         batches.push(b.map_err(|e| FormatError::corrupt(path, e))?);
     }
-    Ok((batches, obj))
+    Ok(ReadTable {
+        batches,
+        obj,
+        schema,
+    })
 }
 
 /// Parses and version-checks a `fil.table` JSON document.
@@ -312,22 +474,43 @@ fn fusion_columns(model_ids: &[String]) -> Vec<(String, DataType, bool)> {
 }
 
 /// The rules every fusion row obeys (checked by the writer and again by the reader): predictions
-/// and label finite, the spread finite and not negative.
+/// and label are steering values, finite and in [-1, 1]; the spread (the predictions' range) is
+/// finite and in [0, 2]; `n_models` is the number of predictions present.
 fn check_fusion_row(r: &FusionRow) -> std::result::Result<(), (&'static str, String)> {
+    let steering = |v: f32| v.is_finite() && (-1.0..=1.0).contains(&v);
     for v in r.predictions.iter().flatten() {
-        if !v.is_finite() {
-            return Err(("pred", format!("prediction {v} is not finite")));
+        if !steering(*v) {
+            return Err((
+                "pred",
+                format!("prediction {v} is not a finite value in [-1, 1]"),
+            ));
         }
     }
     if let Some(v) = r.fused {
-        if !v.is_finite() {
-            return Err(("label", format!("label {v} is not finite")));
+        if !steering(v) {
+            return Err((
+                "label",
+                format!("label {v} is not a finite value in [-1, 1]"),
+            ));
         }
     }
     if let Some(v) = r.spread {
-        if !(v.is_finite() && v >= 0.0) {
-            return Err(("spread", format!("spread {v} is not a finite value >= 0")));
+        if !(v.is_finite() && (0.0..=2.0).contains(&v)) {
+            return Err((
+                "spread",
+                format!("spread {v} is not a finite value in [0, 2]"),
+            ));
         }
+    }
+    let present = r.predictions.iter().flatten().count();
+    if r.n_models as usize != present {
+        return Err((
+            "n_models",
+            format!(
+                "n_models {} but {present} prediction(s) are present",
+                r.n_models
+            ),
+        ));
     }
     Ok(())
 }
@@ -409,9 +592,9 @@ pub fn read_fusion(path: &Path) -> Result<FusionTable> {
         .into_iter()
         .map(|(n, t, _)| (n, t))
         .collect();
-    let (batches, obj) = read_table(path, FUSION_KIND, &spec)?;
+    let table = read_table(path, FUSION_KIND, &spec)?;
     let mut rows = Vec::new();
-    for batch in &batches {
+    for batch in &table.batches {
         let c = Columns { path, batch };
         c.no_nulls("scene_id")?;
         c.no_nulls("n_models")?;
@@ -443,6 +626,7 @@ pub fn read_fusion(path: &Path) -> Result<FusionTable> {
             rows.push(row);
         }
     }
+    let (_, obj) = table.verified(path)?;
     Ok(FusionTable {
         model_ids,
         method,
@@ -554,10 +738,10 @@ fn eval_arrays(rows: &[EvalRow]) -> Vec<ArrayRef> {
 
 /// Reads and validates an evaluation table; returns its rows and `extra`.
 pub fn read_eval(path: &Path) -> Result<(Vec<EvalRow>, Value)> {
-    let (batches, obj) = read_table(path, EVAL_KIND, &spec_of(&EVAL_COLUMNS))?;
+    let table = read_table(path, EVAL_KIND, &spec_of(&EVAL_COLUMNS))?;
     let (tw_name, tw_type, _) = &EVAL_TRAINING_WORLD;
     let mut rows = Vec::new();
-    for batch in &batches {
+    for batch in &table.batches {
         let c = Columns { path, batch };
         check_nulls(&c, &EVAL_COLUMNS)?;
         let training_world = match batch.schema().column_with_name(tw_name) {
@@ -620,6 +804,7 @@ pub fn read_eval(path: &Path) -> Result<(Vec<EvalRow>, Value)> {
             });
         }
     }
+    let (_, obj) = table.verified(path)?;
     Ok((rows, extra_of(obj, &[])))
 }
 
@@ -636,8 +821,35 @@ const TRAIN_LOG_COLUMNS: [(&str, DataType, bool); 10] = [
     ("wall_s", DataType::Float64, false),
 ];
 
+/// The rules every training-log row obeys (checked by the writer and again by the reader): each
+/// loss and MAE is >= 0 or NaN (nothing to measure: no training batch, no validation frame of that
+/// kind), never infinite or negative; `wall_s` is finite and >= 0. `Err`: the column and the rule.
+fn check_train_log_row(r: &TrainLogRow) -> std::result::Result<(), (&'static str, String)> {
+    for (name, v) in [
+        ("train_loss", r.train_loss),
+        ("val_loss", r.val_loss),
+        ("val_mae", r.val_mae),
+        ("val_mae_obstacle", r.val_mae_obstacle),
+        ("val_mae_turn", r.val_mae_turn),
+        ("val_mae_straight", r.val_mae_straight),
+    ] {
+        if !(v.is_nan() || (v.is_finite() && v >= 0.0)) {
+            return Err((name, format!("{v} is neither a finite value >= 0 nor NaN")));
+        }
+    }
+    if !(r.wall_s.is_finite() && r.wall_s >= 0.0) {
+        return Err(("wall_s", format!("{} is not a finite value >= 0", r.wall_s)));
+    }
+    Ok(())
+}
+
 /// Writes a training log (columns in the module docs).
 pub fn write_train_log(path: &Path, rows: &[TrainLogRow], extra: Value) -> Result<()> {
+    for (i, r) in rows.iter().enumerate() {
+        check_train_log_row(r).map_err(|(col, d)| {
+            FormatError::bad_value(path, format!("row {i}, column {col}"), d)
+        })?;
+    }
     let f = |g: fn(&TrainLogRow) -> f64| -> ArrayRef {
         Arc::new(Float64Array::from_iter_values(rows.iter().map(g)))
     };
@@ -661,9 +873,9 @@ pub fn write_train_log(path: &Path, rows: &[TrainLogRow], extra: Value) -> Resul
 
 /// Reads and validates a training log; returns its rows and `extra`.
 pub fn read_train_log(path: &Path) -> Result<(Vec<TrainLogRow>, Value)> {
-    let (batches, obj) = read_table(path, TRAIN_LOG_KIND, &spec_of(&TRAIN_LOG_COLUMNS))?;
+    let table = read_table(path, TRAIN_LOG_KIND, &spec_of(&TRAIN_LOG_COLUMNS))?;
     let mut rows = Vec::new();
-    for batch in &batches {
+    for batch in &table.batches {
         let c = Columns { path, batch };
         check_nulls(&c, &TRAIN_LOG_COLUMNS)?;
         let epoch = c.get::<UInt32Array>("epoch", "UInt32")?;
@@ -682,7 +894,7 @@ pub fn read_train_log(path: &Path) -> Result<(Vec<TrainLogRow>, Value)> {
             f("val_mae_straight")?,
         );
         for r in 0..batch.num_rows() {
-            rows.push(TrainLogRow {
+            let row = TrainLogRow {
                 epoch: epoch.value(r),
                 step: step.value(r),
                 samples_seen: seen.value(r),
@@ -693,9 +905,14 @@ pub fn read_train_log(path: &Path) -> Result<(Vec<TrainLogRow>, Value)> {
                 val_mae_turn: mt.value(r),
                 val_mae_straight: ms.value(r),
                 wall_s: ws.value(r),
-            });
+            };
+            check_train_log_row(&row).map_err(|(col, d)| {
+                FormatError::bad_value(path, format!("row {}, column {col}", rows.len()), d)
+            })?;
+            rows.push(row);
         }
     }
+    let (_, obj) = table.verified(path)?;
     Ok((rows, extra_of(obj, &[])))
 }
 
@@ -760,9 +977,9 @@ pub fn write_traffic(path: &Path, rows: &[TrafficRow], extra: Value) -> Result<(
 
 /// Reads and validates a traffic table; returns its rows and `extra`.
 pub fn read_traffic(path: &Path) -> Result<(Vec<TrafficRow>, Value)> {
-    let (batches, obj) = read_table(path, TRAFFIC_KIND, &spec_of(&TRAFFIC_COLUMNS))?;
+    let table = read_table(path, TRAFFIC_KIND, &spec_of(&TRAFFIC_COLUMNS))?;
     let mut rows = Vec::new();
-    for batch in &batches {
+    for batch in &table.batches {
         let c = Columns { path, batch };
         check_nulls(&c, &TRAFFIC_COLUMNS)?;
         let run = c.get::<UInt32Array>("run", "UInt32")?;
@@ -803,6 +1020,7 @@ pub fn read_traffic(path: &Path) -> Result<(Vec<TrafficRow>, Value)> {
             rows.push(row);
         }
     }
+    let (_, obj) = table.verified(path)?;
     Ok((rows, extra_of(obj, &[])))
 }
 
@@ -1051,6 +1269,7 @@ mod tests {
         f.model_ids.pop();
         for r in &mut f.rows {
             r.predictions.pop();
+            r.n_models = r.predictions.iter().flatten().count() as u32;
         }
         write_fusion(&p, &f).unwrap();
         let bytes = std::fs::read(&p).unwrap();
@@ -1067,6 +1286,286 @@ mod tests {
         assert!(
             matches!(&e, FormatError::MissingColumn { column, .. } if column == "pred.private_xyz"),
             "{e}"
+        );
+    }
+
+    /// Copies table `src` to `dst` through arrow (uncompressed, `group` rows per row group), its
+    /// `fil.table` document as `kv` makes it from the stored one, letting `edit` change each batch.
+    fn rewrite(
+        src: &Path,
+        dst: &Path,
+        group: usize,
+        edit: impl Fn(RecordBatch) -> RecordBatch,
+        kv: impl Fn(&str) -> String,
+    ) {
+        let doc = kv(&{
+            let (_, meta) = pq::open(src).unwrap();
+            pq::kv_value(&meta, TABLE_METADATA_KEY).unwrap().to_string()
+        });
+        let builder =
+            ParquetRecordBatchReaderBuilder::try_new(std::fs::File::open(src).unwrap()).unwrap();
+        let schema = builder.schema().clone();
+        let batches: Vec<RecordBatch> =
+            builder.build().unwrap().map(|b| edit(b.unwrap())).collect();
+        let props = parquet::file::properties::WriterProperties::builder()
+            .set_max_row_group_row_count(Some(group))
+            .set_key_value_metadata(Some(vec![KeyValue::new(TABLE_METADATA_KEY.into(), doc)]))
+            .build();
+        let schema = batches.first().map_or(schema, |b| b.schema());
+        let mut w =
+            ArrowWriter::try_new(std::fs::File::create(dst).unwrap(), schema, Some(props)).unwrap();
+        for b in &batches {
+            w.write(b).unwrap();
+        }
+        w.close().unwrap();
+    }
+
+    /// `b` with the value at `row` of the numeric column `name` changed in its lowest bit (a flipped
+    /// bit of a data page that still decodes).
+    fn flip(b: RecordBatch, name: &str, row: usize) -> RecordBatch {
+        let i = b.schema().index_of(name).unwrap();
+        let col = b.column(i);
+        let new: ArrayRef = match col.data_type() {
+            DataType::Float32 => {
+                let a = col.as_any().downcast_ref::<Float32Array>().unwrap();
+                Arc::new(Float32Array::from_iter(a.iter().enumerate().map(
+                    |(r, v)| {
+                        v.map(|v| {
+                            if r == row {
+                                f32::from_bits(v.to_bits() ^ 1)
+                            } else {
+                                v
+                            }
+                        })
+                    },
+                )))
+            }
+            DataType::Float64 => {
+                let a = col.as_any().downcast_ref::<Float64Array>().unwrap();
+                Arc::new(Float64Array::from_iter(a.iter().enumerate().map(
+                    |(r, v)| {
+                        v.map(|v| {
+                            if r == row {
+                                f64::from_bits(v.to_bits() ^ 1)
+                            } else {
+                                v
+                            }
+                        })
+                    },
+                )))
+            }
+            DataType::UInt64 => {
+                let a = col.as_any().downcast_ref::<UInt64Array>().unwrap();
+                Arc::new(UInt64Array::from_iter(
+                    a.iter()
+                        .enumerate()
+                        .map(|(r, v)| v.map(|v| if r == row { v ^ 1 } else { v })),
+                ))
+            }
+            other => panic!("flip: {other}"),
+        };
+        let mut cols = b.columns().to_vec();
+        cols[i] = new;
+        RecordBatch::try_new(b.schema(), cols).unwrap()
+    }
+
+    #[test]
+    fn content_hash_survives_re_encoding_and_catches_one_flipped_bit() {
+        let dir = TestDir::new("t-hash");
+        let f = dir.path().join("fused.parquet");
+        let e = dir.path().join("results.parquet");
+        let l = dir.path().join("log.parquet");
+        let t = dir.path().join("traffic.parquet");
+        write_fusion(&f, &fusion()).unwrap();
+        write_eval(&e, &evals(), json!({"totals": [1.5]})).unwrap();
+        write_train_log(&l, &log(), Value::Null).unwrap();
+        write_traffic(&t, &traffic(), Value::Null).unwrap();
+        // Stored in the document, and not handed back as an extra field.
+        assert!(kv_text(&f).contains("\"content_hash\":\""));
+        assert_eq!(read_eval(&e).unwrap().1, json!({"totals": [1.5]}));
+        type Check = fn(&Path) -> Result<()>;
+        let cases: [(&Path, &str, usize, Check); 4] = [
+            (&f, "label", 1, |p| read_fusion(p).map(drop)),
+            (&e, "distance_m", 2, |p| read_eval(p).map(drop)),
+            (&l, "val_mae", 1, |p| read_train_log(p).map(drop)),
+            (&t, "bytes_down", 2, |p| read_traffic(p).map(drop)),
+        ];
+        for (src, column, row, check) in cases {
+            // Another encoding and row grouping of the same content: the same hash.
+            let same = dir.path().join("same.parquet");
+            rewrite(src, &same, 2, |b| b, str::to_string);
+            check(&same).unwrap_or_else(|e| panic!("{}: {e}", src.display()));
+            // One bit of one value: refused, naming the file and the hash.
+            let bad = dir.path().join("flipped.parquet");
+            rewrite(src, &bad, 2, |b| flip(b, column, row), str::to_string);
+            let err = check(&bad).unwrap_err();
+            assert!(
+                matches!(&err, FormatError::HashMismatch { what, .. } if what == "content_hash"),
+                "{column}: {err}"
+            );
+            assert!(err.to_string().contains("flipped.parquet"), "{err}");
+            // The metadata is covered too.
+            let meta = dir.path().join("meta.parquet");
+            rewrite(
+                src,
+                &meta,
+                256,
+                |b| b,
+                |d| d.replacen("\"schema_version\":1", "\"schema_version\":1,\"x\":1", 1),
+            );
+            assert!(matches!(
+                check(&meta).unwrap_err(),
+                FormatError::HashMismatch { .. }
+            ));
+            // A table that stores no hash (an older writer's) is refused, saying what to do.
+            let old = dir.path().join("old.parquet");
+            rewrite(
+                src,
+                &old,
+                256,
+                |b| b,
+                |d| {
+                    let mut v: Map<String, Value> = serde_json::from_str(d).unwrap();
+                    v.remove(CONTENT_HASH_FIELD);
+                    to_canonical_string(&v).unwrap()
+                },
+            );
+            let err = check(&old).unwrap_err();
+            assert!(matches!(err, FormatError::BadMetadata { .. }), "{err}");
+            assert!(
+                err.to_string().contains("old.parquet")
+                    && err.to_string().contains("no content_hash")
+                    && err.to_string().contains("--no-verify"),
+                "{err}"
+            );
+        }
+        // The hash is the writer's own: the key is reserved in `extra`.
+        let q = dir.path().join("x.parquet");
+        let err = write_eval(&q, &evals(), json!({"content_hash": "0"})).unwrap_err();
+        assert!(err.to_string().contains("reserved"), "{err}");
+        assert!(!q.exists());
+    }
+
+    fn kv_text(path: &Path) -> String {
+        let (_, meta) = pq::open(path).unwrap();
+        pq::kv_value(&meta, TABLE_METADATA_KEY).unwrap().to_string()
+    }
+
+    #[test]
+    fn out_of_range_labels_and_bad_scores_are_refused_on_write_and_read() {
+        let dir = TestDir::new("t-range");
+        let p = dir.path().join("f.parquet");
+        // A fused label of 5.0 and a prediction of -1.5: outside [-1, 1], refused by the writer.
+        let mut f = fusion();
+        f.rows[2].fused = Some(5.0);
+        let err = write_fusion(&p, &f).unwrap_err();
+        assert!(
+            err.to_string().contains("row 2 (s2), column label"),
+            "{err}"
+        );
+        assert!(err.to_string().contains("[-1, 1]"), "{err}");
+        let mut f = fusion();
+        f.rows[1].predictions[0] = Some(-1.5);
+        assert!(write_fusion(&p, &f)
+            .unwrap_err()
+            .to_string()
+            .contains("column pred"));
+        let mut f = fusion();
+        f.rows[0].n_models = 1;
+        assert!(write_fusion(&p, &f)
+            .unwrap_err()
+            .to_string()
+            .contains("n_models"));
+        assert!(dir.entries().is_empty());
+        // Past the writer (a rewritten file): the reader refuses 5.0 by value, before the hash.
+        write_fusion(&p, &fusion()).unwrap();
+        let q = dir.path().join("five.parquet");
+        rewrite(
+            &p,
+            &q,
+            256,
+            |b| {
+                let i = b.schema().index_of("label").unwrap();
+                let mut cols = b.columns().to_vec();
+                cols[i] = Arc::new(Float32Array::from(vec![Some(5.0f32); b.num_rows()]));
+                RecordBatch::try_new(b.schema(), cols).unwrap()
+            },
+            str::to_string,
+        );
+        let err = read_fusion(&q).unwrap_err();
+        assert!(matches!(err, FormatError::BadValue { .. }), "{err}");
+        assert!(
+            err.to_string().contains("five.parquet")
+                && err.to_string().contains("row 0 (s0), column label"),
+            "{err}"
+        );
+        // Training logs: NaN means nothing measured; infinite or negative losses are refused.
+        let l = dir.path().join("log.parquet");
+        let mut rows = log();
+        rows[0].val_mae_turn = f64::NAN;
+        write_train_log(&l, &rows, Value::Null).unwrap();
+        assert!(read_train_log(&l).unwrap().0[0].val_mae_turn.is_nan());
+        for (set, col) in [
+            (
+                (|r: &mut TrainLogRow| r.train_loss = f64::INFINITY) as fn(&mut TrainLogRow),
+                "train_loss",
+            ),
+            (|r: &mut TrainLogRow| r.val_mae = -0.5, "val_mae"),
+            (|r: &mut TrainLogRow| r.wall_s = f64::NAN, "wall_s"),
+        ] {
+            let mut rows = log();
+            set(&mut rows[1]);
+            let err = write_train_log(&l, &rows, Value::Null).unwrap_err();
+            assert!(
+                err.to_string().contains(&format!("row 1, column {col}")),
+                "{err}"
+            );
+        }
+    }
+
+    /// Every single-bit flip of every byte of each kind of table is refused, or (where the byte is
+    /// one no reader uses: statistics, padding) reads back exactly the table written: never other
+    /// content, and never a panic (flips of a page's encoding made the parquet crate's decoders
+    /// panic until `pages` checked encodings against the chunk's list).
+    #[test]
+    fn no_flipped_byte_reads_as_other_content() {
+        let dir = TestDir::new("t-flip-all");
+        let src = dir.path().join("src.parquet");
+        let bad = dir.path().join("bad.parquet");
+        let flip_all = |write: &dyn Fn(&Path), same: &dyn Fn(&Path) -> Option<bool>| {
+            write(&src);
+            let good = std::fs::read(&src).unwrap();
+            let (mut refused, mut inert, mut panics) = (0, 0, Vec::new());
+            for i in 0..good.len() {
+                let mut b = good.clone();
+                b[i] ^= 1 << (i % 8);
+                std::fs::write(&bad, &b).unwrap();
+                match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| same(&bad))) {
+                    Err(_) => panics.push(i),
+                    Ok(None) => refused += 1,
+                    Ok(Some(true)) => inert += 1,
+                    Ok(Some(false)) => {
+                        panic!("byte {i} of {}: read as other content", good.len())
+                    }
+                }
+            }
+            assert!(panics.is_empty(), "flips of bytes {panics:?} panicked");
+            assert!(refused > good.len() / 2, "{refused} refused, {inert} inert");
+        };
+        flip_all(&|p| write_fusion(p, &fusion()).unwrap(), &|p| {
+            read_fusion(p).ok().map(|t| t == fusion())
+        });
+        let extra = json!({"totals": [{"distance_m": 12.5}]});
+        flip_all(&|p| write_eval(p, &evals(), extra.clone()).unwrap(), &|p| {
+            read_eval(p).ok().map(|t| t == (evals(), extra.clone()))
+        });
+        flip_all(
+            &|p| write_train_log(p, &log(), Value::Null).unwrap(),
+            &|p| read_train_log(p).ok().map(|t| t == (log(), Value::Null)),
+        );
+        flip_all(
+            &|p| write_traffic(p, &traffic(), Value::Null).unwrap(),
+            &|p| read_traffic(p).ok().map(|t| t == (traffic(), Value::Null)),
         );
     }
 }

@@ -58,6 +58,9 @@ struct Segment {
     c0: usize,
 }
 
+/// Columns (output pixels) of one gemm call of the forward's [`Path::Gemm`].
+const GEMM_COLS: usize = 64;
+
 /// Which implementation computes the products of a convolution.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Path {
@@ -271,28 +274,44 @@ pub fn conv2d_forward_with(
             return;
         }
         let planes_len = l.planes_len();
-        with_scratch(planes_len + ckk * cols + g.o * cols, |buf| {
+        // The patch matrix in blocks of GEMM_COLS columns, the last one zero-padded: every
+        // product is one gemm call of the same shape, so each output's sum runs in the same order
+        // however the batch and the threads split the pixels (the gemm crate's blocking follows
+        // the shape), and a batch gives each image the bits of that image alone.
+        let ld = cols.div_ceil(GEMM_COLS) * GEMM_COLS;
+        with_scratch(planes_len + ckk * ld + g.o * ld, |buf| {
             let (planes, rest) = buf.split_at_mut(planes_len);
-            let (col, yw) = rest.split_at_mut(ckk * cols);
+            let (col, yw) = rest.split_at_mut(ckk * ld);
             for s in &segs {
                 l.fill_planes(&x[s.img * chw..(s.img + 1) * chw], planes);
-                l.lower(planes, s.q0, s.q1, col, cols, s.c0);
+                l.lower(planes, s.q0, s.q1, col, ld, s.c0);
+            }
+            if ld > cols {
+                for row in col.chunks_exact_mut(ld) {
+                    row[cols..].fill(0.0);
+                }
             }
             let lhs = View {
                 ptr: w.as_ptr(),
                 rs: ckk as isize,
                 cs: 1,
             };
-            let rhs = View {
-                ptr: col.as_ptr(),
-                rs: cols as isize,
-                cs: 1,
-            };
-            // SAFETY: yw holds o*cols floats; the views are in bounds.
-            unsafe { gemm_into(g.o, cols, ckk, yw.as_mut_ptr(), cols, false, lhs, rhs) };
+            for c0 in (0..ld).step_by(GEMM_COLS) {
+                let rhs = View {
+                    // SAFETY: c0 < ld, within the patch matrix's first row.
+                    ptr: unsafe { col.as_ptr().add(c0) },
+                    rs: ld as isize,
+                    cs: 1,
+                };
+                // SAFETY: yw holds o*ld floats and columns c0..c0+GEMM_COLS of each row are in
+                // bounds; the views are in bounds.
+                unsafe {
+                    gemm_into(g.o, GEMM_COLS, ckk, yw.as_mut_ptr().add(c0), ld, false, lhs, rhs)
+                };
+            }
             for s in &segs {
                 // SAFETY: this task alone writes image s.img's output pixels q0..q1.
-                unsafe { write_outputs(&l, s, yw, cols, s.c0, out_ptr, b, act) };
+                unsafe { write_outputs(&l, s, yw, ld, s.c0, out_ptr, b, act) };
             }
         });
     };

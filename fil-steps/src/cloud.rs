@@ -141,6 +141,10 @@ pub fn serve(a: &ServeArgs) -> Result<()> {
         if !truth.info().labelled {
             bail!("--truth {}: it holds no labels", t.display());
         }
+        // One full pass before serving: the stored content hash and every label's range.
+        truth
+            .verify()
+            .with_context(|| format!("--truth {}", t.display()))?;
     }
     let sensors = if a.sensors.is_empty() {
         info.sensors()
@@ -650,8 +654,13 @@ impl Cloud<'_> {
                 .with_context(|| format!("steering the cloud's scenes with {}", guide.display()))?
                 .into_iter()
                 .collect();
-        let labels: BTreeMap<String, f32> = FrameReader::open(truth)
-            .with_context(|| format!("opening {}", truth.display()))?
+        // Verified again: the file may have changed since the server started.
+        let truth_reader = FrameReader::open(truth)
+            .with_context(|| format!("opening {}", truth.display()))?;
+        truth_reader
+            .verify()
+            .with_context(|| format!("verifying {}", truth.display()))?;
+        let labels: BTreeMap<String, f32> = truth_reader
             .read_meta()
             .with_context(|| format!("reading {}", truth.display()))?
             .into_iter()

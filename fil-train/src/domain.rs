@@ -51,7 +51,7 @@ impl DomainStats {
     /// Fits the statistics to `n` features of width `dim` (`feats` row-major), keeping `k`
     /// directions (fewer where the width is smaller).
     pub fn fit(feats: &[f32], dim: usize, k: usize, layer: usize) -> Result<Self, TrainError> {
-        if dim == 0 || feats.is_empty() || feats.len() % dim != 0 {
+        if dim == 0 || feats.is_empty() || !feats.len().is_multiple_of(dim) {
             return Err(TrainError::Domain(format!(
                 "{} feature values do not make whole rows of width {dim}",
                 feats.len()

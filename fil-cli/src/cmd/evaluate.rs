@@ -89,6 +89,18 @@ pub fn run(a: &EvaluateArgs) -> Result<()> {
         let worlds = training_worlds(&meta).with_context(|| format!("reading {}", m.display()))?;
         models.push((policy, meta, worlds));
     }
+    // `--data` is read in full before any drive: the stored content hash and every value.
+    let data = match &a.data {
+        Some(d) => {
+            let reader =
+                FrameReader::open(d).with_context(|| format!("opening {}", d.display()))?;
+            reader
+                .verify()
+                .with_context(|| format!("verifying {}", d.display()))?;
+            Some((d, reader))
+        }
+        None => None,
+    };
     let worlds: Vec<World> = seeds
         .iter()
         .map(|s| {
@@ -206,8 +218,7 @@ pub fn run(a: &EvaluateArgs) -> Result<()> {
     pb.finish_and_clear();
     let summary = summarise(&rows, &totals);
     let mut offline = serde_json::Map::new();
-    if let Some(d) = &a.data {
-        let reader = FrameReader::open(d).with_context(|| format!("opening {}", d.display()))?;
+    if let Some((d, reader)) = data {
         // scene id -> (expert steering, challenge kind of the frame).
         let truth: BTreeMap<String, (f32, FrameKind)> = reader
             .read_meta()
