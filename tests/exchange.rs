@@ -6,6 +6,11 @@
 //! robots and cloud and their section of `fil report`, and a cloud killed (-9) in the middle of a
 //! pass resuming with nothing lost or counted twice.
 //!
+//! The kill -9 round also runs on each cloud store of [`common::stores`] (S3 on moto, Azure on
+//! Azurite, under `scripts/with_s3.sh` and `scripts/with_azurite.sh`), and so does a round through
+//! a proxy that closes every connection after one response; an unreachable S3 or Azure endpoint
+//! fails naming the URL, each cause once.
+//!
 //! Every command runs the real binary at the smallest sizes (32x64 images, 10 s drives, one epoch).
 
 mod common;
@@ -16,6 +21,7 @@ use std::process::{Command, Stdio};
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
+use common::stores::Cloud;
 use common::{fil, listing, ok, read, scratch};
 use fil_exchange::{Ack, Exchange, GenerationManifest, UploadId, UploadManifest, Verdict};
 
@@ -736,19 +742,20 @@ impl Drop for Service {
     }
 }
 
-#[test]
-fn a_killed_cloud_resumes_without_loss_or_duplicates() {
-    let d = workspace("exchange-crash");
-    let url = format!("file://{}", d.join("ex").display());
-    robot(&d, &url, "a", "rgb", &["--no-guide"]);
-    robot(&d, &url, "b", "depth", &["--no-guide"]);
-    robot(&d, &url, "c", "rgb", &["--no-guide"]);
-    // The service, killed with SIGKILL as soon as its first ack is on disk (mid-pass: the two
+/// The cloud killed (-9) mid-pass on the exchange at `url`, restarted, and then serving a robot
+/// that waits for its guide: nothing lost, nothing acked twice, generations without a gap.
+fn a_killed_cloud_resumes(d: &Path, url: &str) {
+    let url = url.to_string();
+    robot(d, &url, "a", "rgb", &["--no-guide"]);
+    robot(d, &url, "b", "depth", &["--no-guide"]);
+    robot(d, &url, "c", "rgb", &["--no-guide"]);
+    // The service, killed with SIGKILL as soon as its first ack is stored (mid-pass: the two
     // other uploads are still pending, no generation is published).
     let args = cloud_args(&url, &["--every", "1"]);
-    let mut child = Service::start(&d, &args);
+    let mut child = Service::start(d, &args);
+    let probe = Exchange::open(&url).unwrap();
     let deadline = Instant::now() + Duration::from_secs(300);
-    while !d.join("ex/acks/a/1.json").exists() && Instant::now() < deadline {
+    while !probe.ack_of(&id("a", 1)).is_ok_and(|a| a.is_some()) && Instant::now() < deadline {
         std::thread::sleep(Duration::from_millis(20));
     }
     child.stop();
@@ -757,7 +764,7 @@ fn a_killed_cloud_resumes_without_loss_or_duplicates() {
     assert!(!early.is_empty() && early.len() <= 3, "{early:?}");
 
     // Restarted: it acks what is left, and publishes each sensor's next generation once.
-    cloud(&d, &url, &[]);
+    cloud(d, &url, &[]);
     let ex = Exchange::open(&url).unwrap();
     let all = acks(&ex);
     assert_eq!(
@@ -778,8 +785,8 @@ fn a_killed_cloud_resumes_without_loss_or_duplicates() {
     }
 
     // A robot that waits gets a generation that includes its own upload, from a running cloud.
-    let mut child = Service::start(&d, &args);
-    let e = robot(&d, &url, "e", "depth", &["--wait", "300"]);
+    let mut child = Service::start(d, &args);
+    let e = robot(d, &url, "e", "depth", &["--wait", "300"]);
     child.stop();
     let latest = ex
         .latest_generation("depth")
@@ -793,6 +800,30 @@ fn a_killed_cloud_resumes_without_loss_or_duplicates() {
         e.contains(&format!("guide depth/{}", latest.generation)),
         "{e}"
     );
+}
+
+#[test]
+fn a_killed_cloud_resumes_without_loss_or_duplicates() {
+    let d = workspace("exchange-crash");
+    let url = format!("file://{}", d.join("ex").display());
+    a_killed_cloud_resumes(&d, &url);
+}
+
+/// The same on a cloud store, where it is set up (see [`Cloud::store`]).
+fn a_killed_cloud_resumes_on(cloud: Cloud) {
+    let Some(store) = cloud.store() else { return };
+    let d = workspace(&format!("exchange-crash-{}", cloud.name()));
+    a_killed_cloud_resumes(&d, &store.fresh("crash"));
+}
+
+#[test]
+fn a_killed_cloud_resumes_without_loss_or_duplicates_on_s3() {
+    a_killed_cloud_resumes_on(Cloud::S3);
+}
+
+#[test]
+fn a_killed_cloud_resumes_without_loss_or_duplicates_on_azure() {
+    a_killed_cloud_resumes_on(Cloud::Azure);
 }
 
 // ---------------------------------------------------------------------------------------------------------
@@ -835,24 +866,6 @@ fn assert_each_cause_once(stderr: &str) {
     }
     let repeated: Vec<_> = seen.iter().filter(|(_, n)| **n > 1).collect();
     assert!(repeated.is_empty(), "repeated {repeated:?} in:\n{line}");
-}
-
-/// `FIL_S3_URL` (a bucket and prefix on the S3 server of `AWS_ENDPOINT`, as `scripts/with_s3.sh`
-/// sets them), or why the S3 tests do not run: a failure where `FIL_REQUIRE_S3` is set (CI), a
-/// note otherwise.
-fn s3_url() -> Option<(String, String)> {
-    let url = std::env::var("FIL_S3_URL").unwrap_or_default();
-    let endpoint = std::env::var("AWS_ENDPOINT").unwrap_or_default();
-    if !url.is_empty() && !endpoint.is_empty() {
-        return Some((url.trim_end_matches('/').to_string(), endpoint));
-    }
-    if std::env::var_os("FIL_REQUIRE_S3").is_some() {
-        panic!("FIL_REQUIRE_S3 is set but FIL_S3_URL and AWS_ENDPOINT name no S3 server");
-    }
-    eprintln!(
-        "S3 test not run: FIL_S3_URL and AWS_ENDPOINT are not set (run it under scripts/with_s3.sh)"
-    );
-    None
 }
 
 /// An HTTP/1.1 proxy in front of a server that, like a real object store closing idle pooled
@@ -1060,22 +1073,26 @@ impl Drop for ClosingProxy {
     }
 }
 
-/// An online round on S3 through a server that closes every connection after one response: the
-/// robots upload and the cloud acks, fuses and publishes both guides, each `fil` exiting 0 (a
-/// write to a closed connection is an error the exchange retries, never SIGPIPE's silent death).
-#[test]
-fn a_store_that_closes_connections_still_gets_every_guide() {
-    let Some((base, endpoint)) = s3_url() else {
+/// An online round on a cloud store through a server that closes every connection after one
+/// response: the robots upload and the cloud acks, fuses and publishes both guides, each `fil`
+/// exiting 0 (a write to a closed connection is an error the exchange retries, never SIGPIPE's
+/// silent death, which is how `fil cloud serve` once died on Azurite).
+fn closing_round(cloud: Cloud) {
+    let Some(store) = cloud.store() else {
         return;
     };
-    let d = workspace("exchange-s3-closing");
-    let nanos = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |t| t.as_nanos());
-    let url = format!("{base}/closing-{nanos}");
+    let Some(endpoint) = store.endpoint.clone() else {
+        eprintln!(
+            "{} closing-proxy test not run: the store has no local endpoint to proxy",
+            cloud.name()
+        );
+        return;
+    };
+    let d = workspace(&format!("exchange-{}-closing", cloud.name()));
+    let url = store.fresh("closing");
     let proxy = ClosingProxy::start(&endpoint);
-    let proxied = proxy.endpoint();
-    let env = [("AWS_ENDPOINT", proxied.as_str()), ("AWS_ALLOW_HTTP", "true")];
+    let env = cloud.endpoint_env(&proxy.endpoint());
+    let env: Vec<(&str, &str)> = env.iter().map(|(k, v)| (*k, v.as_str())).collect();
     for (id, sensor) in [("a", "rgb"), ("b", "depth")] {
         let data = format!("{sensor}.parquet");
         let mut args = vec![
@@ -1117,24 +1134,42 @@ fn a_store_that_closes_connections_still_gets_every_guide() {
     }
 }
 
+#[test]
+fn a_store_that_closes_connections_still_gets_every_guide_on_s3() {
+    closing_round(Cloud::S3);
+}
+
+#[test]
+fn a_store_that_closes_connections_still_gets_every_guide_on_azure() {
+    closing_round(Cloud::Azure);
+}
+
 /// A store that does not answer (nothing listens on port 9 of this machine): `fil cloud serve`
-/// fails naming the URL, each cause of the error said once. Needs no S3 server.
+/// fails naming the URL, each cause of the error said once. Needs no server: it runs for every
+/// cloud kind, whatever is set up, the kinds at once (each waits out its retries).
 #[test]
 fn an_unreachable_store_is_named_with_each_cause_once() {
     let d = workspace("exchange-unreachable");
-    let url = "s3://fil-nowhere/x";
-    let mut args = cloud_args(url, &[]);
-    args.push("--once");
-    let env = [
-        ("AWS_ENDPOINT", "http://127.0.0.1:9"),
-        ("AWS_ALLOW_HTTP", "true"),
-        ("AWS_ACCESS_KEY_ID", "fil-test"),
-        ("AWS_SECRET_ACCESS_KEY", "fil-test"),
-        ("AWS_REGION", "us-east-1"),
-    ];
-    let out = fil_env(&d, &args, &env);
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(1), "{:?}: {err}", out.status);
-    assert!(err.contains(url), "the error does not name {url}: {err}");
-    assert_each_cause_once(&err);
+    std::thread::scope(|s| {
+        for cloud in Cloud::ALL {
+            let d = &d;
+            s.spawn(move || {
+                let url = cloud.nowhere();
+                let mut args = cloud_args(url, &[]);
+                args.push("--once");
+                let env = cloud.offline_env("http://127.0.0.1:9");
+                let env: Vec<(&str, &str)> = env.iter().map(|(k, v)| (*k, v.as_str())).collect();
+                let started = Instant::now();
+                let out = fil_env(d, &args, &env);
+                let err = String::from_utf8_lossy(&out.stderr);
+                eprintln!(
+                    "{url}: failed after {:.1} s",
+                    started.elapsed().as_secs_f64()
+                );
+                assert_eq!(out.status.code(), Some(1), "{url}: {:?}: {err}", out.status);
+                assert!(err.contains(url), "the error does not name {url}: {err}");
+                assert_each_cause_once(&err);
+            });
+        }
+    });
 }

@@ -6,9 +6,11 @@
 //! generation holds a robot twice or an upload that was not accepted; consecutive generations
 //! differ in their inputs; and the last one fuses every robot's latest upload.
 //!
-//! The same runs against a real S3-compatible server when `FIL_S3_URL` names a bucket and prefix
-//! on it (`.ci/run` starts a moto server on 127.0.0.1, creates a bucket and builds with the
-//! fil-exchange feature `s3`); an unreachable S3 endpoint is refused naming the URL.
+//! The same runs on each cloud store of [`common::stores`]: S3 when `FIL_S3_URL` names a bucket
+//! and prefix (a moto server under `scripts/with_s3.sh`), Azure Blob Storage when `FIL_AZ_URL`
+//! names a container and prefix (Azurite under `scripts/with_azurite.sh`); `.ci/run` starts both
+//! on 127.0.0.1 and sets `FIL_REQUIRE_S3` and `FIL_REQUIRE_AZURE`, so a missing one fails. On
+//! each, an unreachable endpoint is refused naming the URL.
 //!
 //! The datasets and the base model come from the real binary (32x64 images, a 10 s drive).
 
@@ -19,6 +21,7 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::OnceLock;
 
+use common::stores::Cloud;
 use common::{ok, record, scratch, SIZE};
 use fil_exchange::{Exchange, UploadId, Verdict};
 use fil_formats::{read_model, write_model, StoreDtype};
@@ -260,39 +263,31 @@ fn a_hundred_robots_on_file() {
     fleet(&url, &dir);
 }
 
-/// `FIL_S3_URL` (e.g. `s3://fil-ci/fleet`, the server and credentials in `AWS_ENDPOINT`,
-/// `AWS_ACCESS_KEY_ID`, ... as for any S3 client), or why the S3 tests do not run: a failure where
-/// `FIL_REQUIRE_S3` is set (CI), a note otherwise.
-fn s3_url() -> Option<String> {
-    match std::env::var("FIL_S3_URL") {
-        Ok(u) if !u.is_empty() => Some(u.trim_end_matches('/').to_string()),
-        _ if std::env::var_os("FIL_REQUIRE_S3").is_some() => {
-            panic!("FIL_REQUIRE_S3 is set but FIL_S3_URL names no S3 bucket")
-        }
-        _ => {
-            eprintln!("S3 test not run: FIL_S3_URL is not set (see .ci/run)");
-            None
-        }
-    }
+/// The fleet on a fresh prefix of the `cloud` store, where it is set up (see [`Cloud::store`]).
+fn a_hundred_robots_on_cloud(cloud: Cloud) {
+    let Some(store) = cloud.store() else { return };
+    fleet(
+        &store.fresh("fleet"),
+        &scratch(&format!("fleet-{}", cloud.name())),
+    );
 }
 
 #[test]
 fn a_hundred_robots_on_s3() {
-    let Some(base) = s3_url() else { return };
-    // A fresh prefix each run: the server may outlive one.
-    let nanos = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_nanos());
-    fleet(&format!("{base}/{nanos}"), &scratch("fleet-s3"));
+    a_hundred_robots_on_cloud(Cloud::S3);
 }
 
-/// A store that does not answer: the cloud retries with backoff, then fails with an error that
-/// names the URL (no panic).
 #[test]
-fn an_unreachable_s3_store_is_named() {
-    let Some(base) = s3_url() else { return };
-    let dir = scratch("fleet-s3-unreachable");
-    let url = format!("{base}/unreachable");
+fn a_hundred_robots_on_azure() {
+    a_hundred_robots_on_cloud(Cloud::Azure);
+}
+
+/// A store that does not answer (its endpoint moved to port 9, where nothing listens): the cloud
+/// retries with backoff, then fails with an error that names the URL (no panic).
+fn an_unreachable_store_is_named(cloud: Cloud) {
+    let Some(store) = cloud.store() else { return };
+    let dir = scratch(&format!("fleet-{}-unreachable", cloud.name()));
+    let url = format!("{}/unreachable", store.base);
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_fil"))
         .args([
             "cloud",
@@ -305,8 +300,7 @@ fn an_unreachable_s3_store_is_named() {
             "--data",
         ])
         .arg(data().join("cloud.parquet"))
-        // Nothing listens on port 9 (discard) of this machine.
-        .env("AWS_ENDPOINT", "http://127.0.0.1:9")
+        .envs(cloud.endpoint_env("http://127.0.0.1:9"))
         .current_dir(&dir)
         .output()
         .expect("running fil");
@@ -314,4 +308,14 @@ fn an_unreachable_s3_store_is_named() {
     assert!(!out.status.success(), "an unreachable store was accepted");
     assert!(err.contains(&url), "the error does not name {url}: {err}");
     assert!(!err.contains("panicked"), "{err}");
+}
+
+#[test]
+fn an_unreachable_s3_store_is_named() {
+    an_unreachable_store_is_named(Cloud::S3);
+}
+
+#[test]
+fn an_unreachable_azure_store_is_named() {
+    an_unreachable_store_is_named(Cloud::Azure);
 }

@@ -1,12 +1,14 @@
 //! Helpers shared by the end-to-end test files: running the real `fil` binary in scratch folders,
 //! reading what it wrote, and checking that bad input is refused cleanly; [`flow`], the shared
-//! artifacts of the whole FIL flow; [`safetensors`], model files read by hand.
+//! artifacts of the whole FIL flow; [`safetensors`], model files read by hand; [`stores`], the cloud
+//! stores (S3, Azure) the exchange and fleet tests run on.
 //!
 //! Each test file is its own crate and uses a subset, hence the `dead_code` allowance.
 #![allow(dead_code)]
 
 pub mod flow;
 pub mod safetensors;
+pub mod stores;
 
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
