@@ -19,15 +19,20 @@ pub enum FusionRule {
     Weighted(Vec<f64>),
 }
 
+/// The error of a `--method` that does not parse.
+fn rule_error(input: &str, detail: &str) -> TrainError {
+    TrainError::FusionRule {
+        input: input.to_string(),
+        detail: detail.to_string(),
+    }
+}
+
 impl FromStr for FusionRule {
     type Err = TrainError;
 
     /// Parses `median`, `mean`, `trimmed-mean:F` or `weighted:W1,W2,..`.
     fn from_str(s: &str) -> Result<Self, TrainError> {
-        let err = |detail: &str| TrainError::FusionRule {
-            input: s.to_string(),
-            detail: detail.to_string(),
-        };
+        let err = |detail: &str| rule_error(s, detail);
         let t = s.trim();
         if t == "median" {
             return Ok(Self::Median);
@@ -199,10 +204,7 @@ impl FromStr for FusionMethod {
     /// Parses a [`FusionRule`], `domain-median`, `abstain[:SCORE,TAU]`, `crh[:ITERATIONS]`,
     /// `calibrated:SCENES` or `oracle`.
     fn from_str(s: &str) -> Result<Self, TrainError> {
-        let err = |detail: &str| TrainError::FusionRule {
-            input: s.to_string(),
-            detail: detail.to_string(),
-        };
+        let err = |detail: &str| rule_error(s, detail);
         let t = s.trim();
         let (name, arg) = match t.split_once(':') {
             Some((n, a)) => (n, Some(a.trim())),
