@@ -21,12 +21,13 @@ use std::process::{Command, Stdio};
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
+use common::proxy::{self, Proxy};
 use common::stores::Cloud;
-use common::{fil, listing, ok, read, scratch};
-use fil_exchange::{Ack, Exchange, GenerationManifest, UploadId, UploadManifest, Verdict};
-
-const SIZE: &str = "32x64";
-const TRAIN: [&str; 6] = ["--epochs", "1", "--batch-size", "16", "--seed", "0"];
+use common::{
+    fil, fil_env, generations, listing, ok, ok_env, read, record, record_cameras, render,
+    render_unlabeled, scratch, TRAIN,
+};
+use fil_exchange::{Ack, Exchange, UploadId, UploadManifest, Verdict};
 
 /// A folder with the datasets, built once per test process: `rgb.parquet` and `depth.parquet`
 /// (two robots' labelled data, two worlds) and `cloud.parquet` (unlabeled, rgb + depth, a third).
@@ -36,67 +37,11 @@ fn data() -> &'static Path {
         let d = scratch("exchange-data");
         for (sensor, style, seed) in [("rgb", "town", "1"), ("depth", "suburb", "2")] {
             let mcap = format!("{sensor}.mcap");
-            ok(
-                &d,
-                &[
-                    "record",
-                    "--style",
-                    style,
-                    "--seed",
-                    seed,
-                    "--duration",
-                    "10",
-                    "-o",
-                    &mcap,
-                ],
-            );
-            let out = format!("{sensor}.parquet");
-            ok(
-                &d,
-                &[
-                    "render",
-                    &mcap,
-                    "--sensors",
-                    sensor,
-                    "--size",
-                    SIZE,
-                    "-o",
-                    &out,
-                ],
-            );
+            record(&d, style, seed, "10", &mcap);
+            render(&d, &mcap, sensor, &format!("{sensor}.parquet"));
         }
-        ok(
-            &d,
-            &[
-                "record",
-                "--style",
-                "countryside",
-                "--seed",
-                "3",
-                "--duration",
-                "10",
-                "--camera",
-                "rgb,depth",
-                "--size",
-                SIZE,
-                "-o",
-                "cloud.mcap",
-            ],
-        );
-        ok(
-            &d,
-            &[
-                "render",
-                "cloud.mcap",
-                "--sensors",
-                "rgb,depth",
-                "--size",
-                SIZE,
-                "--unlabeled",
-                "-o",
-                "cloud.parquet",
-            ],
-        );
+        record_cameras(&d, "countryside", "3", "10", "rgb,depth", "cloud.mcap");
+        render_unlabeled(&d, "cloud.mcap", "rgb,depth", "cloud.parquet");
         d
     })
 }
@@ -176,15 +121,6 @@ fn inject(ex: &Exchange, robot: &str, sensor: &str, bytes: &[u8], like: &UploadM
     m.seq = 1;
     ex.publish_upload(&m, bytes)
         .unwrap_or_else(|e| panic!("injecting {robot}: {e}"));
-}
-
-/// The generation manifests of a sensor, by number.
-fn generations(ex: &Exchange, sensor: &str) -> Vec<GenerationManifest> {
-    ex.generations(sensor)
-        .expect("generations")
-        .into_iter()
-        .map(|n| ex.generation(sensor, n).expect("generation"))
-        .collect()
 }
 
 #[test]
@@ -829,30 +765,6 @@ fn a_killed_cloud_resumes_without_loss_or_duplicates_on_azure() {
 // ---------------------------------------------------------------------------------------------------------
 // Real networks: a store that closes connections, a store that does not answer
 
-/// Runs `fil ARGS` in `dir` with the extra environment `env`.
-fn fil_env(dir: &Path, args: &[&str], env: &[(&str, &str)]) -> std::process::Output {
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_fil"));
-    cmd.args(args).current_dir(dir);
-    for (k, v) in env {
-        cmd.env(k, v);
-    }
-    cmd.output().expect("running fil")
-}
-
-/// [`fil_env`], failing the test (with the exit status: a signal shows) unless it exits 0.
-fn ok_env(dir: &Path, args: &[&str], env: &[(&str, &str)]) -> String {
-    let out = fil_env(dir, args, env);
-    assert!(
-        out.status.success(),
-        "`fil {}` failed ({:?}):\nstdout:\n{}\nstderr:\n{}",
-        args.join(" "),
-        out.status,
-        stdout(&out),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    stdout(&out)
-}
-
 /// The `error:` line of a failed command: each segment (between `": "`) said once, and no panic.
 fn assert_each_cause_once(stderr: &str) {
     assert!(!stderr.contains("panicked"), "{stderr}");
@@ -875,101 +787,8 @@ fn assert_each_cause_once(stderr: &str) {
 /// each with read timeouts; at most `MAX_CONNECTIONS` connections, after which it stops
 /// accepting.
 struct ClosingProxy {
-    addr: std::net::SocketAddr,
-    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    proxy: Proxy,
     served: std::sync::Arc<std::sync::atomic::AtomicUsize>,
-    accept: Option<std::thread::JoinHandle<()>>,
-}
-
-mod http {
-    //! Just enough HTTP/1.1 framing to forward one request and its response.
-    use std::io::{BufRead, BufReader, Read, Write};
-    use std::net::TcpStream;
-
-    /// Reads a head (start line and headers, through the blank line) and writes it to `to`:
-    /// (start line, content length, chunked).
-    pub fn head(
-        from: &mut BufReader<TcpStream>,
-        to: &mut impl Write,
-    ) -> std::io::Result<(String, Option<u64>, bool)> {
-        let mut start = String::new();
-        let (mut length, mut chunked) = (None, false);
-        loop {
-            let mut line = Vec::new();
-            if from.read_until(b'\n', &mut line)? == 0 {
-                return Err(std::io::ErrorKind::UnexpectedEof.into());
-            }
-            to.write_all(&line)?;
-            let text = String::from_utf8_lossy(&line).trim_end().to_string();
-            if start.is_empty() {
-                start = text;
-                continue;
-            }
-            if text.is_empty() {
-                return Ok((start, length, chunked));
-            }
-            if let Some((k, v)) = text.split_once(':') {
-                let (k, v) = (k.trim().to_ascii_lowercase(), v.trim());
-                if k == "content-length" {
-                    length = v.parse().ok();
-                } else if k == "transfer-encoding" && v.to_ascii_lowercase().contains("chunked") {
-                    chunked = true;
-                }
-            }
-        }
-    }
-
-    /// Copies a body framed by `length` or chunks from `from` to `to`; with neither, to the end
-    /// of `from` when `to_eof`, else nothing.
-    pub fn body(
-        from: &mut BufReader<TcpStream>,
-        to: &mut impl Write,
-        length: Option<u64>,
-        chunked: bool,
-        to_eof: bool,
-    ) -> std::io::Result<()> {
-        if chunked {
-            loop {
-                let mut line = Vec::new();
-                if from.read_until(b'\n', &mut line)? == 0 {
-                    return Err(std::io::ErrorKind::UnexpectedEof.into());
-                }
-                to.write_all(&line)?;
-                let text = String::from_utf8_lossy(&line);
-                let size = text.trim().split(';').next().unwrap_or("");
-                let size = u64::from_str_radix(size, 16)
-                    .map_err(|_| std::io::Error::other(format!("bad chunk size {text:?}")))?;
-                if size == 0 {
-                    // Trailers, through the blank line.
-                    loop {
-                        let mut t = Vec::new();
-                        if from.read_until(b'\n', &mut t)? == 0 {
-                            return Ok(());
-                        }
-                        to.write_all(&t)?;
-                        if t == b"\r\n" || t == b"\n" {
-                            return Ok(());
-                        }
-                    }
-                }
-                // The chunk and its CRLF.
-                std::io::copy(&mut from.by_ref().take(size + 2), to)?;
-            }
-        }
-        match length {
-            Some(n) => {
-                let copied = std::io::copy(&mut from.by_ref().take(n), to)?;
-                if copied < n {
-                    return Err(std::io::ErrorKind::UnexpectedEof.into());
-                }
-            }
-            None if to_eof => {
-                std::io::copy(from, to)?;
-            }
-            None => {}
-        }
-        Ok(())
-    }
 }
 
 impl ClosingProxy {
@@ -977,50 +796,24 @@ impl ClosingProxy {
 
     /// A proxy on a free port of 127.0.0.1 in front of `upstream` (`http://host:port`).
     fn start(upstream: &str) -> ClosingProxy {
-        use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-        use std::sync::Arc;
-        let target = upstream
-            .strip_prefix("http://")
-            .unwrap_or(upstream)
-            .trim_end_matches('/')
-            .to_string();
-        let listener = std::net::TcpListener::bind("127.0.0.1:0").expect("binding the proxy");
-        listener.set_nonblocking(true).expect("nonblocking");
-        let addr = listener.local_addr().expect("proxy address");
-        let stop = Arc::new(AtomicBool::new(false));
-        let served = Arc::new(AtomicUsize::new(0));
-        let (stop2, served2) = (stop.clone(), served.clone());
-        let accept = std::thread::spawn(move || {
-            let mut accepted = 0;
-            while !stop2.load(Ordering::SeqCst) && accepted < Self::MAX_CONNECTIONS {
-                match listener.accept() {
-                    Ok((client, _)) => {
-                        accepted += 1;
-                        let (target, served) = (target.clone(), served2.clone());
-                        std::thread::spawn(move || {
-                            if Self::one_exchange(client, &target).is_ok() {
-                                served.fetch_add(1, Ordering::SeqCst);
-                            }
-                        });
-                    }
-                    Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
-                        std::thread::sleep(Duration::from_millis(2));
-                    }
-                    Err(_) => break,
+        let served = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
+        let served2 = served.clone();
+        let proxy = Proxy::start(
+            upstream,
+            Self::MAX_CONNECTIONS,
+            Duration::from_millis(2),
+            move |client, target| {
+                if Self::one_exchange(client, target).is_ok() {
+                    served2.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
                 }
-            }
-        });
-        ClosingProxy {
-            addr,
-            stop,
-            served,
-            accept: Some(accept),
-        }
+            },
+        );
+        ClosingProxy { proxy, served }
     }
 
     /// The endpoint to give a client instead of the server's.
     fn endpoint(&self) -> String {
-        format!("http://{}", self.addr)
+        self.proxy.endpoint()
     }
 
     /// Responses forwarded in full so far.
@@ -1033,43 +826,20 @@ impl ClosingProxy {
     fn one_exchange(client: std::net::TcpStream, target: &str) -> std::io::Result<()> {
         use std::io::{BufReader, Write};
         client.set_nonblocking(false)?;
-        let limit = Some(Duration::from_secs(60));
-        client.set_read_timeout(limit)?;
-        let server = std::net::TcpStream::connect(target)?;
-        server.set_read_timeout(limit)?;
+        let limit = Duration::from_secs(60);
+        client.set_read_timeout(Some(limit))?;
         let mut from_client = BufReader::new(client.try_clone()?);
-        let mut to_server = server.try_clone()?;
-        let (request, length, chunked) = http::head(&mut from_client, &mut to_server)?;
-        http::body(&mut from_client, &mut to_server, length, chunked, false)?;
-        to_server.flush()?;
-        let mut from_server = BufReader::new(server);
+        let request =
+            proxy::read_head(&mut from_client)?.ok_or(std::io::ErrorKind::UnexpectedEof)?;
+        let body = proxy::read_body(&mut from_client, request.length, request.chunked, false)?;
+        let (response, body, _) = proxy::round_trip(target, &request, &body, limit)?;
         let mut to_client = client;
-        let (status, length, chunked) = http::head(&mut from_server, &mut to_client)?;
-        let code: u32 = status
-            .split_whitespace()
-            .nth(1)
-            .and_then(|c| c.parse().ok())
-            .unwrap_or(0);
-        let bodiless =
-            request.starts_with("HEAD ") || code / 100 == 1 || code == 204 || code == 304;
-        if !bodiless {
-            http::body(&mut from_server, &mut to_client, length, chunked, true)?;
-        }
+        to_client.write_all(&response.bytes())?;
+        to_client.write_all(&body)?;
         to_client.flush()?;
-        // Long enough for a client reusing the connection to have started its next request.
-        std::thread::sleep(Duration::from_millis(5));
         drop(from_client);
-        let _ = to_client.shutdown(std::net::Shutdown::Both);
+        proxy::close_soon(&to_client);
         Ok(())
-    }
-}
-
-impl Drop for ClosingProxy {
-    fn drop(&mut self) {
-        self.stop.store(true, std::sync::atomic::Ordering::SeqCst);
-        if let Some(t) = self.accept.take() {
-            let _ = t.join();
-        }
     }
 }
 
@@ -1092,7 +862,6 @@ fn closing_round(cloud: Cloud) {
     let url = store.fresh("closing");
     let proxy = ClosingProxy::start(&endpoint);
     let env = cloud.endpoint_env(&proxy.endpoint());
-    let env: Vec<(&str, &str)> = env.iter().map(|(k, v)| (*k, v.as_str())).collect();
     for (id, sensor) in [("a", "rgb"), ("b", "depth")] {
         let data = format!("{sensor}.parquet");
         let mut args = vec![
@@ -1110,12 +879,12 @@ fn closing_round(cloud: Cloud) {
             id,
         ];
         args.extend_from_slice(&TRAIN);
-        let out = ok_env(&d, &args, &env);
+        let out = stdout(&ok_env(&d, &args, &env));
         assert!(out.contains(&format!("uploaded {id}#1")), "{out}");
     }
     let mut args = cloud_args(&url, &[]);
     args.push("--once");
-    let out = ok_env(&d, &args, &env);
+    let out = stdout(&ok_env(&d, &args, &env));
     assert!(
         out.contains("2 accepted") && out.contains("published rgb/1, depth/1"),
         "{out}"
@@ -1158,7 +927,6 @@ fn an_unreachable_store_is_named_with_each_cause_once() {
                 let mut args = cloud_args(url, &[]);
                 args.push("--once");
                 let env = cloud.offline_env("http://127.0.0.1:9");
-                let env: Vec<(&str, &str)> = env.iter().map(|(k, v)| (*k, v.as_str())).collect();
                 let started = Instant::now();
                 let out = fil_env(d, &args, &env);
                 let err = String::from_utf8_lossy(&out.stderr);

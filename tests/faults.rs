@@ -9,9 +9,9 @@
 //!   four rounds, each round's `fil robot` runs then `fil cloud serve --once --min-uploads 3`, and
 //!   every robot's `fil transfer --guide exchange+...` of the last generation: the real binary,
 //!   beside the same run through the proxy without faults;
-//! - the 100-robot fleet of `tests/fleet.rs` (robots from four threads, two cloud workers, through
-//!   `fil-steps`) in a child process: this test binary started again, its `AWS_ENDPOINT` on the
-//!   proxy (fil-steps opens exchanges from the process's variables).
+//! - the 100-robot fleet of `tests/fleet.rs` ([`common::fleet`]: robots from four threads, two
+//!   cloud workers, through `fil-steps`) in a child process: this test binary started again, its
+//!   `AWS_ENDPOINT` on the proxy (fil-steps opens exchanges from the process's variables).
 //!
 //! Every upload is there once with one ack, accepted, naming its manifest; the generations are
 //! 1..=N without a gap. The three robots' manifests, acks, guides and transferred models equal the
@@ -28,22 +28,24 @@
 //! `scripts/with_s3.sh` sets them; without them each test says so on stderr and passes, unless
 //! `FIL_REQUIRE_S3` is set (CI), where it fails.
 
+mod common;
+
 use std::collections::{BTreeMap, BTreeSet, HashMap};
-use std::io::{BufRead, BufReader, Read, Write};
-use std::net::{SocketAddr, TcpStream};
+use std::io::{BufReader, Read, Write};
+use std::net::TcpStream;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
-use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
+use std::process::Command;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, OnceLock};
 use std::time::{Duration, Instant};
 
-use fil_exchange::{Exchange, GenerationManifest, UploadId, Verdict};
-use fil_formats::{read_model, write_model, StoreDtype};
-use fil_steps::cloud::ServeArgs;
-use fil_steps::robot::RobotArgs;
+use common::fleet::ROBOTS;
+use common::proxy::{self, Head, Proxy};
+use common::stores::{Cloud, Store};
+use common::{fil_env, generations, ok, read, record, record_cameras, render, render_unlabeled};
+use common::{scratch, TRAIN};
+use fil_exchange::{Exchange, UploadId, Verdict};
 
-const SIZE: &str = "32x64";
-const TRAIN: [&str; 6] = ["--epochs", "1", "--batch-size", "16", "--seed", "0"];
 /// Faulted requests, in basis points (5 %).
 const FAULT_BP: u32 = 500;
 const SEED: u64 = 30;
@@ -52,70 +54,25 @@ const CLIENT_TIMEOUT: &str = "2s";
 const STALL: Duration = Duration::from_millis(2500);
 const SENSORS: [&str; 3] = ["rgb", "semantic", "depth"];
 const ROUNDS: u64 = 4;
-const ROBOTS: usize = 100;
-const UPLOADS_PER_ROBOT: u64 = 2;
-const ROBOT_THREADS: usize = 4;
 const GUIDE_LIMIT: u64 = 1 << 30;
 
-/// A scratch folder under the target's temporary folder, emptied (as `common::scratch`).
-fn scratch(name: &str) -> PathBuf {
-    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(name);
-    if dir.exists() {
-        std::fs::remove_dir_all(&dir).unwrap_or_else(|e| panic!("clearing {}: {e}", dir.display()));
-    }
-    std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("mkdir {}: {e}", dir.display()));
-    dir
-}
-
-fn fil_env(dir: &Path, args: &[&str], env: &[(&str, String)]) -> Output {
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_fil"));
-    cmd.args(args).current_dir(dir);
-    for (k, v) in env {
-        cmd.env(k, v);
-    }
-    cmd.output().expect("running fil")
-}
-
-/// `fil ARGS` in `dir`, which must exit 0.
-fn ok(dir: &Path, args: &[&str]) -> Output {
-    let out = fil_env(dir, args, &[]);
-    assert!(
-        out.status.success(),
-        "`fil {}` failed ({}):\n{}",
-        args.join(" "),
-        out.status,
-        String::from_utf8_lossy(&out.stderr)
-    );
-    out
-}
-
-/// The S3 base URL (`FIL_S3_URL`) and the server's endpoint (`AWS_ENDPOINT`), or `None` with a
+/// The S3 store ([`Cloud::store`]) and its server's endpoint (`AWS_ENDPOINT`), or `None` with a
 /// note; a panic where `FIL_REQUIRE_S3` is set.
-fn s3() -> Option<(String, String)> {
-    let var = |k: &str| std::env::var(k).ok().filter(|v| !v.is_empty());
-    match (var("FIL_S3_URL"), var("AWS_ENDPOINT")) {
-        (Some(base), Some(endpoint)) => Some((base.trim_end_matches('/').to_string(), endpoint)),
-        _ => {
-            assert!(
-                std::env::var_os("FIL_REQUIRE_S3").is_none(),
-                "FIL_REQUIRE_S3 is set but FIL_S3_URL and AWS_ENDPOINT name no S3 server (run the \
-                 tests under scripts/with_s3.sh)"
-            );
-            eprintln!(
-                "fault-injection test not run: FIL_S3_URL and AWS_ENDPOINT are not set (run it \
-                 under scripts/with_s3.sh)"
-            );
-            None
-        }
-    }
-}
-
-/// A fresh URL under the base (the server may outlive a run).
-fn fresh(base: &str, tag: &str) -> String {
-    let nanos = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |t| t.as_nanos());
-    format!("{base}/{tag}-{nanos}")
+fn s3() -> Option<(Store, String)> {
+    let store = Cloud::S3.store()?;
+    let Some(endpoint) = store.endpoint.clone() else {
+        assert!(
+            std::env::var_os("FIL_REQUIRE_S3").is_none(),
+            "FIL_REQUIRE_S3 is set but AWS_ENDPOINT names no S3 server (run the tests under \
+             scripts/with_s3.sh)"
+        );
+        eprintln!(
+            "fault-injection test not run: AWS_ENDPOINT is not set (run it under \
+             scripts/with_s3.sh)"
+        );
+        return None;
+    };
+    Some((store, endpoint))
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -255,60 +212,32 @@ impl Tally {
 /// on, so clients pool their connections to the proxy), and forwards each request on a fresh
 /// connection to the server. A thread per client connection.
 struct FaultProxy {
-    addr: SocketAddr,
+    proxy: Proxy,
     shared: Arc<Shared>,
-    stop: Arc<AtomicBool>,
-    accept: Option<std::thread::JoinHandle<()>>,
 }
 
 impl FaultProxy {
     fn start(upstream: &str, seed: u64, stall: Duration) -> FaultProxy {
-        let target = upstream
-            .strip_prefix("http://")
-            .unwrap_or(upstream)
-            .trim_end_matches('/')
-            .to_string();
-        let listener = std::net::TcpListener::bind("127.0.0.1:0").expect("binding the proxy");
-        listener.set_nonblocking(true).expect("nonblocking");
-        let addr = listener.local_addr().expect("proxy address");
         let shared = Arc::new(Shared {
             seed,
             rate_bp: AtomicU64::new(0),
             stall,
             counters: Counters::default(),
         });
-        let stop = Arc::new(AtomicBool::new(false));
-        let (stop2, shared2) = (stop.clone(), shared.clone());
-        let open = Arc::new(AtomicUsize::new(0));
-        let accept = std::thread::spawn(move || {
-            while !stop2.load(Ordering::SeqCst) {
-                match listener.accept() {
-                    Ok((client, _)) => {
-                        let (target, shared, open) =
-                            (target.clone(), shared2.clone(), open.clone());
-                        open.fetch_add(1, Ordering::SeqCst);
-                        std::thread::spawn(move || {
-                            let _ = connection(client, &target, &shared);
-                            open.fetch_sub(1, Ordering::SeqCst);
-                        });
-                    }
-                    Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
-                        std::thread::sleep(Duration::from_millis(1));
-                    }
-                    Err(_) => break,
-                }
-            }
-        });
-        FaultProxy {
-            addr,
-            shared,
-            stop,
-            accept: Some(accept),
-        }
+        let shared2 = shared.clone();
+        let proxy = Proxy::start(
+            upstream,
+            usize::MAX,
+            Duration::from_millis(1),
+            move |client, target| {
+                let _ = connection(client, target, &shared2);
+            },
+        );
+        FaultProxy { proxy, shared }
     }
 
     fn endpoint(&self) -> String {
-        format!("http://{}", self.addr)
+        self.proxy.endpoint()
     }
 
     /// Sets the faulted share (basis points) and zeroes the counts, returning those until now.
@@ -343,113 +272,6 @@ impl FaultProxy {
     }
 }
 
-impl Drop for FaultProxy {
-    fn drop(&mut self) {
-        self.stop.store(true, Ordering::SeqCst);
-        if let Some(t) = self.accept.take() {
-            let _ = t.join();
-        }
-    }
-}
-
-/// A message head: the start line, the header lines (each with its line ending) and the body's
-/// framing.
-struct Head {
-    start: String,
-    lines: Vec<Vec<u8>>,
-    length: Option<u64>,
-    chunked: bool,
-}
-
-/// Reads a head through its blank line; `None` when the peer closed before sending anything.
-fn read_head(from: &mut impl BufRead) -> std::io::Result<Option<Head>> {
-    let mut head = Head {
-        start: String::new(),
-        lines: Vec::new(),
-        length: None,
-        chunked: false,
-    };
-    loop {
-        let mut line = Vec::new();
-        if from.read_until(b'\n', &mut line)? == 0 {
-            if head.start.is_empty() {
-                return Ok(None);
-            }
-            return Err(std::io::ErrorKind::UnexpectedEof.into());
-        }
-        let text = String::from_utf8_lossy(&line).trim_end().to_string();
-        if head.start.is_empty() {
-            head.start = text;
-            head.lines.push(line);
-            continue;
-        }
-        if text.is_empty() {
-            return Ok(Some(head));
-        }
-        if let Some((k, v)) = text.split_once(':') {
-            let (k, v) = (k.trim().to_ascii_lowercase(), v.trim());
-            if k == "content-length" {
-                head.length = v.parse().ok();
-            } else if k == "transfer-encoding" && v.to_ascii_lowercase().contains("chunked") {
-                head.chunked = true;
-            }
-        }
-        head.lines.push(line);
-    }
-}
-
-/// Reads a body framed by `length` or chunks (as raw bytes, chunk framing included); with
-/// neither, to the end of `from` when `to_eof`, else nothing.
-fn read_body(
-    from: &mut impl BufRead,
-    length: Option<u64>,
-    chunked: bool,
-    to_eof: bool,
-) -> std::io::Result<Vec<u8>> {
-    let mut out = Vec::new();
-    if chunked {
-        loop {
-            let mut line = Vec::new();
-            if from.read_until(b'\n', &mut line)? == 0 {
-                return Err(std::io::ErrorKind::UnexpectedEof.into());
-            }
-            out.extend_from_slice(&line);
-            let text = String::from_utf8_lossy(&line).into_owned();
-            let size = text.trim().split(';').next().unwrap_or("");
-            let size = u64::from_str_radix(size, 16)
-                .map_err(|_| std::io::Error::other(format!("bad chunk size {text:?}")))?;
-            if size == 0 {
-                loop {
-                    let mut t = Vec::new();
-                    if from.read_until(b'\n', &mut t)? == 0 {
-                        return Ok(out);
-                    }
-                    out.extend_from_slice(&t);
-                    if t == b"\r\n" || t == b"\n" {
-                        return Ok(out);
-                    }
-                }
-            }
-            let mut chunk = Vec::new();
-            from.take(size + 2).read_to_end(&mut chunk)?;
-            out.extend_from_slice(&chunk);
-        }
-    }
-    match length {
-        Some(n) => {
-            from.take(n).read_to_end(&mut out)?;
-            if (out.len() as u64) < n {
-                return Err(std::io::ErrorKind::UnexpectedEof.into());
-            }
-        }
-        None if to_eof => {
-            from.read_to_end(&mut out)?;
-        }
-        None => {}
-    }
-    Ok(out)
-}
-
 /// Closes `s` with a TCP reset (SO_LINGER 0) instead of a FIN.
 fn reset(s: TcpStream) {
     use std::os::fd::AsRawFd;
@@ -474,29 +296,7 @@ fn reset(s: TcpStream) {
 /// and the body, and whether the body ran to the end of the connection (so the client's must
 /// close too).
 fn forward(target: &str, req: &Head, body: &[u8]) -> std::io::Result<(Vec<u8>, Vec<u8>, bool)> {
-    let server = TcpStream::connect(target)?;
-    server.set_read_timeout(Some(Duration::from_secs(120)))?;
-    let mut to_server = server.try_clone()?;
-    let mut raw = req.lines.concat();
-    raw.extend_from_slice(b"\r\n");
-    raw.extend_from_slice(body);
-    to_server.write_all(&raw)?;
-    to_server.flush()?;
-    let mut from_server = BufReader::new(server);
-    let resp = read_head(&mut from_server)?.ok_or(std::io::ErrorKind::UnexpectedEof)?;
-    let code: u32 = resp
-        .start
-        .split_whitespace()
-        .nth(1)
-        .and_then(|c| c.parse().ok())
-        .unwrap_or(0);
-    let bodiless = req.start.starts_with("HEAD ") || code / 100 == 1 || code == 204 || code == 304;
-    let to_eof = !bodiless && resp.length.is_none() && !resp.chunked;
-    let body = if bodiless {
-        Vec::new()
-    } else {
-        read_body(&mut from_server, resp.length, resp.chunked, true)?
-    };
+    let (resp, body, to_eof) = proxy::round_trip(target, req, body, Duration::from_secs(120))?;
     let mut head = Vec::new();
     for line in &resp.lines {
         let lower = String::from_utf8_lossy(line).to_ascii_lowercase();
@@ -548,7 +348,7 @@ fn connection(client: TcpStream, target: &str, shared: &Shared) -> std::io::Resu
     let mut from_client = BufReader::new(client.try_clone()?);
     let mut to_client = client;
     loop {
-        let Some(req) = read_head(&mut from_client)? else {
+        let Some(req) = proxy::read_head(&mut from_client)? else {
             return Ok(());
         };
         let fault = shared.draw(&req.start);
@@ -558,7 +358,7 @@ fn connection(client: TcpStream, target: &str, shared: &Shared) -> std::io::Resu
             reset(to_client);
             return Ok(());
         }
-        let body = read_body(&mut from_client, req.length, req.chunked, false)?;
+        let body = proxy::read_body(&mut from_client, req.length, req.chunked, false)?;
         let head_request = req.start.starts_with("HEAD ");
         match fault {
             Some(Fault::Status500) | Some(Fault::Status503) => {
@@ -590,9 +390,7 @@ fn connection(client: TcpStream, target: &str, shared: &Shared) -> std::io::Resu
         to_client.write_all(&body)?;
         to_client.flush()?;
         if close || fault == Some(Fault::IdleClose) {
-            // Long enough for a client that reuses the connection to have started its next request.
-            std::thread::sleep(Duration::from_millis(5));
-            let _ = to_client.shutdown(std::net::Shutdown::Both);
+            proxy::close_soon(&to_client);
             return Ok(());
         }
     }
@@ -688,68 +486,13 @@ fn online_data() -> &'static Path {
             for t in 1..=ROUNDS {
                 let seed = format!("{}", 10 * (i + 1) + t as usize);
                 let mcap = format!("{sensor}-w{t}.mcap");
-                let out = format!("{sensor}-w{t}.parquet");
-                ok(
-                    &d,
-                    &[
-                        "record",
-                        "--style",
-                        style,
-                        "--seed",
-                        &seed,
-                        "--duration",
-                        "5",
-                        "-o",
-                        &mcap,
-                    ],
-                );
-                ok(
-                    &d,
-                    &[
-                        "render",
-                        &mcap,
-                        "--sensors",
-                        sensor,
-                        "--size",
-                        SIZE,
-                        "-o",
-                        &out,
-                    ],
-                );
+                record(&d, style, &seed, "5", &mcap);
+                render(&d, &mcap, sensor, &format!("{sensor}-w{t}.parquet"));
             }
         }
-        ok(
-            &d,
-            &[
-                "record",
-                "--style",
-                "countryside",
-                "--seed",
-                "61",
-                "--duration",
-                "10",
-                "--camera",
-                "rgb,depth,semantic",
-                "--size",
-                SIZE,
-                "-o",
-                "cloud.mcap",
-            ],
-        );
-        ok(
-            &d,
-            &[
-                "render",
-                "cloud.mcap",
-                "--sensors",
-                "rgb,depth,semantic",
-                "--size",
-                SIZE,
-                "--unlabeled",
-                "-o",
-                "cloud.parquet",
-            ],
-        );
+        let cameras = "rgb,depth,semantic";
+        record_cameras(&d, "countryside", "61", "10", cameras, "cloud.mcap");
+        render_unlabeled(&d, "cloud.mcap", cameras, "cloud.parquet");
         d
     })
 }
@@ -832,14 +575,6 @@ fn online(url: &str, dir: &Path, env: &[(&str, String)], exits: &Exits) -> Durat
     start.elapsed()
 }
 
-fn generations(ex: &Exchange, sensor: &str) -> Vec<GenerationManifest> {
-    ex.generations(sensor)
-        .expect("generations")
-        .into_iter()
-        .map(|n| ex.generation(sensor, n).expect("a generation"))
-        .collect()
-}
-
 /// Every upload once with one ack (accepted, naming its manifest and blob), every generation
 /// 1..=N without a gap, each holding no robot twice and only acked uploads.
 fn check_exchange(ex: &Exchange, expected: &BTreeSet<UploadId>, sensors: &[&str]) {
@@ -887,13 +622,11 @@ fn check_exchange(ex: &Exchange, expected: &BTreeSet<UploadId>, sensors: &[&str]
     }
 }
 
-fn read(path: &Path) -> Vec<u8> {
-    std::fs::read(path).unwrap_or_else(|e| panic!("reading {}: {e}", path.display()))
-}
-
 #[test]
 fn three_robots_four_rounds_through_five_percent_faults_on_s3() {
-    let Some((base, endpoint)) = s3() else { return };
+    let Some((store, endpoint)) = s3() else {
+        return;
+    };
     online_data();
     let proxy = FaultProxy::start(&endpoint, SEED, STALL);
     let env = vec![
@@ -904,7 +637,7 @@ fn three_robots_four_rounds_through_five_percent_faults_on_s3() {
     let mut runs = Vec::new();
     for (tag, bp) in [("clean", 0), ("faulty", FAULT_BP)] {
         let dir = scratch(&format!("faults-online-{tag}"));
-        let url = fresh(&base, &format!("faults-online-{tag}"));
+        let url = store.fresh(&format!("faults-online-{tag}"));
         let exits = Exits::default();
         proxy.set_rate(bp);
         let wall = online(&url, &dir, &env, &exits);
@@ -1001,120 +734,18 @@ fn three_robots_four_rounds_through_five_percent_faults_on_s3() {
 // process's variables, so the fleet runs in this test binary started again ([`fleet_child`]) with
 // `AWS_ENDPOINT` on the proxy, while this process keeps the server's for reading back.
 
-/// `rgb.parquet`, `cloud.parquet` and `base.safetensors`, as tests/fleet.rs builds them; in the
-/// child, the parent's folder (`FIL_FAULTS_FLEET_DATA`).
+/// The fleet's data ([`common::fleet::build_data`]), built once; in the child, the parent's
+/// folder (`FIL_FAULTS_FLEET_DATA`).
 fn fleet_data() -> &'static Path {
     static DIR: OnceLock<PathBuf> = OnceLock::new();
-    DIR.get_or_init(|| {
-        if let Some(d) = std::env::var_os("FIL_FAULTS_FLEET_DATA") {
-            return PathBuf::from(d);
-        }
-        let d = scratch("faults-fleet-data");
-        ok(
-            &d,
-            &[
-                "record",
-                "--style",
-                "town",
-                "--seed",
-                "1",
-                "--duration",
-                "10",
-                "-o",
-                "rgb.mcap",
-            ],
-        );
-        ok(
-            &d,
-            &[
-                "render",
-                "rgb.mcap",
-                "--sensors",
-                "rgb",
-                "--size",
-                SIZE,
-                "-o",
-                "rgb.parquet",
-            ],
-        );
-        ok(
-            &d,
-            &[
-                "record",
-                "--style",
-                "countryside",
-                "--seed",
-                "3",
-                "--duration",
-                "10",
-                "-o",
-                "cloud.mcap",
-            ],
-        );
-        ok(
-            &d,
-            &[
-                "render",
-                "cloud.mcap",
-                "--sensors",
-                "rgb",
-                "--size",
-                SIZE,
-                "--unlabeled",
-                "-o",
-                "cloud.parquet",
-            ],
-        );
-        let mut args = vec![
-            "train-local",
-            "--data",
-            "rgb.parquet",
-            "--sensor",
-            "rgb",
-            "-o",
-            "base.safetensors",
-        ];
-        args.extend_from_slice(&TRAIN);
-        ok(&d, &args);
-        d
+    DIR.get_or_init(|| match std::env::var_os("FIL_FAULTS_FLEET_DATA") {
+        Some(d) => PathBuf::from(d),
+        None => common::fleet::build_data("faults-fleet-data"),
     })
 }
 
-fn robot_id(k: usize) -> String {
-    format!("r{k:03}")
-}
-
-/// Robot `k`'s model of upload `seq` (as tests/fleet.rs: the base with a per-robot shift).
-fn perturbed(dir: &Path, k: usize, seq: u64) -> PathBuf {
-    let (mut meta, mut tensors) = read_model(&fleet_data().join("base.safetensors")).expect("base");
-    meta.model_id = robot_id(k);
-    let last = tensors.last_mut().expect("a tensor");
-    let shift = 1e-4 * (k as f32 + 1.0) * seq as f32;
-    for v in &mut last.data {
-        *v += shift;
-    }
-    let path = dir.join(format!("{}_{seq}.safetensors", robot_id(k)));
-    write_model(&path, &meta, &tensors, StoreDtype::F32).expect("writing a copy");
-    path
-}
-
 fn cloud_pass(url: &str, dir: &Path, worker: usize, exits: &Exits) {
-    let data = fleet_data().join("cloud.parquet");
-    let work = dir.join(format!("cloud{worker}"));
-    let mut argv = vec![
-        "serve".to_string(),
-        "--exchange".into(),
-        url.into(),
-        "--data".into(),
-        data.display().to_string(),
-        "--work".into(),
-        work.display().to_string(),
-        "--once".into(),
-        "--sensors".into(),
-        "rgb".into(),
-    ];
-    argv.extend(TRAIN.iter().map(|s| s.to_string()));
-    let a: ServeArgs = fil_steps::parse_args(argv).expect("serve arguments");
+    let a = common::fleet::serve_args(url, fleet_data(), dir, worker);
     if let Err(e) = fil_steps::cloud::serve(&a) {
         exits.record(&format!("cloud worker {worker}'s pass"), url, &chain(&e));
         fil_steps::cloud::serve(&a).unwrap_or_else(|e| panic!("cloud worker {worker}, twice: {e}"));
@@ -1122,59 +753,22 @@ fn cloud_pass(url: &str, dir: &Path, worker: usize, exits: &Exits) {
 }
 
 fn robot_upload(url: &str, dir: &Path, k: usize, seq: u64, exits: &Exits) {
-    let model = perturbed(&dir.join("models"), k, seq);
-    let out = dir.join("robots").join(robot_id(k));
-    let argv = [
-        "robot".to_string(),
-        "--exchange".into(),
-        url.into(),
-        "--id".into(),
-        robot_id(k),
-        "--sensor".into(),
-        "rgb".into(),
-        "--data".into(),
-        fleet_data().join("rgb.parquet").display().to_string(),
-        "--model".into(),
-        model.display().to_string(),
-        "--no-guide".into(),
-        "-o".into(),
-        out.display().to_string(),
-    ];
-    let a: RobotArgs = fil_steps::parse_args(argv).expect("robot arguments");
+    let a = common::fleet::robot_args(url, fleet_data(), dir, k, seq);
     if let Err(e) = fil_steps::robot::run(&a) {
         exits.record(&format!("robot {k} upload {seq}"), url, &chain(&e));
         fil_steps::robot::run(&a).unwrap_or_else(|e| panic!("robot {k} upload {seq}, twice: {e}"));
     }
 }
 
-/// The fleet on `url`: four robot threads, two cloud workers, a last pass. Returns the wall time.
+/// The fleet on `url` ([`common::fleet::drive`]), then a last pass. Returns the wall time.
 fn fleet(url: &str, dir: &Path, exits: &Exits) -> Duration {
     std::fs::create_dir_all(dir.join("models")).expect("models folder");
     fleet_data();
     let start = Instant::now();
-    let robots_left = AtomicUsize::new(ROBOT_THREADS);
-    std::thread::scope(|s| {
-        for t in 0..ROBOT_THREADS {
-            let robots_left = &robots_left;
-            s.spawn(move || {
-                for seq in 1..=UPLOADS_PER_ROBOT {
-                    for k in (t..ROBOTS).step_by(ROBOT_THREADS) {
-                        robot_upload(url, dir, k, seq, exits);
-                    }
-                }
-                robots_left.fetch_sub(1, Ordering::SeqCst);
-            });
-        }
-        for worker in 0..2 {
-            let robots_left = &robots_left;
-            s.spawn(move || {
-                while robots_left.load(Ordering::SeqCst) > 0 {
-                    cloud_pass(url, dir, worker, exits);
-                    std::thread::sleep(Duration::from_millis(100));
-                }
-            });
-        }
-    });
+    common::fleet::drive(
+        |k, seq| robot_upload(url, dir, k, seq, exits),
+        |worker| cloud_pass(url, dir, worker, exits),
+    );
     cloud_pass(url, dir, 0, exits);
     start.elapsed()
 }
@@ -1204,12 +798,12 @@ fn fleet_child() {
 /// went through the proxy.
 fn fleet_through(
     proxy: &FaultProxy,
-    base: &str,
+    store: &Store,
     dir: &Path,
     tag: &str,
     bp: u32,
 ) -> (String, f64, u64, Tally) {
-    let url = fresh(base, &format!("faults-fleet-{tag}"));
+    let url = store.fresh(&format!("faults-fleet-{tag}"));
     proxy.set_rate(bp);
     let out = Command::new(std::env::current_exe().expect("the test binary"))
         .args([
@@ -1274,13 +868,15 @@ fn fleet_through(
 /// without faults.
 #[test]
 fn a_hundred_robots_through_five_percent_faults_on_s3() {
-    let Some((base, endpoint)) = s3() else { return };
+    let Some((store, endpoint)) = s3() else {
+        return;
+    };
     fleet_data();
     let proxy = FaultProxy::start(&endpoint, SEED + 1, STALL);
     let dir = scratch("faults-fleet-run");
     let clean = std::env::var_os("FIL_FAULTS_BASELINE")
-        .map(|_| fleet_through(&proxy, &base, &scratch("faults-fleet-clean"), "clean", 0));
-    let (url, wall, _, tally) = fleet_through(&proxy, &base, &dir, "faulty", FAULT_BP);
+        .map(|_| fleet_through(&proxy, &store, &scratch("faults-fleet-clean"), "clean", 0));
+    let (url, wall, _, tally) = fleet_through(&proxy, &store, &dir, "faulty", FAULT_BP);
     eprintln!(
         "{ROBOTS} robots: {} faults injected, {} requests repeated after a fault (the retries){}",
         tally.faults_total(),
@@ -1301,26 +897,14 @@ fn a_hundred_robots_through_five_percent_faults_on_s3() {
     );
 
     // Read back straight from the server (this process's AWS_ENDPOINT).
-    let expected: BTreeSet<UploadId> = (0..ROBOTS)
-        .flat_map(|k| {
-            (1..=UPLOADS_PER_ROBOT).map(move |seq| UploadId {
-                robot: robot_id(k),
-                seq,
-            })
-        })
-        .collect();
+    let expected = common::fleet::uploads();
     let ex = Exchange::open(&url).expect("opening the exchange");
     check_exchange(&ex, &expected, &["rgb"]);
     let last = generations(&ex, "rgb").pop().expect("a generation");
-    let want: Vec<UploadId> = (0..ROBOTS)
-        .map(|k| UploadId {
-            robot: robot_id(k),
-            seq: UPLOADS_PER_ROBOT,
-        })
-        .collect();
     let inputs: Vec<UploadId> = last.uploads.iter().map(|i| i.upload.clone()).collect();
     assert_eq!(
-        inputs, want,
+        inputs,
+        common::fleet::latest(),
         "the last generation fuses every robot's latest upload"
     );
     let n = last.generation.to_string();

@@ -18,132 +18,28 @@ mod common;
 
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::OnceLock;
 
+use common::fleet::{latest, uploads};
+use common::scratch;
 use common::stores::Cloud;
-use common::{ok, record, scratch, SIZE};
 use fil_exchange::{Exchange, UploadId, Verdict};
-use fil_formats::{read_model, write_model, StoreDtype};
-use fil_steps::cloud::ServeArgs;
-use fil_steps::robot::RobotArgs;
 
-const ROBOTS: usize = 100;
-const UPLOADS_PER_ROBOT: u64 = 2;
-const ROBOT_THREADS: usize = 4;
-const TRAIN: [&str; 6] = ["--epochs", "1", "--batch-size", "16", "--seed", "0"];
-
-/// The robots' labelled data `rgb.parquet`, the cloud's unlabeled `cloud.parquet` and the one
-/// private model `base.safetensors` every robot's uploads are perturbed copies of.
+/// The fleet's data (see [`common::fleet::build_data`]), built once per test process.
 fn data() -> &'static Path {
     static DIR: OnceLock<PathBuf> = OnceLock::new();
-    DIR.get_or_init(|| {
-        let d = scratch("fleet-data");
-        record(&d, "town", "1", "10", "rgb.mcap");
-        ok(
-            &d,
-            &[
-                "render",
-                "rgb.mcap",
-                "--sensors",
-                "rgb",
-                "--size",
-                SIZE,
-                "-o",
-                "rgb.parquet",
-            ],
-        );
-        record(&d, "countryside", "3", "10", "cloud.mcap");
-        ok(
-            &d,
-            &[
-                "render",
-                "cloud.mcap",
-                "--sensors",
-                "rgb",
-                "--size",
-                SIZE,
-                "--unlabeled",
-                "-o",
-                "cloud.parquet",
-            ],
-        );
-        let mut args = vec![
-            "train-local",
-            "--data",
-            "rgb.parquet",
-            "--sensor",
-            "rgb",
-            "-o",
-            "base.safetensors",
-        ];
-        args.extend_from_slice(&TRAIN);
-        ok(&d, &args);
-        d
-    })
-}
-
-fn robot_id(k: usize) -> String {
-    format!("r{k:03}")
-}
-
-/// Robot `k`'s private model of upload `seq`: the base model with the robot's id, its last tensor
-/// shifted by a small amount that differs per robot and upload.
-fn perturbed(dir: &Path, k: usize, seq: u64) -> PathBuf {
-    let (mut meta, mut tensors) = read_model(&data().join("base.safetensors")).expect("base");
-    meta.model_id = robot_id(k);
-    let last = tensors.last_mut().expect("a tensor");
-    let shift = 1e-4 * (k as f32 + 1.0) * seq as f32;
-    for v in &mut last.data {
-        *v += shift;
-    }
-    let path = dir.join(format!("{}_{seq}.safetensors", robot_id(k)));
-    write_model(&path, &meta, &tensors, StoreDtype::F32).expect("writing a copy");
-    path
+    DIR.get_or_init(|| common::fleet::build_data("fleet-data"))
 }
 
 /// One pass of a cloud worker with its own working folder.
 fn cloud_pass(url: &str, dir: &Path, worker: usize) {
-    let data = data().join("cloud.parquet");
-    let work = dir.join(format!("cloud{worker}"));
-    let mut argv = vec![
-        "serve".to_string(),
-        "--exchange".into(),
-        url.into(),
-        "--data".into(),
-        data.display().to_string(),
-        "--work".into(),
-        work.display().to_string(),
-        "--once".into(),
-        "--sensors".into(),
-        "rgb".into(),
-    ];
-    argv.extend(TRAIN.iter().map(|s| s.to_string()));
-    let a: ServeArgs = fil_steps::parse_args(argv).expect("serve arguments");
+    let a = common::fleet::serve_args(url, data(), dir, worker);
     fil_steps::cloud::serve(&a).unwrap_or_else(|e| panic!("cloud worker {worker}: {e}"));
 }
 
 /// Robot `k` uploads its model of upload `seq` (no guide asked for).
 fn robot_upload(url: &str, dir: &Path, k: usize, seq: u64) {
-    let model = perturbed(&dir.join("models"), k, seq);
-    let out = dir.join("robots").join(robot_id(k));
-    let argv = [
-        "robot".to_string(),
-        "--exchange".into(),
-        url.into(),
-        "--id".into(),
-        robot_id(k),
-        "--sensor".into(),
-        "rgb".into(),
-        "--data".into(),
-        data().join("rgb.parquet").display().to_string(),
-        "--model".into(),
-        model.display().to_string(),
-        "--no-guide".into(),
-        "-o".into(),
-        out.display().to_string(),
-    ];
-    let a: RobotArgs = fil_steps::parse_args(argv).expect("robot arguments");
+    let a = common::fleet::robot_args(url, data(), dir, k, seq);
     fil_steps::robot::run(&a).unwrap_or_else(|e| panic!("robot {k} upload {seq}: {e}"));
 }
 
@@ -151,29 +47,10 @@ fn fleet(url: &str, dir: &Path) {
     std::fs::create_dir_all(dir.join("models")).expect("models folder");
     data();
     let start = std::time::Instant::now();
-    let robots_left = AtomicUsize::new(ROBOT_THREADS);
-    std::thread::scope(|s| {
-        for t in 0..ROBOT_THREADS {
-            let robots_left = &robots_left;
-            s.spawn(move || {
-                for seq in 1..=UPLOADS_PER_ROBOT {
-                    for k in (t..ROBOTS).step_by(ROBOT_THREADS) {
-                        robot_upload(url, dir, k, seq);
-                    }
-                }
-                robots_left.fetch_sub(1, Ordering::SeqCst);
-            });
-        }
-        for worker in 0..2 {
-            let robots_left = &robots_left;
-            s.spawn(move || {
-                while robots_left.load(Ordering::SeqCst) > 0 {
-                    cloud_pass(url, dir, worker);
-                    std::thread::sleep(std::time::Duration::from_millis(100));
-                }
-            });
-        }
-    });
+    common::fleet::drive(
+        |k, seq| robot_upload(url, dir, k, seq),
+        |worker| cloud_pass(url, dir, worker),
+    );
     eprintln!(
         "{url}: robots done after {:.1} s",
         start.elapsed().as_secs_f64()
@@ -190,14 +67,7 @@ fn fleet(url: &str, dir: &Path) {
 fn check(ex: &Exchange) {
     let snap = ex.snapshot().expect("snapshot");
     assert!(snap.problems.is_empty(), "{:?}", snap.problems);
-    let expected: BTreeSet<UploadId> = (0..ROBOTS)
-        .flat_map(|k| {
-            (1..=UPLOADS_PER_ROBOT).map(move |seq| UploadId {
-                robot: robot_id(k),
-                seq,
-            })
-        })
-        .collect();
+    let expected = uploads();
     assert_eq!(snap.uploads, expected, "an upload is missing or extra");
     assert!(snap.pending().is_empty(), "unacked: {:?}", snap.pending());
     assert_eq!(snap.acks.len(), expected.len(), "one ack per upload");
@@ -239,14 +109,9 @@ fn check(ex: &Exchange) {
         previous = Some(inputs);
     }
     let last = previous.expect("a generation");
-    let want: Vec<UploadId> = (0..ROBOTS)
-        .map(|k| UploadId {
-            robot: robot_id(k),
-            seq: UPLOADS_PER_ROBOT,
-        })
-        .collect();
     assert_eq!(
-        last, want,
+        last,
+        latest(),
         "the last generation fuses every robot's latest upload"
     );
 }

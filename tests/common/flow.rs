@@ -6,7 +6,7 @@ use std::fs::File;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
-use super::{mkdir, ok, scratch, SIZE};
+use super::{mkdir, ok, record, record_cameras, render, scratch, SIZE, TRAIN};
 
 /// Robots and their world styles (the paper's three companies).
 pub const ROBOTS: [(&str, &str, &str); 3] = [
@@ -58,39 +58,13 @@ fn build_flow() -> PathBuf {
     for sub in ["robots", "cloud", "models", "uploads", "new", "results"] {
         mkdir(&d, sub);
     }
-    let train = ["--epochs", "1", "--batch-size", "16", "--seed", "0"];
     for (sensor, style, seed) in ROBOTS {
         let mcap = format!("robots/{sensor}.mcap");
         let data = format!("robots/{sensor}.parquet");
         let model = format!("models/private_{sensor}.safetensors");
         let id = format!("local_{sensor}");
-        ok(
-            &d,
-            &[
-                "record",
-                "--style",
-                style,
-                "--seed",
-                seed,
-                "--duration",
-                "15",
-                "-o",
-                &mcap,
-            ],
-        );
-        ok(
-            &d,
-            &[
-                "render",
-                &mcap,
-                "--sensors",
-                sensor,
-                "--size",
-                SIZE,
-                "-o",
-                &data,
-            ],
-        );
+        record(&d, style, seed, "15", &mcap);
+        render(&d, &mcap, sensor, &data);
         let mut args = vec![
             "train-local",
             "--data",
@@ -102,7 +76,7 @@ fn build_flow() -> PathBuf {
             "-o",
             &model,
         ];
-        args.extend(train);
+        args.extend(TRAIN);
         ok(&d, &args);
         let upload = format!("uploads/upload_{sensor}.safetensors");
         ok(
@@ -122,23 +96,13 @@ fn build_flow() -> PathBuf {
         ],
     );
 
-    ok(
+    record_cameras(
         &d,
-        &[
-            "record",
-            "--style",
-            "countryside",
-            "--seed",
-            "11",
-            "--duration",
-            "10",
-            "--camera",
-            "rgb,depth,semantic",
-            "--size",
-            SIZE,
-            "-o",
-            "cloud/scenes.mcap",
-        ],
+        "countryside",
+        "11",
+        "10",
+        "rgb,depth,semantic",
+        "cloud/scenes.mcap",
     );
     ok(
         &d,
@@ -188,36 +152,11 @@ fn build_flow() -> PathBuf {
         "-o",
         "models/guide_rgb.safetensors",
     ];
-    args.extend(train);
+    args.extend(TRAIN);
     ok(&d, &args);
 
-    ok(
-        &d,
-        &[
-            "record",
-            "--style",
-            "neighborhood",
-            "--seed",
-            "21",
-            "--duration",
-            "10",
-            "-o",
-            "new/drive.mcap",
-        ],
-    );
-    ok(
-        &d,
-        &[
-            "render",
-            "new/drive.mcap",
-            "--sensors",
-            "rgb",
-            "--size",
-            SIZE,
-            "-o",
-            "new/rgb.parquet",
-        ],
-    );
+    record(&d, "neighborhood", "21", "10", "new/drive.mcap");
+    render(&d, "new/drive.mcap", "rgb", "new/rgb.parquet");
     let mut args = vec![
         "transfer",
         "--guide",
@@ -231,7 +170,7 @@ fn build_flow() -> PathBuf {
         "-o",
         "models/transferred_rgb.safetensors",
     ];
-    args.extend(train);
+    args.extend(TRAIN);
     ok(&d, &args);
     let mut args = vec![
         "transfer",
@@ -245,7 +184,7 @@ fn build_flow() -> PathBuf {
         "-o",
         "models/standard_rgb.safetensors",
     ];
-    args.extend(train);
+    args.extend(TRAIN);
     ok(&d, &args);
 
     ok(

@@ -1,30 +1,48 @@
 //! Helpers shared by the end-to-end test files: running the real `fil` binary in scratch folders,
 //! reading what it wrote, and checking that bad input is refused cleanly; [`flow`], the shared
-//! artifacts of the whole FIL flow; [`safetensors`], model files read by hand; [`stores`], the cloud
-//! stores (S3, Azure) the exchange and fleet tests run on.
+//! artifacts of the whole FIL flow; [`fleet`], the 100-robot fleet of the fleet and fault tests;
+//! [`proxy`], HTTP proxies in front of a store's server; [`safetensors`], model files read by hand;
+//! [`stores`], the cloud stores (S3, Azure) the exchange and fleet tests run on.
 //!
 //! Each test file is its own crate and uses a subset, hence the `dead_code` allowance.
 #![allow(dead_code)]
 
+pub mod fleet;
 pub mod flow;
+pub mod proxy;
 pub mod safetensors;
 pub mod stores;
 
 use std::collections::BTreeSet;
+use std::ffi::OsStr;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
+use fil_exchange::{Exchange, GenerationManifest};
 use serde_json::Value;
 
 /// Image size of the end-to-end datasets and models: the smallest the networks take.
 pub const SIZE: &str = "32x64";
 
+/// The training flags of the end-to-end tests: one epoch of 16-frame batches, seed 0.
+pub const TRAIN: [&str; 6] = ["--epochs", "1", "--batch-size", "16", "--seed", "0"];
+
 /// Runs `fil ARGS` in `dir`.
 pub fn fil(dir: &Path, args: &[&str]) -> Output {
+    fil_env::<&str, &str>(dir, args, &[])
+}
+
+/// Runs `fil ARGS` in `dir` with the extra environment `env`.
+pub fn fil_env<K: AsRef<OsStr>, V: AsRef<OsStr>>(
+    dir: &Path,
+    args: &[&str],
+    env: &[(K, V)],
+) -> Output {
     Command::new(env!("CARGO_BIN_EXE_fil"))
         .args(args)
         .current_dir(dir)
+        .envs(env.iter().map(|(k, v)| (k, v)))
         .output()
         .unwrap_or_else(|e| panic!("cannot spawn fil: {e}"))
 }
@@ -72,7 +90,17 @@ pub fn fil_within(dir: &Path, args: &[&str], limit: Duration) -> Output {
 
 /// Runs `fil ARGS` in `dir` and fails the test (showing stderr) unless it exits 0.
 pub fn ok(dir: &Path, args: &[&str]) -> Output {
-    let out = fil(dir, args);
+    ok_env::<&str, &str>(dir, args, &[])
+}
+
+/// [`fil_env`], failing the test like [`ok`] (with the exit status: a signal shows) unless it
+/// exits 0.
+pub fn ok_env<K: AsRef<OsStr>, V: AsRef<OsStr>>(
+    dir: &Path,
+    args: &[&str],
+    env: &[(K, V)],
+) -> Output {
+    let out = fil_env(dir, args, env);
     assert!(
         out.status.success(),
         "`fil {}` in {} failed ({}):\nstdout:\n{}\nstderr:\n{}",
@@ -88,20 +116,66 @@ pub fn ok(dir: &Path, args: &[&str]) -> Output {
 /// `fil record --style STYLE --seed SEED --duration SECONDS -o OUT` in `dir` (the expert's
 /// default perturbed drive), failing the test unless it exits 0.
 pub fn record(dir: &Path, style: &str, seed: &str, seconds: &str, out: &str) -> Output {
-    ok(
+    record_with(dir, style, seed, seconds, &[], out)
+}
+
+/// [`record`] with `--camera CAMERAS --size SIZE` (each camera's frames recorded, at [`SIZE`]).
+pub fn record_cameras(
+    dir: &Path,
+    style: &str,
+    seed: &str,
+    seconds: &str,
+    cameras: &str,
+    out: &str,
+) -> Output {
+    record_with(
         dir,
-        &[
-            "record",
-            "--style",
-            style,
-            "--seed",
-            seed,
-            "--duration",
-            seconds,
-            "-o",
-            out,
-        ],
+        style,
+        seed,
+        seconds,
+        &["--camera", cameras, "--size", SIZE],
+        out,
     )
+}
+
+fn record_with(
+    dir: &Path,
+    style: &str,
+    seed: &str,
+    seconds: &str,
+    extra: &[&str],
+    out: &str,
+) -> Output {
+    let mut args = vec![
+        "record",
+        "--style",
+        style,
+        "--seed",
+        seed,
+        "--duration",
+        seconds,
+    ];
+    args.extend_from_slice(extra);
+    args.extend_from_slice(&["-o", out]);
+    ok(dir, &args)
+}
+
+/// `fil render MCAP --sensors SENSORS --size SIZE -o OUT` in `dir` (at [`SIZE`]), failing the test
+/// unless it exits 0.
+pub fn render(dir: &Path, mcap: &str, sensors: &str, out: &str) -> Output {
+    render_with(dir, mcap, sensors, &[], out)
+}
+
+/// [`render`] with `--unlabeled` (the cloud's data: frames without labels).
+pub fn render_unlabeled(dir: &Path, mcap: &str, sensors: &str, out: &str) -> Output {
+    render_with(dir, mcap, sensors, &["--unlabeled"], out)
+}
+
+fn render_with(dir: &Path, mcap: &str, sensors: &str, extra: &[&str], out: &str) -> Output {
+    let mut args = vec!["render", mcap, "--sensors", sensors, "--size", SIZE];
+    args.extend_from_slice(extra);
+    args.extend_from_slice(&["-o", out]);
+    ok(dir, &args)
 }
 
 /// `fil inspect --json PATH` in `dir`, parsed.
@@ -148,6 +222,15 @@ pub fn mkdir(dir: &Path, sub: &str) -> PathBuf {
 /// The bytes of `path`.
 pub fn read(path: &Path) -> Vec<u8> {
     std::fs::read(path).unwrap_or_else(|e| panic!("reading {}: {e}", path.display()))
+}
+
+/// The generation manifests of a sensor on an exchange, by number.
+pub fn generations(ex: &Exchange, sensor: &str) -> Vec<GenerationManifest> {
+    ex.generations(sensor)
+        .expect("generations")
+        .into_iter()
+        .map(|n| ex.generation(sensor, n).expect("a generation"))
+        .collect()
 }
 
 /// A fresh scratch folder under cargo's per-target temporary directory, emptied first.
