@@ -308,10 +308,17 @@ fn a_shuffle_buffer_over_max_memory_is_refused_before_training() {
     let stderr = common::refuses_all(
         &dir,
         &refs,
-        &["--max-memory", "150 frames in the dataset", "even a shuffle buffer of 1"],
+        &[
+            "--max-memory",
+            "150 frames in the dataset",
+            "even a shuffle buffer of 1",
+        ],
     );
     assert!(stderr.contains("4096"), "names the buffer size:\n{stderr}");
-    assert!(!stderr.contains("--shuffle-buffer 0"), "advises what is refused:\n{stderr}");
+    assert!(
+        !stderr.contains("--shuffle-buffer 0"),
+        "advises what is refused:\n{stderr}"
+    );
     for bad in ["0", "lots", "2X"] {
         let args = train(&["--max-memory", bad]);
         let refs: Vec<&str> = args.iter().map(String::as_str).collect();
@@ -361,7 +368,10 @@ fn a_closed_stdout_ends_fil_quietly() {
         assert_eq!(out.status.signal(), None, "{:?}: {stderr}", out.status);
         assert_eq!(out.status.code(), Some(0), "{:?}: {stderr}", out.status);
         assert!(!stderr.contains("panicked"), "{stderr}");
-        assert!(stderr.trim().is_empty(), "a message on a closed stdout: {stderr}");
+        assert!(
+            stderr.trim().is_empty(),
+            "a message on a closed stdout: {stderr}"
+        );
     }
 }
 
@@ -396,8 +406,17 @@ fn a_corrupted_parquet_file_is_named_once() {
         std::fs::write(bad.join(name), &bytes[..bytes.len() / 2]).expect("write");
         let out = common::fil(&bad, &["inspect", name]);
         let stderr = String::from_utf8_lossy(&out.stderr);
-        assert_eq!(out.status.code(), Some(1), "{name}: {:?}: {stderr}", out.status);
+        assert_eq!(
+            out.status.code(),
+            Some(1),
+            "{name}: {:?}: {stderr}",
+            out.status
+        );
         let line = error_line_says_each_cause_once(&stderr);
-        assert_eq!(line.matches(name).count(), 1, "{name} not named once: {line}");
+        assert_eq!(
+            line.matches(name).count(),
+            1,
+            "{name} not named once: {line}"
+        );
     }
 }

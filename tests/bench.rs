@@ -233,7 +233,16 @@ fn bench_memory_dataset_follows_a_small_gib() {
     );
     let out = fil(
         &dir,
-        &["bench", "memory", "--gib", "1e-7", "--drive-s", "20", "--stages", "train-local"],
+        &[
+            "bench",
+            "memory",
+            "--gib",
+            "1e-7",
+            "--drive-s",
+            "20",
+            "--stages",
+            "train-local",
+        ],
     );
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success(), "--gib 1e-7 accepted:\n{err}");
@@ -282,10 +291,7 @@ fn bench_exchange_reports_uploads_latency_and_bookkeeping() {
         v["fuse_and_train_s"].as_f64() <= v["generation_pass_s"].as_f64(),
         "fusion and training took longer than the pass holding them: {v}"
     );
-    assert!(
-        v["bookkeeping_s"].as_f64().is_some_and(|s| s >= 0.0),
-        "{v}"
-    );
+    assert!(v["bookkeeping_s"].as_f64().is_some_and(|s| s >= 0.0), "{v}");
     assert!(
         std::fs::read_dir(&dir).expect("dir").next().is_none(),
         "the benchmark wrote into its working folder"

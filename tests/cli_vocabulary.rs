@@ -33,7 +33,10 @@ const WRITERS: &[&str] = &[
 
 /// Commands that write no file of their own, and why.
 const NON_WRITERS: &[(&str, &str)] = &[
-    ("cloud serve", "publishes to the exchange; --work is its working folder"),
+    (
+        "cloud serve",
+        "publishes to the exchange; --work is its working folder",
+    ),
     ("inspect", "prints to stdout"),
     ("run", "the pipeline's stages write their outs"),
     ("bench", "every benchmark prints its figures"),
@@ -317,7 +320,10 @@ fn robot_still_takes_its_old_out_option() {
         assert_eq!(a.output, PathBuf::from("dir"), "{flag}");
     }
     let text = help(&["robot"]);
-    assert!(!options(&text).contains_key("out"), "--out is shown:\n{text}");
+    assert!(
+        !options(&text).contains_key("out"),
+        "--out is shown:\n{text}"
+    );
 }
 
 /// A Python 3 to run the scripts with, or `None` (the script tests then say they skip).

@@ -35,7 +35,8 @@ fn fuse(out: &Path, method: &str, seed: &str) -> (fil_formats::FusionTable, Valu
     ]);
     ok(out, &args);
     let table = fil_formats::read_fusion(&out.join("fused.parquet")).expect("reading the labels");
-    let q: Value = serde_json::from_slice(&read(&out.join("fused.quality.json"))).expect("quality JSON");
+    let q: Value =
+        serde_json::from_slice(&read(&out.join("fused.quality.json"))).expect("quality JSON");
     (table, q)
 }
 
@@ -62,7 +63,13 @@ fn source<'a>(q: &'a Value, source: &str) -> &'a Value {
 #[test]
 fn every_method_labels_within_range_and_reports_per_style() {
     let truth = truth();
-    for method in ["domain-median", "abstain:1,0.3", "crh:10", "calibrated:20", "oracle"] {
+    for method in [
+        "domain-median",
+        "abstain:1,0.3",
+        "crh:10",
+        "calibrated:20",
+        "oracle",
+    ] {
         let out = scratch(&format!("fusion-{}", method.replace([':', ','], "_")));
         let (table, q) = fuse(&out, method, "0");
         assert_eq!(table.method, method, "{method}");
@@ -76,8 +83,13 @@ fn every_method_labels_within_range_and_reports_per_style() {
                 if method != "oracle" && method != "calibrated:20" {
                     // Every rule but the truth's picks among the teachers' outputs or between them.
                     let p: Vec<f32> = row.predictions.iter().flatten().copied().collect();
-                    let (lo, hi) = p.iter().fold((1f32, -1f32), |(l, h), &v| (l.min(v), h.max(v)));
-                    assert!(f >= lo - 1e-6 && f <= hi + 1e-6, "{method}: {f} outside {p:?}");
+                    let (lo, hi) = p
+                        .iter()
+                        .fold((1f32, -1f32), |(l, h), &v| (l.min(v), h.max(v)));
+                    assert!(
+                        f >= lo - 1e-6 && f <= hi + 1e-6,
+                        "{method}: {f} outside {p:?}"
+                    );
                 }
             }
         }
@@ -92,7 +104,10 @@ fn every_method_labels_within_range_and_reports_per_style() {
         let sum: f64 = w.iter().filter_map(Value::as_f64).sum();
         assert!((sum - 1.0).abs() < 1e-6, "{method}: weights sum to {sum}");
         let row = source(&q, method);
-        assert!(row["mae_by_style"]["countryside"].as_f64().is_some(), "{method}: {row}");
+        assert!(
+            row["mae_by_style"]["countryside"].as_f64().is_some(),
+            "{method}: {row}"
+        );
         if method == "oracle" {
             assert_eq!(row["mae"].as_f64(), Some(0.0), "{row}");
             for r in &table.rows {
@@ -102,7 +117,11 @@ fn every_method_labels_within_range_and_reports_per_style() {
         if method == "calibrated:20" {
             // 20 labelled scenes, scored on the others only.
             assert_eq!(table.extra["labelled_scenes_used"], 20, "{}", table.extra);
-            assert_eq!(row["scenes"].as_u64(), Some(table.rows.len() as u64 - 20), "{row}");
+            assert_eq!(
+                row["scenes"].as_u64(),
+                Some(table.rows.len() as u64 - 20),
+                "{row}"
+            );
         }
     }
 }
@@ -141,24 +160,64 @@ fn domain_rules_refuse_uploads_without_domain_statistics() {
         path("cloud/truth.parquet"),
         path("uploads/upload_semantic_f16.safetensors"),
     );
-    let (rgb, o) = (path(UPLOADS[0]), out.join("f.parquet").display().to_string());
+    let (rgb, o) = (
+        path(UPLOADS[0]),
+        out.join("f.parquet").display().to_string(),
+    );
     for method in ["domain-median", "abstain"] {
         refuses_all(
             &out,
-            &["fuse-label", "--data", &data, "--models", &rgb, &f16, "--method", method, "-o", &o],
-            &["upload_semantic_f16.safetensors", "export-weights", "--data"],
+            &[
+                "fuse-label",
+                "--data",
+                &data,
+                "--models",
+                &rgb,
+                &f16,
+                "--method",
+                method,
+                "-o",
+                &o,
+            ],
+            &[
+                "upload_semantic_f16.safetensors",
+                "export-weights",
+                "--data",
+            ],
         );
     }
     for method in ["calibrated:10", "oracle"] {
         refuses_all(
             &out,
-            &["fuse-label", "--data", &data, "--models", &rgb, "--method", method, "-o", &o],
+            &[
+                "fuse-label",
+                "--data",
+                &data,
+                "--models",
+                &rgb,
+                "--method",
+                method,
+                "-o",
+                &o,
+            ],
             &["--truth"],
         );
     }
     refuses_all(
         &out,
-        &["fuse-label", "--data", &data, "--models", &rgb, "--method", "crh:0", "--truth", &truth, "-o", &o],
+        &[
+            "fuse-label",
+            "--data",
+            &data,
+            "--models",
+            &rgb,
+            "--method",
+            "crh:0",
+            "--truth",
+            &truth,
+            "-o",
+            &o,
+        ],
         &["crh"],
     );
 }
@@ -172,11 +231,19 @@ fn uploads_carry_compact_domain_statistics() {
     let (meta, _) = fil_formats::read_model(&d.join(UPLOADS[0])).expect("the rgb upload");
     let dom = &meta.provenance["domain"];
     let text = serde_json::to_string(dom).expect("json");
-    assert!(text.len() < 64 * 1024, "{} bytes of domain statistics", text.len());
+    assert!(
+        text.len() < 64 * 1024,
+        "{} bytes of domain statistics",
+        text.len()
+    );
     assert_eq!(dom["layer"], 0, "{dom}");
     let q = dom["quantiles"].as_array().expect("quantiles");
     let q: Vec<f64> = q.iter().filter_map(Value::as_f64).collect();
     assert_eq!(q.len(), 3);
     assert!(q[0] <= q[1] && q[1] <= q[2], "{q:?}");
-    assert!(q[0] > 0.2 && q[0] < 5.0, "median score {} of its own frames", q[0]);
+    assert!(
+        q[0] > 0.2 && q[0] < 5.0,
+        "median score {} of its own frames",
+        q[0]
+    );
 }

@@ -339,10 +339,15 @@ outs = ["out.txt"]
     // Leave nothing behind, whatever the outcome.
     for (p, alive) in [(stage, stage_alive), (child, child_alive)] {
         if alive {
-            let _ = Command::new("kill").args(["-KILL", &p.to_string()]).status();
+            let _ = Command::new("kill")
+                .args(["-KILL", &p.to_string()])
+                .status();
         }
     }
-    assert!(!stage_alive, "the stage (pid {stage}) outlived the killed runner");
+    assert!(
+        !stage_alive,
+        "the stage (pid {stage}) outlived the killed runner"
+    );
     assert!(
         !child_alive,
         "the stage's child (pid {child}) outlived the killed runner"
@@ -368,7 +373,11 @@ fn pipeline_files_are_generated_and_plan() {
         "ablation-fusion.toml",
     ];
     std::fs::copy(src.join("generate.py"), gen.join("generate.py")).expect("copy generate.py");
-    match Command::new("python3").arg("generate.py").current_dir(&gen).output() {
+    match Command::new("python3")
+        .arg("generate.py")
+        .current_dir(&gen)
+        .output()
+    {
         Ok(o) if o.status.success() => {
             for n in names {
                 let (want, got) = (read(&src.join(n)), read(&gen.join(n)));
@@ -378,10 +387,7 @@ fn pipeline_files_are_generated_and_plan() {
                 );
             }
         }
-        Ok(o) => panic!(
-            "generate.py failed: {}",
-            String::from_utf8_lossy(&o.stderr)
-        ),
+        Ok(o) => panic!("generate.py failed: {}", String::from_utf8_lossy(&o.stderr)),
         Err(e) => eprintln!("generated pipelines not compared: no python3 ({e})"),
     }
     for n in names {
@@ -408,6 +414,9 @@ fn pipeline_files_are_generated_and_plan() {
     let shared: Vec<&String> = ablation.keys().filter(|k| quick.contains_key(*k)).collect();
     assert!(shared.len() >= 20, "only {} shared stages", shared.len());
     for name in shared {
-        assert_eq!(quick[name], ablation[name], "stage {name} differs between the two files");
+        assert_eq!(
+            quick[name], ablation[name],
+            "stage {name} differs between the two files"
+        );
     }
 }

@@ -306,7 +306,16 @@ pub fn conv2d_forward_with(
                 // SAFETY: yw holds o*ld floats and columns c0..c0+GEMM_COLS of each row are in
                 // bounds; the views are in bounds.
                 unsafe {
-                    gemm_into(g.o, GEMM_COLS, ckk, yw.as_mut_ptr().add(c0), ld, false, lhs, rhs)
+                    gemm_into(
+                        g.o,
+                        GEMM_COLS,
+                        ckk,
+                        yw.as_mut_ptr().add(c0),
+                        ld,
+                        false,
+                        lhs,
+                        rhs,
+                    )
                 };
             }
             for s in &segs {

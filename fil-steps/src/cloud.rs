@@ -655,8 +655,8 @@ impl Cloud<'_> {
                 .into_iter()
                 .collect();
         // Verified again: the file may have changed since the server started.
-        let truth_reader = FrameReader::open(truth)
-            .with_context(|| format!("opening {}", truth.display()))?;
+        let truth_reader =
+            FrameReader::open(truth).with_context(|| format!("opening {}", truth.display()))?;
         truth_reader
             .verify()
             .with_context(|| format!("verifying {}", truth.display()))?;

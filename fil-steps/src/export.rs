@@ -149,8 +149,7 @@ verified; retrain it, or pass --no-verify to export it unverified",
 fn domain_stats(a: &ExportArgs, data: &std::path::Path) -> Result<fil_train::DomainStats> {
     let (policy, _) =
         Policy::load(&a.model).with_context(|| format!("loading {}", a.model.display()))?;
-    let reader =
-        FrameReader::open(data).with_context(|| format!("opening {}", data.display()))?;
+    let reader = FrameReader::open(data).with_context(|| format!("opening {}", data.display()))?;
     reader
         .verify()
         .with_context(|| format!("verifying {}", data.display()))?;
@@ -163,7 +162,17 @@ fn domain_stats(a: &ExportArgs, data: &std::path::Path) -> Result<fil_train::Dom
             )
         })?;
     let dim = feats.first().map_or(0, |f| f.features.len());
-    let flat: Vec<f32> = feats.iter().flat_map(|f| f.features.iter().copied()).collect();
-    fil_train::DomainStats::fit(&flat, dim, a.domain_directions, a.domain_layer)
-        .with_context(|| format!("describing the domain of {} on {}", a.model.display(), data.display()))
+    let flat: Vec<f32> = feats
+        .iter()
+        .flat_map(|f| f.features.iter().copied())
+        .collect();
+    fil_train::DomainStats::fit(&flat, dim, a.domain_directions, a.domain_layer).with_context(
+        || {
+            format!(
+                "describing the domain of {} on {}",
+                a.model.display(),
+                data.display()
+            )
+        },
+    )
 }

@@ -118,7 +118,10 @@ pub fn fuse_rows(
 fn rows_from(
     scenes: &[String],
     preds: &[BTreeMap<String, f32>],
-    mut label: impl FnMut(usize, &[(usize, f32)]) -> std::result::Result<Option<f32>, fil_train::TrainError>,
+    mut label: impl FnMut(
+        usize,
+        &[(usize, f32)],
+    ) -> std::result::Result<Option<f32>, fil_train::TrainError>,
 ) -> Result<Vec<FusionRow>> {
     let mut rows = Vec::with_capacity(scenes.len());
     for (i, scene) in scenes.iter().enumerate() {
@@ -180,7 +183,13 @@ pub struct Fused {
 /// Fuses the evidence by `method`.
 pub fn fuse_method(ev: &Evidence<'_>, method: &FusionMethod) -> Result<Fused> {
     let teachers = ev.preds.len();
-    let clusters: Vec<String> = ev.styles.iter().cloned().collect::<BTreeSet<_>>().into_iter().collect();
+    let clusters: Vec<String> = ev
+        .styles
+        .iter()
+        .cloned()
+        .collect::<BTreeSet<_>>()
+        .into_iter()
+        .collect();
     let cluster_of: Vec<usize> = ev
         .styles
         .iter()
@@ -230,7 +239,11 @@ do not carry: export each with `fil export-weights MODEL --data ITS_TRAINING_DAT
                 if vals.is_empty() {
                     return Ok(None);
                 }
-                let (lo, hi) = vals.iter().fold((f32::INFINITY, f32::NEG_INFINITY), |(l, h), &v| (l.min(v), h.max(v)));
+                let (lo, hi) = vals
+                    .iter()
+                    .fold((f32::INFINITY, f32::NEG_INFINITY), |(l, h), &v| {
+                        (l.min(v), h.max(v))
+                    });
                 if f64::from(hi - lo) > tau {
                     return Ok(None);
                 }
@@ -249,7 +262,13 @@ do not carry: export each with `fil export-weights MODEL --data ITS_TRAINING_DAT
             for (i, c) in cluster_of.iter().enumerate() {
                 scene_weights[i] = Some(
                     (0..teachers)
-                        .map(|k| if table[i][k].is_some() { out.weights[*c][k] } else { 0.0 })
+                        .map(|k| {
+                            if table[i][k].is_some() {
+                                out.weights[*c][k]
+                            } else {
+                                0.0
+                            }
+                        })
                         .collect(),
                 );
             }
@@ -277,7 +296,11 @@ do not carry: export each with `fil export-weights MODEL --data ITS_TRAINING_DAT
                 }
             }
             let weight_of = |c: usize, k: usize| -> f64 {
-                let (s, n) = if err[c][k].1 >= 3 { err[c][k] } else { err[clusters.len()][k] };
+                let (s, n) = if err[c][k].1 >= 3 {
+                    err[c][k]
+                } else {
+                    err[clusters.len()][k]
+                };
                 if n == 0 {
                     1.0
                 } else {
@@ -305,7 +328,9 @@ do not carry: export each with `fil export-weights MODEL --data ITS_TRAINING_DAT
         }
         FusionMethod::Oracle => {
             let t = truth("oracle")?;
-            rows_from(ev.scenes, ev.preds, |i, _| Ok(t.get(&ev.scenes[i]).copied()))?
+            rows_from(ev.scenes, ev.preds, |i, _| {
+                Ok(t.get(&ev.scenes[i]).copied())
+            })?
         }
     };
     // Mean share of the weight per style, over the scenes that got a label.
@@ -315,7 +340,10 @@ do not carry: export each with `fil export-weights MODEL --data ITS_TRAINING_DAT
             continue;
         }
         let w = scene_weights[i].clone().unwrap_or_else(|| {
-            row.predictions.iter().map(|p| if p.is_some() { 1.0 } else { 0.0 }).collect()
+            row.predictions
+                .iter()
+                .map(|p| if p.is_some() { 1.0 } else { 0.0 })
+                .collect()
         });
         let total: f64 = w.iter().sum();
         if total <= 0.0 {
@@ -333,7 +361,10 @@ do not carry: export each with `fil export-weights MODEL --data ITS_TRAINING_DAT
         .into_iter()
         .map(|(s, (w, n))| (s, w.into_iter().map(|x| x / n.max(1) as f64).collect()))
         .collect();
-    let left_out = rows.iter().filter(|r| r.n_models > 0 && r.fused.is_none()).count();
+    let left_out = rows
+        .iter()
+        .filter(|r| r.n_models > 0 && r.fused.is_none())
+        .count();
     Ok(Fused {
         rows,
         weights,
@@ -353,7 +384,12 @@ fn calibration_scenes(
     let mut keyed: Vec<(String, &String)> = scenes
         .iter()
         .filter(|s| truth.contains_key(*s))
-        .map(|s| (fil_formats::hash::sha256_hex(format!("{seed}:{s}").as_bytes()), s))
+        .map(|s| {
+            (
+                fil_formats::hash::sha256_hex(format!("{seed}:{s}").as_bytes()),
+                s,
+            )
+        })
         .collect();
     keyed.sort();
     keyed.into_iter().take(k).map(|(_, s)| s.clone()).collect()
@@ -484,7 +520,10 @@ not carry: export each with `fil export-weights MODEL --data ITS_TRAINING_DATA`"
         );
     }
     if a.method.needs_truth() && a.truth.is_none() {
-        bail!("--method {} needs --truth (the cloud's labelled scenes)", a.method);
+        bail!(
+            "--method {} needs --truth (the cloud's labelled scenes)",
+            a.method
+        );
     }
     let meta = reader.read_meta()?;
     let scenes: Vec<String> = meta.iter().map(|(m, _)| m.scene_id.clone()).collect();
@@ -507,9 +546,8 @@ not carry: export each with `fil export-weights MODEL --data ITS_TRAINING_DATA`"
         };
         let predicted: Vec<(String, f32)> = match st.as_ref().filter(|_| use_domain) {
             Some(st) => {
-                let feats =
-                    fil_train::predict_dataset_features(policy, &reader, a.batch, st.layer)
-                        .with_context(context)?;
+                let feats = fil_train::predict_dataset_features(policy, &reader, a.batch, st.layer)
+                    .with_context(context)?;
                 if let Some(f) = feats.iter().find(|f| f.features.len() != st.dim()) {
                     bail!(
                         "{}: its domain statistics describe features of width {}, its layer fc{} gives {} (scene {})",
@@ -525,7 +563,10 @@ not carry: export each with `fil export-weights MODEL --data ITS_TRAINING_DATA`"
                     .map(|f| (f.scene_id.clone(), st.score(&f.features)))
                     .collect();
                 domain.push((st.clone(), scores));
-                feats.into_iter().map(|f| (f.scene_id, f.steering)).collect()
+                feats
+                    .into_iter()
+                    .map(|f| (f.scene_id, f.steering))
+                    .collect()
             }
             None => fil_train::predict_dataset(policy, &reader, a.batch).with_context(context)?,
         };
@@ -621,8 +662,12 @@ fn domain_of(path: &std::path::Path) -> Result<Option<DomainStats>> {
     let Some(d) = meta.provenance.get("domain") else {
         return Ok(None);
     };
-    let stats: DomainStats = serde_json::from_value(d.clone())
-        .with_context(|| format!("{}: provenance.domain is not domain statistics", path.display()))?;
+    let stats: DomainStats = serde_json::from_value(d.clone()).with_context(|| {
+        format!(
+            "{}: provenance.domain is not domain statistics",
+            path.display()
+        )
+    })?;
     stats
         .check()
         .with_context(|| format!("{}: provenance.domain", path.display()))?;
@@ -653,13 +698,24 @@ fn read_truth(truth: &std::path::Path, scenes: &[String]) -> Result<BTreeMap<Str
 /// The fusion methods the quality table scores beside the one chosen: the per-scene rules, CRH,
 /// calibration at several budgets and, where the uploads carry domain statistics, the domain rules.
 fn scored_methods(domain: bool) -> Vec<FusionMethod> {
-    let mut m: Vec<FusionMethod> = ["median", "mean", "trimmed-mean:0.2", "crh:10", "calibrated:30", "calibrated:100", "calibrated:300"]
-        .iter()
-        .filter_map(|s| s.parse().ok())
-        .collect();
+    let mut m: Vec<FusionMethod> = [
+        "median",
+        "mean",
+        "trimmed-mean:0.2",
+        "crh:10",
+        "calibrated:30",
+        "calibrated:100",
+        "calibrated:300",
+    ]
+    .iter()
+    .filter_map(|s| s.parse().ok())
+    .collect();
     if domain {
         m.push(FusionMethod::DomainMedian);
-        m.push(FusionMethod::Abstain { score: 1.0, tau: 0.3 });
+        m.push(FusionMethod::Abstain {
+            score: 1.0,
+            tau: 0.3,
+        });
     }
     m
 }
@@ -679,7 +735,10 @@ fn scored(
         .into_iter()
         .map(|(s, v)| (s, errors(v.into_iter()).0))
         .collect::<BTreeMap<_, _>>();
-    (serde_json::json!({"mae": mae, "rmse": rmse, "scenes": n}), by_style)
+    (
+        serde_json::json!({"mae": mae, "rmse": rmse, "scenes": n}),
+        by_style,
+    )
 }
 
 /// Scores every single model and every fusion method against the withheld ground truth, overall
@@ -810,7 +869,9 @@ fn quality_table(q: &serde_json::Value) -> String {
         for st in &styles {
             s.push_str(&format!(
                 " {:>11.4}",
-                row["mae_by_style"][st.as_str()].as_f64().unwrap_or(f64::NAN)
+                row["mae_by_style"][st.as_str()]
+                    .as_f64()
+                    .unwrap_or(f64::NAN)
             ));
         }
         s.push('\n');

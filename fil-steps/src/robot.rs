@@ -116,7 +116,8 @@ pub fn run(a: &RobotArgs) -> Result<()> {
             a.q
         ));
     }
-    std::fs::create_dir_all(&a.output).with_context(|| format!("creating {}", a.output.display()))?;
+    std::fs::create_dir_all(&a.output)
+        .with_context(|| format!("creating {}", a.output.display()))?;
     let ex = Exchange::open(&a.exchange)
         .with_context(|| format!("opening the exchange {}", a.exchange))?;
     let mut ledger = Ledger::open(&a.output, "robot", &ex)?;

@@ -604,7 +604,10 @@ mod tests {
             assert!(b >= 1, "{msg}");
             let b = b as usize;
             assert_eq!(memory_refusal(max, per, b, rows, "rgb"), None, "{msg}");
-            assert!(memory_refusal(max, per, b + 1, rows, "rgb").is_some(), "{msg}");
+            assert!(
+                memory_refusal(max, per, b + 1, rows, "rgb").is_some(),
+                "{msg}"
+            );
         }
     }
 

@@ -105,7 +105,13 @@ impl DomainStats {
             let big = u
                 .iter()
                 .enumerate()
-                .fold((0, 0f64), |(bi, bv), (i, &v)| if v.abs() > bv { (i, v.abs()) } else { (bi, bv) })
+                .fold((0, 0f64), |(bi, bv), (i, &v)| {
+                    if v.abs() > bv {
+                        (i, v.abs())
+                    } else {
+                        (bi, bv)
+                    }
+                })
                 .0;
             if u[big] < 0.0 {
                 u.iter_mut().for_each(|v| *v = -*v);
@@ -129,7 +135,10 @@ impl DomainStats {
             .sum::<f64>()
             / n as f64;
         stats.residual = resid.max(MIN_VARIANCE) as f32;
-        let mut scores: Vec<f32> = feats.chunks_exact(dim).map(|row| stats.score(row)).collect();
+        let mut scores: Vec<f32> = feats
+            .chunks_exact(dim)
+            .map(|row| stats.score(row))
+            .collect();
         scores.sort_by(f32::total_cmp);
         let q = |p: f64| scores[((p * (n - 1) as f64).round() as usize).min(n - 1)];
         stats.quantiles = [q(0.5), q(0.9), q(0.99)];
@@ -172,7 +181,10 @@ impl DomainStats {
             && self.quantiles[0] <= self.quantiles[1]
             && self.quantiles[1] <= self.quantiles[2])
         {
-            return bad(format!("quantiles {:?} are not positive and rising", self.quantiles));
+            return bad(format!(
+                "quantiles {:?} are not positive and rising",
+                self.quantiles
+            ));
         }
         Ok(())
     }
@@ -293,7 +305,10 @@ mod tests {
         let (vals, vecs) = symmetric_eigen(&a, 2);
         let mut v = vals.clone();
         v.sort_by(f64::total_cmp);
-        assert!((v[0] - 1.0).abs() < 1e-12 && (v[1] - 3.0).abs() < 1e-12, "{vals:?}");
+        assert!(
+            (v[0] - 1.0).abs() < 1e-12 && (v[1] - 3.0).abs() < 1e-12,
+            "{vals:?}"
+        );
         // Columns are unit and orthogonal.
         let dot = vecs[0] * vecs[1] + vecs[2] * vecs[3];
         assert!(dot.abs() < 1e-12);
@@ -307,13 +322,21 @@ mod tests {
         // The first direction is (1,1,0,0)/√2 with variance 3²/3/... ≈ 3.
         let u = &s.basis[0];
         assert!((u[0] - u[1]).abs() < 0.05 && u[0] > 0.6, "{u:?}");
-        assert!(s.variances[0] > 2.5 && s.variances[0] < 3.5, "{:?}", s.variances);
+        assert!(
+            s.variances[0] > 2.5 && s.variances[0] < 3.5,
+            "{:?}",
+            s.variances
+        );
         let mean: f32 = train.chunks(4).map(|f| s.score(f)).sum::<f32>() / 2000.0;
         assert!((mean - 1.0).abs() < 0.05, "mean training score {mean}");
         // A shift across the big direction is far outside; along it, much less so.
         let across = s.score(&[1.0, -1.0, 0.0, 0.0]);
         let along = s.score(&[1.0, 1.0, 0.0, 0.0]);
-        assert!(across > 20.0 * s.quantiles[1], "{across} vs {:?}", s.quantiles);
+        assert!(
+            across > 20.0 * s.quantiles[1],
+            "{across} vs {:?}",
+            s.quantiles
+        );
         assert!(along < s.quantiles[2], "{along} vs {:?}", s.quantiles);
         assert!(s.weight(across) < 1e-4 && s.weight(along) > 0.5);
     }

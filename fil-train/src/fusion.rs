@@ -212,12 +212,18 @@ impl FromStr for FusionMethod {
         };
         match (name, arg) {
             ("domain-median", None) => Ok(Self::DomainMedian),
-            ("abstain", None) => Ok(Self::Abstain { score: 1.0, tau: 0.3 }),
+            ("abstain", None) => Ok(Self::Abstain {
+                score: 1.0,
+                tau: 0.3,
+            }),
             ("abstain", Some(a)) => {
                 let (sc, tau) = a
                     .split_once(',')
                     .ok_or_else(|| err("abstain takes SCORE,TAU"))?;
-                let sc: f64 = sc.trim().parse().map_err(|_| err("SCORE is not a number"))?;
+                let sc: f64 = sc
+                    .trim()
+                    .parse()
+                    .map_err(|_| err("SCORE is not a number"))?;
                 let tau: f64 = tau.trim().parse().map_err(|_| err("TAU is not a number"))?;
                 if !(sc.is_finite() && sc > 0.0 && tau.is_finite() && tau >= 0.0) {
                     return Err(err("SCORE must be positive and TAU non-negative"));
@@ -226,7 +232,9 @@ impl FromStr for FusionMethod {
             }
             ("crh", None) => Ok(Self::Crh { iterations: 10 }),
             ("crh", Some(a)) => {
-                let n: u32 = a.parse().map_err(|_| err("ITERATIONS is not a whole number"))?;
+                let n: u32 = a
+                    .parse()
+                    .map_err(|_| err("ITERATIONS is not a whole number"))?;
                 if n == 0 || n > 1000 {
                     return Err(err("ITERATIONS must be in 1..=1000"));
                 }
@@ -239,7 +247,9 @@ impl FromStr for FusionMethod {
                 }
                 Ok(Self::Calibrated { scenes: k })
             }
-            ("calibrated", None) => Err(err("calibrated takes the number of labelled scenes: calibrated:K")),
+            ("calibrated", None) => Err(err(
+                "calibrated takes the number of labelled scenes: calibrated:K",
+            )),
             ("oracle", None) => Ok(Self::Oracle),
             _ => t.parse::<FusionRule>().map(Self::Rule),
         }
@@ -307,7 +317,11 @@ pub fn weighted_mean(values: &[f32], weights: &[f64]) -> Result<f32, TrainError>
     }
     check_weights(weights).map_err(TrainError::Fusion)?;
     let total: f64 = weights.iter().sum();
-    let sum: f64 = values.iter().zip(weights).map(|(&v, &w)| f64::from(v) * w).sum();
+    let sum: f64 = values
+        .iter()
+        .zip(weights)
+        .map(|(&v, &w)| f64::from(v) * w)
+        .sum();
     Ok((sum / total) as f32)
 }
 
@@ -508,9 +522,18 @@ mod tests {
 
     #[test]
     fn weighted_median_follows_the_weight() {
-        assert_eq!(weighted_median(&[0.1, 0.2, 0.9], &[1.0, 1.0, 1.0]).unwrap(), 0.2);
-        assert_eq!(weighted_median(&[0.1, 0.2, 0.9], &[1.0, 1.0, 5.0]).unwrap(), 0.9);
-        assert_eq!(weighted_median(&[0.9, 0.1, 0.2], &[0.0, 1.0, 0.0]).unwrap(), 0.1);
+        assert_eq!(
+            weighted_median(&[0.1, 0.2, 0.9], &[1.0, 1.0, 1.0]).unwrap(),
+            0.2
+        );
+        assert_eq!(
+            weighted_median(&[0.1, 0.2, 0.9], &[1.0, 1.0, 5.0]).unwrap(),
+            0.9
+        );
+        assert_eq!(
+            weighted_median(&[0.9, 0.1, 0.2], &[0.0, 1.0, 0.0]).unwrap(),
+            0.1
+        );
         // Exactly half below: the mean of the two.
         assert!((weighted_median(&[0.1, 0.3], &[1.0, 1.0]).unwrap() - 0.2).abs() < 1e-6);
         // Equal weights give the plain median, odd and even.
@@ -547,7 +570,10 @@ mod tests {
         assert!(w[0][0] > w[0][1], "{w:?}");
         for ((p, l), &c) in preds.iter().zip(&out.labels).zip(&cluster) {
             let t = p[1].unwrap() - 0.05;
-            assert!((l.unwrap() - t).abs() <= 0.05 + 1e-6, "cluster {c}: {l:?} for {t}");
+            assert!(
+                (l.unwrap() - t).abs() <= 0.05 + 1e-6,
+                "cluster {c}: {l:?} for {t}"
+            );
         }
         assert!(crh(&preds, &cluster[1..], 2, 1).is_err());
         assert!(crh(&preds, &cluster, 1, 1).is_err());
@@ -572,10 +598,24 @@ mod tests {
         }
         assert_eq!(
             "abstain".parse::<FusionMethod>().unwrap(),
-            FusionMethod::Abstain { score: 1.0, tau: 0.3 }
+            FusionMethod::Abstain {
+                score: 1.0,
+                tau: 0.3
+            }
         );
-        assert_eq!("crh".parse::<FusionMethod>().unwrap(), FusionMethod::Crh { iterations: 10 });
-        for bad in ["calibrated", "calibrated:0", "abstain:1", "abstain:-1,0.2", "crh:0", "oracle:1", "mode"] {
+        assert_eq!(
+            "crh".parse::<FusionMethod>().unwrap(),
+            FusionMethod::Crh { iterations: 10 }
+        );
+        for bad in [
+            "calibrated",
+            "calibrated:0",
+            "abstain:1",
+            "abstain:-1,0.2",
+            "crh:0",
+            "oracle:1",
+            "mode",
+        ] {
             assert!(bad.parse::<FusionMethod>().is_err(), "{bad}");
         }
     }

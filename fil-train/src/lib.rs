@@ -34,9 +34,11 @@ mod view;
 
 pub use balance::{Balance, FrameKind};
 pub use bench::{bench, fma_peak_flops, Measure, TrainBench};
-pub use error::TrainError;
 pub use domain::DomainStats;
-pub use fusion::{crh, fuse, spread, weighted_mean, weighted_median, CrhOutcome, FusionMethod, FusionRule};
+pub use error::TrainError;
+pub use fusion::{
+    crh, fuse, spread, weighted_mean, weighted_median, CrhOutcome, FusionMethod, FusionRule,
+};
 pub use loader::CHANNEL_DEPTH;
 pub use policy::{
     check_dataset, output_json, predict_dataset, predict_dataset_features, Policy, SceneFeatures,

@@ -528,7 +528,11 @@ pub fn predict_dataset_features(
     for_each_batch(policy, reader, batch, |scenes, raws| {
         let (preds, feats) = policy.predict_with_features(raws, layer)?;
         let width = feats.len() / raws.len().max(1);
-        for ((s, p), f) in scenes.iter().zip(preds).zip(feats.chunks_exact(width.max(1))) {
+        for ((s, p), f) in scenes
+            .iter()
+            .zip(preds)
+            .zip(feats.chunks_exact(width.max(1)))
+        {
             out.push(SceneFeatures {
                 scene_id: s.to_string(),
                 steering: p,

@@ -670,13 +670,17 @@ in points. A large positive gap means the model learnt its worlds rather than dr
 fn quality_tables(q: &[(PathBuf, serde_json::Value)]) -> String {
     let mut s = String::new();
     for (path, v) in q {
-        let sources: Vec<&serde_json::Value> = v["sources"].as_array().into_iter().flatten().collect();
+        let sources: Vec<&serde_json::Value> =
+            v["sources"].as_array().into_iter().flatten().collect();
         let styles: std::collections::BTreeSet<String> = sources
             .iter()
             .filter_map(|r| r["mae_by_style"].as_object())
             .flat_map(|m| m.keys().cloned())
             .collect();
-        let name = path.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
+        let name = path
+            .file_name()
+            .map(|n| n.to_string_lossy().to_string())
+            .unwrap_or_default();
         s.push_str(&format!(
             "Pseudo-labels of `{name}` (method `{}`) scored against withheld ground truth ({} scenes; MAE per style of scene beside the whole):\n\n| Source | Kind | MAE | RMSE | Scenes |",
             v["method"].as_str().unwrap_or("median"),
@@ -698,12 +702,19 @@ fn quality_tables(q: &[(PathBuf, serde_json::Value)]) -> String {
                 r["scenes"]
             ));
             for st in &styles {
-                s.push_str(&r["mae_by_style"][st.as_str()].as_f64().map_or(" - |".to_string(), |x| format!(" {x:.4} |")));
+                s.push_str(
+                    &r["mae_by_style"][st.as_str()]
+                        .as_f64()
+                        .map_or(" - |".to_string(), |x| format!(" {x:.4} |")),
+                );
             }
             s.push('\n');
         }
         // The chosen method's weights: each teacher's mean share per style.
-        if let (Some(w), Some(teachers)) = (v["teacher_weight_by_style"].as_object(), v["teachers"].as_array()) {
+        if let (Some(w), Some(teachers)) = (
+            v["teacher_weight_by_style"].as_object(),
+            v["teachers"].as_array(),
+        ) {
             if !w.is_empty() {
                 s.push_str(&format!(
                     "\nEach teacher's mean share of the weight under `{}`, per style ({} scenes left out):\n\n| Style |",

@@ -255,7 +255,13 @@ mod interrupt {
             // SAFETY: runs between fork and exec; prctl, getppid and _exit are async-signal-safe.
             unsafe {
                 cmd.pre_exec(move || {
-                    libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM as libc::c_ulong, 0, 0, 0);
+                    libc::prctl(
+                        libc::PR_SET_PDEATHSIG,
+                        libc::SIGTERM as libc::c_ulong,
+                        0,
+                        0,
+                        0,
+                    );
                     // The runner may have died before the death signal was set up.
                     if libc::getppid() != parent {
                         _exit(1);
