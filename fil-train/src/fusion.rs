@@ -274,15 +274,7 @@ impl fmt::Display for FusionMethod {
 /// reach half the total; where they reach exactly half, the mean of it and the next value).
 /// Errors like [`fuse`], and on a weight that is negative or not finite, or all zero.
 pub fn weighted_median(values: &[f32], weights: &[f64]) -> Result<f32, TrainError> {
-    fuse(values, &FusionRule::Mean)?;
-    if weights.len() != values.len() {
-        return Err(TrainError::Fusion(format!(
-            "{} weights for {} predictions",
-            weights.len(),
-            values.len()
-        )));
-    }
-    check_weights(weights).map_err(TrainError::Fusion)?;
+    check_weighted(values, weights)?;
     let mut pairs: Vec<(f64, f64)> = values
         .iter()
         .zip(weights)
@@ -305,8 +297,9 @@ pub fn weighted_median(values: &[f32], weights: &[f64]) -> Result<f32, TrainErro
     Ok(pairs.last().map_or(0.0, |p| p.0) as f32)
 }
 
-/// The weighted mean of `values`. Errors like [`weighted_median`].
-pub fn weighted_mean(values: &[f32], weights: &[f64]) -> Result<f32, TrainError> {
+/// The checks of [`weighted_mean`] and [`weighted_median`]: finite values, as many weights, each
+/// finite and non-negative, not all zero.
+fn check_weighted(values: &[f32], weights: &[f64]) -> Result<(), TrainError> {
     fuse(values, &FusionRule::Mean)?;
     if weights.len() != values.len() {
         return Err(TrainError::Fusion(format!(
@@ -316,6 +309,12 @@ pub fn weighted_mean(values: &[f32], weights: &[f64]) -> Result<f32, TrainError>
         )));
     }
     check_weights(weights).map_err(TrainError::Fusion)?;
+    Ok(())
+}
+
+/// The weighted mean of `values`. Errors like [`weighted_median`].
+pub fn weighted_mean(values: &[f32], weights: &[f64]) -> Result<f32, TrainError> {
+    check_weighted(values, weights)?;
     let total: f64 = weights.iter().sum();
     let sum: f64 = values
         .iter()
