@@ -504,7 +504,10 @@ pub fn fuse_named(a: &FuseArgs, names: Option<&InputNames>) -> Result<()> {
     for (path, _) in &policies {
         stats.push(domain_of(path)?);
     }
-    let use_domain = stats.iter().all(Option::is_some);
+    // Features are computed only where a rule reads them: the chosen one, or the scores of the
+    // domain rules beside it (with --truth).
+    let use_domain =
+        stats.iter().all(Option::is_some) && (a.method.needs_domain() || a.truth.is_some());
     if a.method.needs_domain() && !use_domain {
         let missing: Vec<String> = policies
             .iter()
