@@ -55,11 +55,12 @@ if [ ! -f "$SEEDS/.seeded" ]; then
     "$FIL" train-local --data frames.parquet --sensor rgb --epochs 1 -o m.safetensors 2>/dev/null
     "$FIL" fuse-label --data cloud.parquet --models m.safetensors -o fused.parquet 2>/dev/null
     "$FIL" evaluate --model m.safetensors --style town --seed 3 --laps 1 -o eval.parquet >/dev/null 2>&1
+    "$FIL" predict --model m.safetensors --data frames.parquet -o preds.parquet >/dev/null 2>&1
   )
   mkdir -p "$SEEDS"/{episode,frames,tables,model}
   cp "$tmp/ep.mcap" "$tmp/cam.mcap" "$SEEDS/episode/"
   cp "$tmp/frames.parquet" "$tmp/cloud.parquet" "$SEEDS/frames/"
-  cp "$tmp/eval.parquet" "$tmp/m.log.parquet" "$tmp/fused.parquet" "$SEEDS/tables/"
+  cp "$tmp/eval.parquet" "$tmp/m.log.parquet" "$tmp/fused.parquet" "$tmp/preds.parquet" "$SEEDS/tables/"
   cp "$tmp/m.safetensors" "$SEEDS/model/"
   touch "$SEEDS/.seeded"
 fi

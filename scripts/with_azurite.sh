@@ -6,7 +6,7 @@
 # with its well-known key) plus FIL_AZ_URL=az://fil-ci/fleet, runs "$@", and stops the emulator.
 #
 # usage: scripts/with_azurite.sh COMMAND [ARGS...]
-#   scripts/with_azurite.sh cargo test -p fil-cli --test exchange --test fleet
+#   scripts/with_azurite.sh cargo test -p fil-cli --test integration -- exchange:: fleet::
 #   scripts/with_s3.sh scripts/with_azurite.sh cargo test --workspace   (both stores, as CI)
 #
 # packages: Azurite, the npm package (npm install -g azurite: its azurite-blob command), and

@@ -4,7 +4,7 @@
 # s3:// exchanges) reads plus FIL_S3_URL=s3://fil-ci/fleet, runs "$@", and stops the server.
 #
 # usage: scripts/with_s3.sh COMMAND [ARGS...]
-#   scripts/with_s3.sh cargo test -p fil-cli --features fil-exchange/s3 --test fleet
+#   scripts/with_s3.sh cargo test -p fil-cli --test integration fleet::
 #
 # packages: moto with its server, and boto3 (pip install 'moto[server]' boto3).
 set -euo pipefail

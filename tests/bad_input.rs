@@ -6,10 +6,8 @@
 //! way a user runs it, at the smallest sizes that exercise every stage (32x64 images, short drives, one
 //! epoch).
 
-mod common;
-
-use common::flow::flow;
-use common::{mkdir, ok, read, refuses, scratch, SIZE};
+use crate::common::flow::flow;
+use crate::common::{mkdir, ok, read, refuses, scratch, SIZE};
 
 #[test]
 fn bad_input_fails_cleanly_naming_the_file() {
@@ -305,7 +303,7 @@ fn a_shuffle_buffer_over_max_memory_is_refused_before_training() {
     // dataset), and the refusal says so instead of advising a buffer.
     let args = train(&["--max-memory", "200K"]);
     let refs: Vec<&str> = args.iter().map(String::as_str).collect();
-    let stderr = common::refuses_all(
+    let stderr = crate::common::refuses_all(
         &dir,
         &refs,
         &[
@@ -322,7 +320,7 @@ fn a_shuffle_buffer_over_max_memory_is_refused_before_training() {
     for bad in ["0", "lots", "2X"] {
         let args = train(&["--max-memory", bad]);
         let refs: Vec<&str> = args.iter().map(String::as_str).collect();
-        common::refuses_all(&dir, &refs, &["--max-memory"]);
+        crate::common::refuses_all(&dir, &refs, &["--max-memory"]);
     }
     // The default 4,096-frame buffer fits in 4 MiB: it never holds more than the dataset's rows.
     let args = train(&["--max-memory", "4M"]);
@@ -404,7 +402,7 @@ fn a_corrupted_parquet_file_is_named_once() {
     ] {
         let bytes = read(&d.join(from));
         std::fs::write(bad.join(name), &bytes[..bytes.len() / 2]).expect("write");
-        let out = common::fil(&bad, &["inspect", name]);
+        let out = crate::common::fil(&bad, &["inspect", name]);
         let stderr = String::from_utf8_lossy(&out.stderr);
         assert_eq!(
             out.status.code(),

@@ -3,9 +3,7 @@
 //!
 //! The real binary (`CARGO_BIN_EXE_fil`) in a scratch folder, at 32x64 with the shortest timings.
 
-mod common;
-
-use common::{fil, ok, scratch};
+use crate::common::{fil, ok, scratch};
 use serde_json::Value;
 
 #[test]

@@ -7,26 +7,27 @@
 //! the scripts in `scripts/` print their usage and packages with `--help`, and a script that
 //! calls fil passes fil's own error on when fil fails.
 
-mod common;
-
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use common::{fil, scratch};
+use crate::common::{fil, scratch};
 
 /// Commands that write a file or folder the user names: the one named `-o/--output`.
 const WRITERS: &[&str] = &[
     "record",
     "render",
+    "import ros2",
     "train-local",
     "export-weights",
+    "export-onnx",
     "fuse-label",
     "train-guide",
     "transfer",
     "cloud replay",
     "robot",
     "evaluate",
+    "predict",
     "report",
     "preview",
 ];

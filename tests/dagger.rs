@@ -6,14 +6,12 @@
 //! Every command runs the real binary (`CARGO_BIN_EXE_fil`) in a scratch folder with relative paths, at
 //! the smallest sizes (32x64 images, a 10 s training drive, one epoch).
 
-mod common;
-
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 use std::process::Output;
 use std::sync::OnceLock;
 
-use common::{fil, inspect, listing, ok, read, scratch};
+use crate::common::{fil, inspect, listing, ok, read, scratch};
 
 use fil_formats::{read_episode, read_model, Episode};
 use serde_json::Value;

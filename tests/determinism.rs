@@ -5,11 +5,9 @@
 //! way a user runs it, at the smallest sizes that exercise every stage (32x64 images, short drives, one
 //! epoch).
 
-mod common;
-
 use std::path::Path;
 
-use common::{listing, ok, read, scratch, SIZE};
+use crate::common::{listing, ok, read, scratch, SIZE};
 
 /// record, render, train-local and fuse-label in `dir`, relative paths only.
 fn deterministic_chain(dir: &Path) {

@@ -3,11 +3,9 @@
 //! Every command runs `CARGO_BIN_EXE_fil` in a scratch folder with relative paths; sizes are the
 //! smallest that exercise the code (32x64 images, a 30 s recording, one epoch).
 
-mod common;
-
 use std::path::{Path, PathBuf};
 
-use common::{ok, read, record, scratch};
+use crate::common::{ok, read, record, scratch};
 use std::sync::OnceLock;
 
 /// A folder with `town.parquet` (30 s of town seed 1, RGB and semantic 32x64, labelled),

@@ -13,17 +13,15 @@
 //!
 //! Every command runs the real binary at the smallest sizes (32x64 images, 10 s drives, one epoch).
 
-mod common;
-
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
-use common::proxy::{self, Proxy};
-use common::stores::Cloud;
-use common::{
+use crate::common::proxy::{self, Proxy};
+use crate::common::stores::Cloud;
+use crate::common::{
     fil, fil_env, generations, listing, ok, ok_env, read, record, record_cameras, render,
     render_unlabeled, scratch, TRAIN,
 };

@@ -28,8 +28,6 @@
 //! `scripts/with_s3.sh` sets them; without them each test says so on stderr and passes, unless
 //! `FIL_REQUIRE_S3` is set (CI), where it fails.
 
-mod common;
-
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::io::{BufReader, Read, Write};
 use std::net::TcpStream;
@@ -39,11 +37,13 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, OnceLock};
 use std::time::{Duration, Instant};
 
-use common::fleet::ROBOTS;
-use common::proxy::{self, Head, Proxy};
-use common::stores::{Cloud, Store};
-use common::{fil_env, generations, ok, read, record, record_cameras, render, render_unlabeled};
-use common::{scratch, TRAIN};
+use crate::common::fleet::ROBOTS;
+use crate::common::proxy::{self, Head, Proxy};
+use crate::common::stores::{Cloud, Store};
+use crate::common::{
+    fil_env, generations, ok, read, record, record_cameras, render, render_unlabeled,
+};
+use crate::common::{scratch, TRAIN};
 use fil_exchange::{Exchange, UploadId, Verdict};
 
 /// Faulted requests, in basis points (5 %).
@@ -740,12 +740,12 @@ fn fleet_data() -> &'static Path {
     static DIR: OnceLock<PathBuf> = OnceLock::new();
     DIR.get_or_init(|| match std::env::var_os("FIL_FAULTS_FLEET_DATA") {
         Some(d) => PathBuf::from(d),
-        None => common::fleet::build_data("faults-fleet-data"),
+        None => crate::common::fleet::build_data("faults-fleet-data"),
     })
 }
 
 fn cloud_pass(url: &str, dir: &Path, worker: usize, exits: &Exits) {
-    let a = common::fleet::serve_args(url, fleet_data(), dir, worker);
+    let a = crate::common::fleet::serve_args(url, fleet_data(), dir, worker);
     if let Err(e) = fil_steps::cloud::serve(&a) {
         exits.record(&format!("cloud worker {worker}'s pass"), url, &chain(&e));
         fil_steps::cloud::serve(&a).unwrap_or_else(|e| panic!("cloud worker {worker}, twice: {e}"));
@@ -753,7 +753,7 @@ fn cloud_pass(url: &str, dir: &Path, worker: usize, exits: &Exits) {
 }
 
 fn robot_upload(url: &str, dir: &Path, k: usize, seq: u64, exits: &Exits) {
-    let a = common::fleet::robot_args(url, fleet_data(), dir, k, seq);
+    let a = crate::common::fleet::robot_args(url, fleet_data(), dir, k, seq);
     if let Err(e) = fil_steps::robot::run(&a) {
         exits.record(&format!("robot {k} upload {seq}"), url, &chain(&e));
         fil_steps::robot::run(&a).unwrap_or_else(|e| panic!("robot {k} upload {seq}, twice: {e}"));
@@ -765,7 +765,7 @@ fn fleet(url: &str, dir: &Path, exits: &Exits) -> Duration {
     std::fs::create_dir_all(dir.join("models")).expect("models folder");
     fleet_data();
     let start = Instant::now();
-    common::fleet::drive(
+    crate::common::fleet::drive(
         |k, seq| robot_upload(url, dir, k, seq, exits),
         |worker| cloud_pass(url, dir, worker, exits),
     );
@@ -808,7 +808,7 @@ fn fleet_through(
     let out = Command::new(std::env::current_exe().expect("the test binary"))
         .args([
             "--exact",
-            "fleet_child",
+            "faults::fleet_child",
             "--ignored",
             "--nocapture",
             "--test-threads",
@@ -897,14 +897,14 @@ fn a_hundred_robots_through_five_percent_faults_on_s3() {
     );
 
     // Read back straight from the server (this process's AWS_ENDPOINT).
-    let expected = common::fleet::uploads();
+    let expected = crate::common::fleet::uploads();
     let ex = Exchange::open(&url).expect("opening the exchange");
     check_exchange(&ex, &expected, &["rgb"]);
     let last = generations(&ex, "rgb").pop().expect("a generation");
     let inputs: Vec<UploadId> = last.uploads.iter().map(|i| i.upload.clone()).collect();
     assert_eq!(
         inputs,
-        common::fleet::latest(),
+        crate::common::fleet::latest(),
         "the last generation fuses every robot's latest upload"
     );
     let n = last.generation.to_string();

@@ -14,32 +14,30 @@
 //!
 //! The datasets and the base model come from the real binary (32x64 images, a 10 s drive).
 
-mod common;
-
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
-use common::fleet::{latest, uploads};
-use common::scratch;
-use common::stores::Cloud;
+use crate::common::fleet::{latest, uploads};
+use crate::common::scratch;
+use crate::common::stores::Cloud;
 use fil_exchange::{Exchange, UploadId, Verdict};
 
 /// The fleet's data (see [`common::fleet::build_data`]), built once per test process.
 fn data() -> &'static Path {
     static DIR: OnceLock<PathBuf> = OnceLock::new();
-    DIR.get_or_init(|| common::fleet::build_data("fleet-data"))
+    DIR.get_or_init(|| crate::common::fleet::build_data("fleet-data"))
 }
 
 /// One pass of a cloud worker with its own working folder.
 fn cloud_pass(url: &str, dir: &Path, worker: usize) {
-    let a = common::fleet::serve_args(url, data(), dir, worker);
+    let a = crate::common::fleet::serve_args(url, data(), dir, worker);
     fil_steps::cloud::serve(&a).unwrap_or_else(|e| panic!("cloud worker {worker}: {e}"));
 }
 
 /// Robot `k` uploads its model of upload `seq` (no guide asked for).
 fn robot_upload(url: &str, dir: &Path, k: usize, seq: u64) {
-    let a = common::fleet::robot_args(url, data(), dir, k, seq);
+    let a = crate::common::fleet::robot_args(url, data(), dir, k, seq);
     fil_steps::robot::run(&a).unwrap_or_else(|e| panic!("robot {k} upload {seq}: {e}"));
 }
 
@@ -47,7 +45,7 @@ fn fleet(url: &str, dir: &Path) {
     std::fs::create_dir_all(dir.join("models")).expect("models folder");
     data();
     let start = std::time::Instant::now();
-    common::fleet::drive(
+    crate::common::fleet::drive(
         |k, seq| robot_upload(url, dir, k, seq),
         |worker| cloud_pass(url, dir, worker),
     );

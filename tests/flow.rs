@@ -7,13 +7,11 @@
 //! way a user runs it, at the smallest sizes that exercise every stage (32x64 images, short drives, one
 //! epoch).
 
-mod common;
-
 use std::collections::{BTreeMap, BTreeSet};
 
-use common::flow::{flow, ROBOTS};
-use common::safetensors::{f16s, f32s, read_safetensors};
-use common::{inspect_kind, ok, read};
+use crate::common::flow::{flow, ROBOTS};
+use crate::common::safetensors::{f16s, f32s, read_safetensors};
+use crate::common::{inspect_kind, ok, read};
 use serde_json::Value;
 
 #[test]

@@ -3,13 +3,11 @@
 //! uploads (each exported with `--data`, so it carries the statistics of its training domain) and
 //! its countryside cloud scenes, which no robot drove.
 
-mod common;
-
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use common::flow::flow;
-use common::{ok, read, refuses_all, scratch};
+use crate::common::flow::flow;
+use crate::common::{ok, read, refuses_all, scratch};
 use serde_json::Value;
 
 /// The three uploads that carry domain statistics (the f16 semantic one was exported without

@@ -13,9 +13,7 @@
 //!   as long as the count said: `fil inspect` hung). The fuzzer's artifact was lost with its
 //!   machine; this input rebuilds it from the `slow-unit` one, the same bytes at its first page.
 
-mod common;
-
-use common::{fil, fil_within, scratch};
+use crate::common::{fil, fil_within, scratch};
 use std::path::PathBuf;
 use std::time::Duration;
 

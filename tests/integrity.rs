@@ -7,8 +7,6 @@
 //! without a panic or an abort, leaving no file behind, or, where the damage touches no byte a reader
 //! uses, gives exactly what the undamaged input gives.
 
-mod common;
-
 use std::collections::BTreeSet;
 use std::fs::File;
 use std::path::{Path, PathBuf};
@@ -23,7 +21,7 @@ use parquet::arrow::ArrowWriter;
 use parquet::file::metadata::KeyValue;
 use parquet::file::properties::WriterProperties;
 
-use common::{fil, listing, mkdir, ok, read, record, refuses_all, scratch};
+use crate::common::{fil, listing, mkdir, ok, read, record, refuses_all, scratch};
 
 // ---------------------------------------------------------------------------------------------------------
 // Running the binary: `common` (`refuses_all`: a clean failure naming every needle, nothing left behind)

@@ -5,28 +5,12 @@
 //! Without those Python packages the test prints a SKIP line and passes, unless `FIL_REQUIRE_INTEROP=1`,
 //! which turns their absence into a failure (CI sets it).
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
+use crate::common::{python_or_skip, repo_root};
+
 const PIP: &str = "pip install mcap pyarrow safetensors duckdb numpy";
-
-fn repo_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
-
-/// Whether python3 can import every tool the checker uses; `Err` says why not.
-fn python_tools() -> Result<(), String> {
-    let out = Command::new("python3")
-        .args(["-c", "import mcap, pyarrow, duckdb, safetensors, numpy"])
-        .output()
-        .map_err(|e| format!("cannot run python3: {e}"))?;
-    if out.status.success() {
-        Ok(())
-    } else {
-        Err(String::from_utf8_lossy(&out.stderr).trim().to_owned())
-    }
-}
 
 fn fil(dir: &Path, args: &[&str]) -> Output {
     let out = Command::new(env!("CARGO_BIN_EXE_fil"))
@@ -58,15 +42,11 @@ fn check(dir: &Path, args: &[&str]) -> Output {
 
 #[test]
 fn cli_artifacts_read_back_by_standard_tools() {
-    if let Err(why) = python_tools() {
-        if std::env::var("FIL_REQUIRE_INTEROP").as_deref() == Ok("1") {
-            panic!("FIL_REQUIRE_INTEROP=1 but the Python tools are missing ({why}): {PIP}");
-        }
-        // Straight to stderr, past libtest's capture of `eprintln!`, so the skip is seen.
-        let _ = writeln!(
-            std::io::stderr(),
-            "SKIP cli_artifacts_read_back_by_standard_tools: Python tools missing ({why}); {PIP}"
-        );
+    if !python_or_skip(
+        "mcap, pyarrow, duckdb, safetensors, numpy",
+        PIP,
+        "cli_artifacts_read_back_by_standard_tools",
+    ) {
         return;
     }
     let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("interop");
@@ -215,6 +195,18 @@ fn cli_artifacts_read_back_by_standard_tools() {
             "eval.parquet",
         ],
     );
+    fil(
+        d,
+        &[
+            "predict",
+            "--model",
+            "model.safetensors",
+            "--data",
+            "robot.parquet",
+            "-o",
+            "preds.parquet",
+        ],
+    );
 
     let args = [
         "--episode",
@@ -235,6 +227,8 @@ fn cli_artifacts_read_back_by_standard_tools() {
         "eval.parquet",
         "--table",
         "model.log.parquet",
+        "--table",
+        "preds.parquet",
     ];
     let out = check(d, &args);
     let (stdout, stderr) = (
@@ -247,7 +241,7 @@ fn cli_artifacts_read_back_by_standard_tools() {
     );
     assert_eq!(
         stdout.lines().filter(|l| l.starts_with("ok ")).count(),
-        9,
+        10,
         "{stdout}"
     );
     println!("{stdout}");

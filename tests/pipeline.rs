@@ -5,13 +5,11 @@
 //! way a user runs it, at the smallest sizes that exercise every stage (32x64 images, short drives, one
 //! epoch).
 
-mod common;
-
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Output;
 
-use common::{inspect, mkdir, ok, read, scratch};
+use crate::common::{inspect, mkdir, ok, read, scratch};
 use serde_json::Value;
 
 /// Every path a pipeline's stages declare in `outs` (params and matrix values substituted), and the number

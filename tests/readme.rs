@@ -37,8 +37,6 @@
 //! snippet, or adds one that cannot run, fails the test. It prints every block it skipped, and
 //! every line it left out, with the reason.
 
-mod common;
-
 use std::fmt::Write as _;
 use std::io::{Read, Write};
 use std::os::unix::process::CommandExt;
@@ -46,8 +44,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::flow::flow;
-use common::scratch;
+use crate::common::flow::flow;
+use crate::common::scratch;
 
 /// What a `needs` marker may name: the file (or folder) put in the block's folder, the artifact
 /// of the shared flow (`common::flow`) it is a copy of, and what that is.

@@ -3,9 +3,7 @@
 //! read before writing anything; a frame's pixels do not depend on the frames rendered beside it
 //! (frames render a chunk at a time, a frame per thread).
 
-mod common;
-
-use common::{fil, inspect, ok, record, scratch, SIZE};
+use crate::common::{fil, inspect, ok, record, scratch, SIZE};
 use fil_formats::{read_episode, FrameReader, Sensor};
 
 #[test]

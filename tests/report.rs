@@ -3,22 +3,20 @@
 //! seeds and the diagnostics; and `fil report` on the evaluation results of the shared flow
 //! (`common::flow`).
 
-mod common;
-
 use std::path::{Path, PathBuf};
 
 use fil_formats::{write_eval, EvalRow};
 
 /// A fresh scratch folder with an empty `results/` inside.
 fn scratch(name: &str) -> PathBuf {
-    let dir = common::scratch(name);
-    common::mkdir(&dir, "results");
+    let dir = crate::common::scratch(name);
+    crate::common::mkdir(&dir, "results");
     dir
 }
 
 /// Runs `fil report results -o report` in `dir` and returns report.md.
 fn report(dir: &Path) -> String {
-    common::ok(dir, &["report", "results", "-o", "report"]);
+    crate::common::ok(dir, &["report", "results", "-o", "report"]);
     std::fs::read_to_string(dir.join("report/report.md")).expect("report.md")
 }
 
@@ -311,15 +309,15 @@ fn report_shows_memorisation_when_rows_mark_training_worlds() {
 
 #[test]
 fn report_without_table1_results_has_no_table1() {
-    let d = common::flow::flow();
-    let only = common::scratch("e2e-report-table2");
+    let d = crate::common::flow::flow();
+    let only = crate::common::scratch("e2e-report-table2");
     std::fs::copy(
         d.join("results/table2.parquet"),
         only.join("table2.parquet"),
     )
     .expect("copy");
-    common::ok(&only, &["report", "table2.parquet", "-o", "report"]);
-    let md = String::from_utf8(common::read(&only.join("report/report.md"))).expect("UTF-8");
+    crate::common::ok(&only, &["report", "table2.parquet", "-o", "report"]);
+    let md = String::from_utf8(crate::common::read(&only.join("report/report.md"))).expect("UTF-8");
     assert!(md.contains("## Table 2"), "{md}");
     assert!(
         !md.contains("## Table 1"),
@@ -330,13 +328,13 @@ fn report_without_table1_results_has_no_table1() {
 /// `fil report DIR DIR/file` (or `.` and a subfolder) counts each results file once.
 #[test]
 fn report_counts_each_results_file_once() {
-    let d = common::flow::flow();
-    let once = common::scratch("e2e-report-once");
-    common::ok(
+    let d = crate::common::flow::flow();
+    let once = crate::common::scratch("e2e-report-once");
+    crate::common::ok(
         d,
         &["report", "results", "-o", &once.join("r").to_string_lossy()],
     );
-    common::ok(
+    crate::common::ok(
         d,
         &[
             "report",

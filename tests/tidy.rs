@@ -1,13 +1,13 @@
-//! The map stays true (issue 33): every `tests/*.rs` file is declared as a `[[test]]` of
-//! `fil-cli/Cargo.toml` (an undeclared file never runs, and nothing else says so) and named in
-//! ARCHITECTURE.md, and every module a crate declares (`mod x;`, `pub mod x;`, ... in its
+//! The map stays true (issue 33): every `tests/*.rs` file is a module of the one test binary,
+//! `tests/integration.rs` (fil-cli's only `[[test]]`: an undeclared file never runs, and nothing
+//! else says so), and named in ARCHITECTURE.md, and every module a crate declares (`mod x;`, `pub mod x;`, ... in its
 //! `src/lib.rs` or `src/main.rs` and in each folder module's `mod.rs`) is named, in backticks, in
 //! that crate's section of ARCHITECTURE.md. Reads files only; runs nothing.
 
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 
-/// The workspace root (this file is `tests/tidy.rs`, compiled as a test of `fil-cli`).
+/// The workspace root (this file is `tests/tidy.rs`, compiled into fil-cli's test binary).
 fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
         .parent()
@@ -139,8 +139,10 @@ fn declares_mods_of_every_visibility_and_skips_inline_ones() {
 #[test]
 fn every_test_file_is_declared_and_named_in_the_architecture() {
     let root = root();
+    // The one end-to-end test binary: fil-cli's only `[[test]]`, `tests/integration.rs`, whose
+    // `mod` lines are the test files that run.
     let manifest = toml_of(&root.join("fil-cli/Cargo.toml"));
-    let declared: BTreeSet<PathBuf> = manifest
+    let declared: Vec<PathBuf> = manifest
         .get("test")
         .and_then(|t| t.as_array())
         .expect("fil-cli/Cargo.toml declares [[test]] targets")
@@ -148,6 +150,13 @@ fn every_test_file_is_declared_and_named_in_the_architecture() {
         .filter_map(|t| t.get("path")?.as_str())
         .map(|p| normalise(&root.join("fil-cli").join(p)))
         .collect();
+    let binary = root.join("tests/integration.rs");
+    assert_eq!(
+        declared,
+        std::slice::from_ref(&binary),
+        "fil-cli/Cargo.toml must declare exactly one [[test]], path = \"../tests/integration.rs\""
+    );
+    let modules: BTreeSet<String> = declared_mods(&read(&binary)).into_iter().collect();
     let doc = read(&root.join("ARCHITECTURE.md"));
     let tests_section = section(&doc, "tests/");
     let in_section = backticked(tests_section);
@@ -160,19 +169,19 @@ fn every_test_file_is_declared_and_named_in_the_architecture() {
         .collect();
     files.sort();
     assert!(
-        !files.is_empty(),
-        "no tests/*.rs found under {}",
+        files.len() > 1,
+        "no test files found under {}",
         root.display()
     );
 
     let mut problems = Vec::new();
     for f in &files {
         let name = f.file_name().unwrap().to_string_lossy().into_owned();
-        if !declared.contains(&normalise(f)) {
+        let module = name.trim_end_matches(".rs");
+        if f != &binary && !modules.contains(module) {
             problems.push(format!(
-                "tests/{name} is not declared in fil-cli/Cargo.toml (add [[test]] name = \"{}\", \
-                 path = \"../tests/{name}\"), so it never runs",
-                name.trim_end_matches(".rs")
+                "tests/{name} is not a module of tests/integration.rs (add `mod {module};`), so it \
+                 never runs"
             ));
         }
         let full = format!("tests/{name}");
@@ -180,6 +189,13 @@ fn every_test_file_is_declared_and_named_in_the_architecture() {
             problems.push(format!(
                 "tests/{name} is not named in ARCHITECTURE.md (as `{name}` in its `tests/` \
                  section, or as `{full}`)"
+            ));
+        }
+    }
+    for m in &modules {
+        if m != "common" && !files.contains(&root.join(format!("tests/{m}.rs"))) {
+            problems.push(format!(
+                "tests/integration.rs declares `mod {m};` but there is no tests/{m}.rs"
             ));
         }
     }

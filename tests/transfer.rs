@@ -2,10 +2,8 @@
 //! layers are retrained, and the from-scratch baseline's conv layers are its own; checked on the model
 //! files of the shared flow (`common::flow`, the real binary at 32x64), read by hand.
 
-mod common;
-
-use common::flow::flow;
-use common::safetensors::read_safetensors;
+use crate::common::flow::flow;
+use crate::common::safetensors::read_safetensors;
 
 #[test]
 fn transfer_keeps_the_guides_conv_tensors_bitwise() {

@@ -12,6 +12,7 @@ mod pipeline;
 mod plot;
 mod preview;
 mod progress;
+mod rusage;
 
 use clap::{Parser, Subcommand};
 
@@ -36,10 +37,14 @@ enum Command {
     Record(cmd::record::RecordArgs),
     /// Re-render recorded moments into a Parquet frame dataset (one or several sensors).
     Render(cmd::render::RenderArgs),
+    /// Datasets from outside the simulator: `import ros2` turns ROS 2 bags into a frame dataset.
+    Import(cmd::import::ImportArgs),
     /// Behavioural cloning on a robot's private data (role `private`).
     TrainLocal(fil_steps::train::TrainLocalArgs),
     /// Keep only the parameters that leave the robot (the upload to the cloud).
     ExportWeights(fil_steps::export::ExportArgs),
+    /// Write a policy as an ONNX graph (opset 17) that takes the raw image as the dataset stores it.
+    ExportOnnx(cmd::onnx::ExportOnnxArgs),
     /// Label the cloud's scenes with the fused (median) outputs of the uploaded models.
     FuseLabel(fil_steps::fuse::FuseArgs),
     /// Train the cloud's guide policy for one sensor on fused labels (role `guide`).
@@ -52,6 +57,8 @@ enum Command {
     Robot(fil_steps::robot::RobotArgs),
     /// Closed-loop drives scored challenge by challenge.
     Evaluate(cmd::evaluate::EvaluateArgs),
+    /// A policy's steering for every frame of a dataset (a Parquet table).
+    Predict(fil_steps::predict::PredictArgs),
     /// The paper's tables and figures from a folder of results.
     Report(cmd::report::ReportArgs),
     /// PNG contact sheet of world styles × weathers (RGB | depth | semantic).
@@ -59,7 +66,10 @@ enum Command {
     /// Describe any FIL artifact.
     Inspect(cmd::inspect::InspectArgs),
     /// Run a pipeline file make-style, with a content-hash cache.
-    Run(pipeline::RunArgs),
+    Run(pipeline::RunCommand),
+    /// The worker side of `fil run --executor ray`: `fil stage exec --store URL --task KEY`.
+    #[command(hide = true)]
+    Stage(pipeline::StageArgs),
     /// Throughput benchmarks.
     Bench(cmd::bench::BenchArgs),
 }
@@ -172,21 +182,25 @@ fn main() -> std::process::ExitCode {
     let result = match &cli.command {
         Command::Record(a) => cmd::record::run(a),
         Command::Render(a) => cmd::render::run(a),
+        Command::Import(a) => cmd::import::run(a),
         Command::TrainLocal(a) => step(fil_steps::train::train_local(a)),
         Command::ExportWeights(a) => step(fil_steps::export::run(&fil_steps::export::ExportArgs {
             no_verify: cli.no_verify,
             ..a.clone()
         })),
+        Command::ExportOnnx(a) => cmd::onnx::run(a),
         Command::FuseLabel(a) => step(fil_steps::fuse::run(a)),
         Command::TrainGuide(a) => step(fil_steps::train::train_guide(a)),
         Command::Transfer(a) => step(fil_steps::train::transfer(a)),
         Command::Cloud(a) => cmd::cloud::run(a),
         Command::Robot(a) => step(fil_steps::robot::run(a)),
         Command::Evaluate(a) => cmd::evaluate::run(a),
+        Command::Predict(a) => step(fil_steps::predict::predict(a).map(|_| ())),
         Command::Report(a) => cmd::report::run(a),
         Command::Inspect(a) => cmd::inspect::run(a),
         Command::Preview(a) => cmd::preview::run(a),
-        Command::Run(a) => pipeline::run(a),
+        Command::Run(a) => pipeline::run_command(a),
+        Command::Stage(a) => pipeline::stage(a),
         Command::Bench(a) => cmd::bench::run(a),
     };
     match result {

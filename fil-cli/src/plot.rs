@@ -1,5 +1,6 @@
 //! Charts for evaluations and reports, drawn with `plotters`: PNG (bitmap, rendered with the bundled
-//! DejaVu Sans font) and SVG. Every chart is written atomically.
+//! DejaVu Sans font) and SVG. Every chart is written atomically. What a report's charts show comes
+//! from `fil_steps::report::charts`; this module only draws them.
 
 use anyhow::{anyhow, Context, Result};
 use plotters::coord::Shift;
@@ -17,13 +18,8 @@ fn ensure_font() {
     });
 }
 
-/// One named series of (x, y) points.
-pub struct Series {
-    /// Legend label.
-    pub label: String,
-    /// Points in x order.
-    pub points: Vec<(f64, f64)>,
-}
+/// One named series of (x, y) points: the library's, so a report's charts come as data.
+pub use fil_steps::report::Series;
 
 const COLOURS: [RGBColor; 8] = [
     RGBColor(31, 119, 180),

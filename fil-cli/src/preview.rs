@@ -1,5 +1,6 @@
 //! PNG contact sheets: sample frames laid out in a grid, each sensor coloured for viewing
-//! (RGB as is, depth through a colour map, semantic ids through CARLA's CityScapes palette).
+//! (RGB as is, depth through fil-sim's colour map, semantic ids through CARLA's CityScapes palette:
+//! the colours of `fil preview`'s sheet).
 
 use anyhow::{Context, Result};
 use fil_formats::Sensor;
@@ -39,24 +40,11 @@ pub fn tile(sensor: Sensor, height: u32, width: u32, raw: &[u8]) -> Tile {
             for i in 0..px {
                 let b = [raw[i * 4], raw[i * 4 + 1], raw[i * 4 + 2], raw[i * 4 + 3]];
                 let d = f32::from_le_bytes(b);
-                rgb[i * 3..i * 3 + 3].copy_from_slice(&depth_colour(d));
+                rgb[i * 3..i * 3 + 3].copy_from_slice(&fil_sim::depth_colour(d));
             }
         }
     }
     Tile { height, width, rgb }
-}
-
-/// Maps metric depth to a colour: near = warm/bright, far = dark blue; no return = black.
-pub fn depth_colour(d: f32) -> [u8; 3] {
-    if !d.is_finite() || d <= 0.0 {
-        return [0, 0, 0];
-    }
-    // Log scale between 1 m and 120 m.
-    let t = ((d.max(1.0).ln()) / 120f32.ln()).clamp(0.0, 1.0);
-    let r = (255.0 * (1.0 - t).powf(0.8)) as u8;
-    let g = (255.0 * (1.0 - (2.0 * t - 1.0).abs()).max(0.0)) as u8;
-    let b = (255.0 * t.powf(0.7) * 0.8) as u8;
-    [r, g, b]
 }
 
 /// Writes tiles as a PNG grid (rows of equally sized tiles), with a 2-pixel gap.
@@ -109,8 +97,14 @@ mod tests {
     }
 
     #[test]
-    fn depth_colours_differ_with_distance() {
-        assert_ne!(depth_colour(2.0), depth_colour(80.0));
-        assert_eq!(depth_colour(f32::INFINITY), [0, 0, 0]);
+    fn depth_tiles_use_the_simulators_colour_map() {
+        let raw: Vec<u8> = [2.0f32, 80.0, f32::INFINITY]
+            .iter()
+            .flat_map(|d| d.to_le_bytes())
+            .collect();
+        let t = tile(Sensor::Depth, 1, 3, &raw);
+        assert_eq!(&t.rgb[0..3], &fil_sim::depth_colour(2.0));
+        assert_ne!(&t.rgb[0..3], &t.rgb[3..6]);
+        assert_eq!(&t.rgb[6..9], &[0, 0, 0]);
     }
 }

@@ -12,6 +12,7 @@ use crate::error::{FormatError, Result};
 use crate::frames::{FrameReader, DATASET_METADATA_KEY};
 use crate::model::{model_hash, read_model_integrity};
 use crate::pq;
+use crate::predictions::{read_predictions, PREDICTIONS_KIND};
 use crate::tables::{
     parse_table_json, read_eval, read_fusion, read_traffic, read_train_log, EVAL_KIND, FUSION_KIND,
     TABLE_METADATA_KEY, TRAFFIC_KIND, TRAIN_LOG_KIND,
@@ -105,6 +106,7 @@ pub fn inspect(path: &Path) -> Result<Inspection> {
                     EVAL_KIND => read_eval(path)?.0.len(),
                     TRAIN_LOG_KIND => read_train_log(path)?.0.len(),
                     TRAFFIC_KIND => read_traffic(path)?.0.len(),
+                    PREDICTIONS_KIND => read_predictions(path)?.0.len(),
                     other => {
                         return Err(FormatError::bad_metadata(
                             path,
@@ -117,6 +119,7 @@ pub fn inspect(path: &Path) -> Result<Inspection> {
                     FUSION_KIND => "fusion",
                     EVAL_KIND => "eval",
                     TRAFFIC_KIND => "traffic",
+                    PREDICTIONS_KIND => "predictions",
                     _ => "train-log",
                 };
                 (

@@ -24,6 +24,7 @@ pub mod json;
 pub mod model;
 mod pages;
 mod pq;
+pub mod predictions;
 pub mod sensor;
 pub mod tables;
 
@@ -46,6 +47,7 @@ pub use model::{
     model_hash, read_model, read_model_integrity, write_model, Integrity, ModelMeta, NamedTensor,
     Role, StoreDtype, MODEL_FORMAT_VERSION,
 };
+pub use predictions::{read_predictions, write_predictions, PredictionRow};
 pub use sensor::Sensor;
 pub use tables::{
     read_eval, read_fusion, read_traffic, read_train_log, write_eval, write_fusion, write_traffic,

@@ -195,7 +195,7 @@ pub struct TrafficRow {
 }
 
 /// The `fil.table` document of a table (without its content hash, which [`write_table`] adds).
-fn table_json(
+pub(crate) fn table_json(
     path: &Path,
     kind: &str,
     fixed: Vec<(&str, Value)>,
@@ -321,7 +321,7 @@ pub(crate) fn table_hash(
     Ok(crate::hash::hex(&h.finalize()))
 }
 
-fn write_table(
+pub(crate) fn write_table(
     path: &Path,
     schema: Arc<Schema>,
     cols: Vec<ArrayRef>,
@@ -346,8 +346,8 @@ fn write_table(
 }
 
 /// A table as read by [`read_table`], its content not yet checked against its hash.
-struct ReadTable {
-    batches: Vec<RecordBatch>,
+pub(crate) struct ReadTable {
+    pub(crate) batches: Vec<RecordBatch>,
     /// The `fil.table` document.
     obj: Map<String, Value>,
     /// The file's schema (every batch has it; an empty table may have no batch).
@@ -358,7 +358,7 @@ impl ReadTable {
     /// Checks the stored content hash against the content read (after the caller has checked the
     /// values, so a bad value is reported as such) and returns the document without it. A table
     /// without one is refused unless hash checks are skipped.
-    fn verified(self, path: &Path) -> Result<(Vec<RecordBatch>, Map<String, Value>)> {
+    pub(crate) fn verified(self, path: &Path) -> Result<(Vec<RecordBatch>, Map<String, Value>)> {
         let ReadTable {
             batches,
             mut obj,
@@ -394,7 +394,11 @@ again, or read it unchecked with --no-verify",
 /// Reads a table of `kind`: checks the metadata and the columns `(name, type)`, and returns the
 /// batches, the table JSON object and the schema, for the caller to check the values and then the
 /// content hash ([`ReadTable::verified`]).
-fn read_table(path: &Path, kind: &str, columns: &[(String, DataType)]) -> Result<ReadTable> {
+pub(crate) fn read_table(
+    path: &Path,
+    kind: &str,
+    columns: &[(String, DataType)],
+) -> Result<ReadTable> {
     let (file, meta) = pq::open(path)?;
     let json = pq::kv_value(&meta, TABLE_METADATA_KEY).ok_or_else(|| FormatError::NoMetadata {
         path: path.to_path_buf(),
@@ -448,7 +452,7 @@ pub(crate) fn parse_table_json(path: &Path, json: &str) -> Result<Map<String, Va
     Ok(obj)
 }
 
-fn extra_of(mut obj: Map<String, Value>, reserved: &[&str]) -> Value {
+pub(crate) fn extra_of(mut obj: Map<String, Value>, reserved: &[&str]) -> Value {
     obj.remove("kind");
     obj.remove("schema_version");
     for k in reserved {
@@ -656,19 +660,19 @@ const EVAL_TRAINING_WORLD: (&str, DataType, bool) = ("training_world", DataType:
 /// The second added column: what stood in the lane of an obstacle challenge (optional on read).
 const EVAL_OBSTACLE_KIND: (&str, DataType, bool) = ("obstacle_kind", DataType::Utf8, true);
 
-fn owned(cols: &[(&str, DataType, bool)]) -> Vec<(String, DataType, bool)> {
+pub(crate) fn owned(cols: &[(&str, DataType, bool)]) -> Vec<(String, DataType, bool)> {
     cols.iter()
         .map(|(n, t, b)| (n.to_string(), t.clone(), *b))
         .collect()
 }
 
-fn spec_of(cols: &[(&str, DataType, bool)]) -> Vec<(String, DataType)> {
+pub(crate) fn spec_of(cols: &[(&str, DataType, bool)]) -> Vec<(String, DataType)> {
     cols.iter()
         .map(|(n, t, _)| (n.to_string(), t.clone()))
         .collect()
 }
 
-fn check_nulls(c: &Columns<'_>, cols: &[(&str, DataType, bool)]) -> Result<()> {
+pub(crate) fn check_nulls(c: &Columns<'_>, cols: &[(&str, DataType, bool)]) -> Result<()> {
     for (n, _, nullable) in cols {
         if !nullable {
             c.no_nulls(n)?;

@@ -1,15 +1,23 @@
-//! Closed-loop evaluation: many drives of trained policies in lockstep with batched inference
-//! ([`drive_all`]), the worlds a model was trained on ([`training_worlds`]), and the per-model ×
-//! weather summary as text ([`summary_table`]).
+//! Closed-loop evaluation, `fil evaluate`: the models to drive ([`load_models`]), the worlds of a
+//! [`Plan`] with the expert's times through them ([`Plan::course`]), every (model, weather, world)
+//! drive in lockstep with batched inference ([`drive_all`]), the drives' outcomes as evaluation
+//! rows with their totals and traces ([`closed_loop`]), the results table ([`write_results`]),
+//! the worlds a model was trained on ([`training_worlds`]), and the per-model × weather summary as
+//! text ([`summary_table`]). The offline metrics of `--data` are [`crate::offline`]'s.
 
 use crate::driver::PolicyDriver;
 use crate::error::{Context, Result};
 use crate::sensors::frame_bytes;
-use crate::stats::Summary;
-use fil_sim::{DriveConfig, DriveReport, DriveState, ExpertTimes, World};
+use crate::stats::{summarise, DriveTotals, Summary};
+use fil_formats::{write_eval, EvalRow, FrameReader, ModelMeta};
+use fil_sim::{
+    CameraConfig, Degradation, DriveConfig, DriveReport, DriveState, ExpertTimes, ObstacleKind,
+    Style, Weather, World, WorldSpec,
+};
 use fil_train::Policy;
 use rayon::prelude::*;
-use std::collections::BTreeSet;
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
 
 /// One closed-loop drive of an evaluation.
 pub struct Drive<'w> {
@@ -178,4 +186,259 @@ pub fn summary_table(s: &[Summary]) -> String {
         ));
     }
     out
+}
+
+/// A model to evaluate: its policy, its metadata and the worlds it was trained on.
+pub struct Candidate {
+    /// The policy that steers.
+    pub policy: Policy,
+    /// Its metadata (id, role, sensor, provenance).
+    pub meta: ModelMeta,
+    /// The `(style, world seed)` worlds its training data came from ([`training_worlds`]).
+    pub trained_on: BTreeSet<(String, u64)>,
+}
+
+/// Loads the models to evaluate, in order; a model id given twice is refused (the results are
+/// told apart by it).
+pub fn load_models(paths: &[PathBuf]) -> Result<Vec<Candidate>> {
+    let mut models: Vec<Candidate> = Vec::new();
+    for m in paths {
+        let (policy, meta) = Policy::load(m).with_context(|| format!("loading {}", m.display()))?;
+        if models.iter().any(|c| c.meta.model_id == meta.model_id) {
+            crate::bail!(
+                "{}: model id `{}` is given twice",
+                m.display(),
+                meta.model_id
+            );
+        }
+        let trained_on =
+            training_worlds(&meta).with_context(|| format!("reading {}", m.display()))?;
+        models.push(Candidate {
+            policy,
+            meta,
+            trained_on,
+        });
+    }
+    Ok(models)
+}
+
+/// Opens the labelled frames of the offline metrics and checks them in full (the stored content
+/// hash and every value) before any drive.
+pub fn open_data(path: &Path) -> Result<FrameReader> {
+    let reader = FrameReader::open(path).with_context(|| format!("opening {}", path.display()))?;
+    reader
+        .verify()
+        .with_context(|| format!("verifying {}", path.display()))?;
+    Ok(reader)
+}
+
+/// What an evaluation drives: every model in every weather through every world of one style.
+#[derive(Clone, Debug)]
+pub struct Plan {
+    /// The worlds' style.
+    pub style: Style,
+    /// The worlds' seeds, one drive each.
+    pub seeds: Vec<u64>,
+    /// The weathers.
+    pub weathers: Vec<Weather>,
+    /// How depth and semantic images degrade under weather.
+    pub degradation: Degradation,
+    /// Laps per drive.
+    pub laps: u32,
+    /// The policies' control rate (Hz).
+    pub control_hz: f64,
+}
+
+/// The worlds of a [`Plan`], one per seed, with the expert's times through each world's
+/// challenges (the judge's turn time-outs), measured once per world for all of its drives.
+pub struct Course {
+    worlds: Vec<World>,
+    experts: Vec<ExpertTimes>,
+}
+
+impl Plan {
+    /// Generates the plan's worlds and measures the expert through them.
+    pub fn course(&self) -> Result<Course> {
+        let worlds: Vec<World> = self
+            .seeds
+            .iter()
+            .map(|s| {
+                World::generate(&WorldSpec::new(self.style, *s))
+                    .with_context(|| format!("generating {} seed {s}", self.style))
+            })
+            .collect::<Result<_>>()?;
+        let experts = worlds.iter().map(fil_sim::measure_expert_times).collect();
+        Ok(Course { worlds, experts })
+    }
+
+    /// Every (model, weather, world) drive of `models` models, in the fixed order the results
+    /// are gathered in, whatever the batching.
+    fn jobs(&self, models: usize) -> Vec<(usize, usize, usize)> {
+        let (nw, ns) = (self.weathers.len(), self.seeds.len());
+        (0..models)
+            .flat_map(|m| (0..nw).flat_map(move |w| (0..ns).map(move |s| (m, w, s))))
+            .collect()
+    }
+
+    /// How many drives `models` models make.
+    pub fn drives(&self, models: usize) -> usize {
+        models * self.weathers.len() * self.seeds.len()
+    }
+}
+
+/// One control step of a drive's trace: (time, the driver's steer, the expert's steer).
+pub type Step = (f64, f32, f32);
+
+/// The steering trace of one model in one weather: its drive through the first world.
+pub struct Trace {
+    /// Index of the model among the evaluated ones.
+    pub model: usize,
+    /// The weather.
+    pub weather: Weather,
+    /// Its steps.
+    pub steps: Vec<Step>,
+}
+
+/// The outcomes of an evaluation's drives.
+pub struct ClosedLoop {
+    /// One row per challenge passed or failed, per lap, in drive order.
+    pub rows: Vec<EvalRow>,
+    /// Interventions, distance and simulated time per (model id, weather).
+    pub totals: BTreeMap<(String, String), DriveTotals>,
+    /// One trace per model × weather, in that order.
+    pub traces: Vec<Trace>,
+}
+
+impl ClosedLoop {
+    /// The per-model × weather summary.
+    pub fn summary(&self) -> Vec<Summary> {
+        summarise(&self.rows, &self.totals)
+    }
+}
+
+/// The name an evaluation table gives an obstacle kind (`car`, `pedestrian`, `cones`, `barrier`).
+pub fn obstacle_name(kind: ObstacleKind) -> String {
+    serde_json::to_value(kind)
+        .ok()
+        .and_then(|v| v.as_str().map(str::to_string))
+        .unwrap_or_default()
+}
+
+/// Drives every model of `models` in every weather of `plan` through every world of `course`
+/// ([`drive_all`], up to `cars` cars in lockstep, on the current rayon pool), and scores each
+/// challenge as a row; `done` is called once per finished drive.
+pub fn closed_loop(
+    plan: &Plan,
+    models: &[Candidate],
+    course: &Course,
+    cars: usize,
+    done: impl Fn() + Sync,
+) -> Result<ClosedLoop> {
+    let jobs = plan.jobs(models.len());
+    let drives: Vec<Drive> = jobs
+        .iter()
+        .map(|&(m, w, s)| {
+            let Candidate { policy, meta, .. } = &models[m];
+            let spec = policy.spec();
+            Ok(Drive {
+                policy: m,
+                world: &course.worlds[s],
+                expert: &course.experts[s],
+                cfg: DriveConfig {
+                    seed: plan.seeds[s],
+                    laps: plan.laps,
+                    weather: plan.weathers[w],
+                    degradation: plan.degradation,
+                    camera: CameraConfig::new(spec.input_height, spec.input_width)?,
+                    sensor: policy.sensor(),
+                    control_hz: plan.control_hz,
+                },
+                what: format!(
+                    "driving {} in {} {} seed {}",
+                    meta.model_id, plan.style, plan.weathers[w], plan.seeds[s]
+                ),
+            })
+        })
+        .collect::<Result<_>>()?;
+    let policies: Vec<&Policy> = models.iter().map(|c| &c.policy).collect();
+    let reports = drive_all(&policies, &drives, cars, done)?;
+    let style = plan.style.to_string();
+    let mut rows = Vec::new();
+    let mut totals: BTreeMap<(String, String), DriveTotals> = BTreeMap::new();
+    let mut traces: Vec<Trace> = Vec::new();
+    for (&(m, w, s), report) in jobs.iter().zip(reports) {
+        let Candidate {
+            meta, trained_on, ..
+        } = &models[m];
+        let (seed, weather) = (plan.seeds[s], plan.weathers[w]);
+        let training_world = trained_on.contains(&(style.clone(), seed));
+        let t = totals
+            .entry((meta.model_id.clone(), weather.to_string()))
+            .or_default();
+        t.interventions += u64::from(report.interventions);
+        t.distance_m += report.distance_m;
+        t.sim_time_s += report.sim_time_s;
+        let per = report.distance_m / report.outcomes.len().max(1) as f64;
+        let challenges = course.worlds[s].challenges();
+        for o in &report.outcomes {
+            let obstacle_kind = challenges
+                .iter()
+                .find(|c| c.id == o.challenge_id)
+                .and_then(|c| c.obstacle_kind)
+                .map(obstacle_name);
+            rows.push(EvalRow {
+                model_id: meta.model_id.clone(),
+                sensor: meta.sensor.name().to_string(),
+                role: meta.role.to_string(),
+                style: style.clone(),
+                seed,
+                weather: weather.to_string(),
+                lap: o.lap,
+                challenge_kind: o.kind.name().to_string(),
+                challenge_id: o.challenge_id,
+                passed: o.passed,
+                failure_reason: o.reason.clone(),
+                distance_m: per,
+                training_world,
+                obstacle_kind,
+            });
+        }
+        // The first world's trace stands for each model × weather (the jobs run through the
+        // worlds innermost, so the traces come in model × weather order).
+        if s == 0 {
+            traces.push(Trace {
+                model: m,
+                weather,
+                steps: report.trace,
+            });
+        }
+    }
+    Ok(ClosedLoop {
+        rows,
+        totals,
+        traces,
+    })
+}
+
+/// Writes the results table: the rows, and in its document the plan, the totals, the summary
+/// and the offline metrics (model id → [`crate::offline::OfflineMetrics::to_json`]).
+pub fn write_results(
+    path: &Path,
+    plan: &Plan,
+    results: &ClosedLoop,
+    summary: &[Summary],
+    offline: &serde_json::Map<String, serde_json::Value>,
+) -> Result<()> {
+    let extra = serde_json::json!({
+        "style": plan.style.to_string(),
+        "seeds": plan.seeds,
+        "laps": plan.laps,
+        "degradation": plan.degradation,
+        "totals": results.totals.iter().map(|((m, w), t)| serde_json::json!({"model_id": m, "weather": w, "totals": t})).collect::<Vec<_>>(),
+        "summary": summary,
+        "offline": offline,
+    });
+    write_eval(path, &results.rows, extra)
+        .with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
 }

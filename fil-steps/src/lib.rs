@@ -1,7 +1,9 @@
-//! The FIL steps as typed functions, shared by the `fil` command line and by services: the
-//! knowledge fusion of the robots' models over the cloud's scenes ([`fuse`]), the three training
-//! steps ([`train`]: private, guide, transfer), the upload ([`export`]), closed-loop evaluation
-//! and its statistics ([`evaluate`], [`stats`]), and the online loop of the paper's Algorithm 1
+//! The FIL steps as typed functions, shared by the `fil` command line and by services: recording
+//! and rendering ([`record`], [`render`]), the knowledge fusion of the robots' models over the
+//! cloud's scenes ([`fuse`]), the three training steps ([`train`]: private, guide, transfer), the
+//! upload ([`export`]), closed-loop evaluation, offline metrics, predictions and their statistics
+//! ([`evaluate`], [`offline`], [`predict`], [`stats`]), the paper's tables ([`report`]), and the
+//! online loop of the paper's Algorithm 1
 //! over an exchange ([`cloud`] with [`generation`] and [`replay`], [`robot`], the traffic they book
 //! in [`traffic`]).
 //!
@@ -20,8 +22,13 @@ pub mod export;
 pub mod fuse;
 pub mod generation;
 mod guide;
+pub mod offline;
+pub mod predict;
 pub mod progress;
+pub mod record;
+pub mod render;
 pub mod replay;
+pub mod report;
 pub mod robot;
 pub mod sensors;
 pub mod stats;

@@ -4,7 +4,8 @@
 //! [`proxy`], HTTP proxies in front of a store's server; [`safetensors`], model files read by hand;
 //! [`stores`], the cloud stores (S3, Azure) the exchange and fleet tests run on.
 //!
-//! Each test file is its own crate and uses a subset, hence the `dead_code` allowance.
+//! A test that needs none of the cloud stores or proxies (a build without them, a filter that runs one
+//! module) leaves some unused, hence the `dead_code` allowance.
 #![allow(dead_code)]
 
 pub mod fleet;
@@ -231,6 +232,36 @@ pub fn generations(ex: &Exchange, sensor: &str) -> Vec<GenerationManifest> {
         .into_iter()
         .map(|n| ex.generation(sensor, n).expect("a generation"))
         .collect()
+}
+
+/// The repository's root (fil-cli's parent folder), where `tests/interop/*.py` and `scripts/` are.
+pub fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+/// Whether `python3` imports every one of `modules` (`"onnx, onnxruntime"`), for a test that runs the
+/// standard Python tools: `true` when it does; otherwise `false` after a SKIP line naming `test`,
+/// what is missing and the `pip` line that installs it, or a panic under `FIL_REQUIRE_INTEROP=1`
+/// (CI), where a missing package is a failure.
+pub fn python_or_skip(modules: &str, pip: &str, test: &str) -> bool {
+    let probe = Command::new("python3")
+        .args(["-c", &format!("import {modules}")])
+        .output();
+    let why = match probe {
+        Ok(out) if out.status.success() => return true,
+        Ok(out) => String::from_utf8_lossy(&out.stderr).trim().to_owned(),
+        Err(e) => format!("cannot run python3: {e}"),
+    };
+    if std::env::var("FIL_REQUIRE_INTEROP").as_deref() == Ok("1") {
+        panic!("FIL_REQUIRE_INTEROP=1 but Python packages are missing ({why}): {pip}");
+    }
+    // Straight to stderr, past libtest's capture of `eprintln!`, so the skip is seen.
+    use std::io::Write;
+    let _ = writeln!(
+        std::io::stderr(),
+        "SKIP {test}: Python packages missing ({why}); {pip}"
+    );
+    false
 }
 
 /// A fresh scratch folder under cargo's per-target temporary directory, emptied first.

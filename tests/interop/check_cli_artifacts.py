@@ -17,7 +17,7 @@ Tools (pip install mcap pyarrow safetensors duckdb numpy):
     mean/std recomputed from the decoded pixels against the dataset's own stats;
   - safetensors: tensor names, shapes and dtypes against the single canonical `fil` metadata key and
     against `inspect` (parameter and tensor counts);
-  - pyarrow and duckdb: small tables (fusion, eval, train-log): fil.table kv metadata and row counts.
+  - pyarrow and duckdb: small tables (fusion, eval, train-log, predictions): fil.table kv metadata and row counts.
 
 Exits 0 when everything matches, 1 with a message naming the file and the mismatch otherwise.
 """
@@ -262,6 +262,14 @@ def check_table(fil: str, path: Path):
         (bad,) = con.execute(
             "SELECT count(*) FROM read_parquet(?) WHERE label < -1 OR label > 1", [str(path)]).fetchone()
         expect(bad == 0, path, f"{bad} fused labels outside [-1, 1]")
+    if t["kind"] == "predictions":
+        cols = pq.ParquetFile(path).schema_arrow.names
+        want = ["scene_id", "episode_index", "frame_index", "timestamp_ns", "steering", "expert_steering"]
+        expect(cols == want, path, f"columns {cols}, want {want}")
+        (bad,) = con.execute(
+            "SELECT count(*) FROM read_parquet(?) WHERE steering < -1 OR steering > 1 OR steering IS NULL",
+            [str(path)]).fetchone()
+        expect(bad == 0, path, f"{bad} predictions outside [-1, 1]")
     return f"{path.name}: {t['kind']}, {n} rows"
 
 

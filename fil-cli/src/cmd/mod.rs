@@ -4,7 +4,9 @@
 pub mod bench;
 pub mod cloud;
 pub mod evaluate;
+pub mod import;
 pub mod inspect;
+pub mod onnx;
 pub mod preview;
 pub mod record;
 pub mod render;

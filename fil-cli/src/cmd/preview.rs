@@ -4,7 +4,7 @@ use crate::args::{parse_list, parse_size};
 use crate::{preview, progress};
 use anyhow::{Context, Result};
 use clap::Args;
-use fil_sim::{CameraConfig, Degradation, Style, Weather, WorldSpec};
+use fil_sim::{CameraConfig, Degradation, Style, Weather, WeatherKind, WorldSpec};
 use std::path::PathBuf;
 
 /// Arguments of `fil preview`.
@@ -40,10 +40,7 @@ pub fn run(a: &PreviewArgs) -> Result<()> {
         })?
     };
     let weathers: Vec<Weather> = if a.weathers == "all" {
-        ["clear", "rain", "snow", "fog", "dust"]
-            .iter()
-            .map(|w| w.parse::<Weather>())
-            .collect::<Result<_, _>>()?
+        WeatherKind::ALL.map(Weather::new).to_vec()
     } else {
         parse_list(&a.weathers, "weather", |s| {
             s.parse::<Weather>().map_err(|e| anyhow::anyhow!("{e}"))

@@ -87,6 +87,41 @@ mod interrupt {
         }
     }
 
+    /// The signal that interrupted a runner whose stages are remote jobs (0: none yet).
+    static FLAGGED: AtomicI32 = AtomicI32::new(0);
+
+    /// The handler of a runner whose stages are remote jobs: it only notes the signal, and the
+    /// stage threads stop their jobs (HTTP calls, which a handler cannot make). A second signal
+    /// leaves at once.
+    extern "C" fn on_signal_flag(sig: i32) {
+        if FLAGGED.swap(sig, Ordering::SeqCst) != 0 {
+            let msg = b"\nfil run: interrupted again; left without waiting for the jobs to stop\n";
+            // SAFETY: write and _exit are async-signal-safe; the buffer outlives the call.
+            unsafe {
+                write(2, msg.as_ptr(), msg.len());
+                _exit(128 + sig);
+            }
+        }
+    }
+
+    /// Installs the noting handler for SIGINT and SIGTERM instead (once per process).
+    pub fn install_flag() {
+        static ONCE: Once = Once::new();
+        ONCE.call_once(|| {
+            let handler = on_signal_flag as extern "C" fn(i32) as usize;
+            // SAFETY: the handler only makes async-signal-safe calls.
+            unsafe {
+                signal(SIGINT, handler);
+                signal(SIGTERM, handler);
+            }
+        });
+    }
+
+    /// The signal the noting handler saw (0: none).
+    pub fn flagged() -> i32 {
+        FLAGGED.load(Ordering::SeqCst)
+    }
+
     /// Installs the handler for SIGINT and SIGTERM (once per process).
     pub fn install() {
         static ONCE: Once = Once::new();
@@ -459,13 +494,24 @@ pub struct Options {
     pub force: BTreeSet<usize>,
 }
 
-/// A failed stage run.
-struct Failure {
-    what: String,
-    stderr_tail: Vec<String>,
+/// Whether a runner of remote jobs was interrupted (its stage threads then stop their jobs).
+pub fn interrupted() -> bool {
+    #[cfg(unix)]
+    return interrupt::flagged() != 0;
+    #[cfg(not(unix))]
+    return false;
 }
 
-type StageResult = std::result::Result<BTreeMap<String, String>, Failure>;
+/// A failed stage run.
+pub struct Failure {
+    /// What went wrong, in one line.
+    pub what: String,
+    /// The last lines the stage wrote to stderr.
+    pub stderr_tail: Vec<String>,
+}
+
+/// A stage run's outs and their hashes, or why it failed.
+pub type StageResult = std::result::Result<BTreeMap<String, String>, Failure>;
 
 /// Runs the stale stages of `pipeline` in dependency order, at most `opts.jobs` at once. Of the
 /// stages ready to start, the one heading the longest chain of stages ([`Graph::height`]) goes
@@ -481,13 +527,32 @@ pub fn execute(
     opts: &Options,
     rep: &Arc<Reporter>,
 ) -> Result<Summary> {
+    execute_on(pipeline, graph, opts, rep, None)
+}
+
+/// [`execute`], with the stages run as Ray jobs where `ray` is given (the runner's graph, order,
+/// lock and `-j` unchanged: `-j` is then the number of jobs in flight).
+pub fn execute_on(
+    pipeline: &Pipeline,
+    graph: &Graph,
+    opts: &Options,
+    rep: &Arc<Reporter>,
+    ray: Option<Arc<super::ray::Ray>>,
+) -> Result<Summary> {
     let lock_path = pipeline.lock_path();
     let cache_path = pipeline.hash_cache_path();
     let mut lock = Lock::load(&lock_path)?;
     #[cfg(unix)]
-    interrupt::install();
+    if ray.is_some() {
+        interrupt::install_flag();
+    } else {
+        interrupt::install();
+    }
+    // Remote stages start no process here for a warden to stop.
     #[cfg(target_os = "linux")]
-    interrupt::warden::start();
+    if ray.is_none() {
+        interrupt::warden::start();
+    }
     let hasher = Arc::new(Hasher::new(&pipeline.dir, &cache_path));
     let stages = &pipeline.stages;
     let n = stages.len();
@@ -531,7 +596,7 @@ pub fn execute(
     };
 
     loop {
-        while fatal.is_none() && running < jobs {
+        while fatal.is_none() && running < jobs && !interrupted() {
             let Some((_, i)) = ready.pop_first() else {
                 break;
             };
@@ -574,25 +639,27 @@ pub fn execute(
                         .into_iter()
                         .filter_map(|(k, v)| v.map(|v| (k, v)))
                         .collect();
-                    pending.insert(
-                        i,
-                        StageLock {
-                            cmd: stage.cmd_record.clone(),
-                            deps,
-                            outs: BTreeMap::new(),
-                            params: stage.params.clone(),
-                            tool: checked.tool.clone(),
-                        },
-                    );
-                    let (stage, dir, hasher, rep, tx) = (
+                    let entry = StageLock {
+                        cmd: stage.cmd_record.clone(),
+                        deps,
+                        outs: BTreeMap::new(),
+                        params: stage.params.clone(),
+                        tool: checked.tool.clone(),
+                    };
+                    pending.insert(i, entry.clone());
+                    let (stage, dir, hasher, rep, tx, ray) = (
                         stage.clone(),
                         pipeline.dir.clone(),
                         hasher.clone(),
                         rep.clone(),
                         tx.clone(),
+                        ray.clone(),
                     );
                     std::thread::spawn(move || {
-                        let result = run_stage(&stage, &dir, &hasher, &rep);
+                        let result = match &ray {
+                            Some(ray) => ray.run_stage(&stage, &entry, &dir, &hasher, &rep),
+                            None => run_stage(&stage, &dir, &hasher, &rep),
+                        };
                         // The receiver outlives every worker; a send error cannot happen.
                         let _ = tx.send((i, result));
                     });
@@ -648,6 +715,14 @@ pub fn execute(
         }
     }
     drop(tx);
+    #[cfg(unix)]
+    if ray.is_some() && interrupt::flagged() != 0 {
+        let _ = hasher.save(&cache_path);
+        eprintln!(
+            "\nfil run: interrupted; stopped the Ray jobs in flight (nothing is recorded for them)"
+        );
+        std::process::exit(128 + interrupt::flagged());
+    }
     for (i, o) in outcome.iter().enumerate() {
         if let Some(o) = o {
             summary.outcomes.insert(stages[i].name.clone(), *o);

@@ -37,14 +37,23 @@
 //!   identical does not rerun its dependants (early cutoff). File hashes are cached by (size,
 //!   mtime, inode) in `PIPELINE.hashes`. Folders hash recursively in sorted order.
 //! * A failing stage blocks its dependants; independent stages continue; the run exits non-zero.
+//! * `--executor ray --ray-address http://HOST:8265 --store URL` runs each stage as a Ray job
+//!   (see [`ray`]), its deps and outs carried by the object store ([`store`]) to and from
+//!   `fil stage exec` on the workers ([`worker`]); a stage's optional `cpus` and `gpus` (numbers)
+//!   are what its job reserves (1 CPU by default). The lock is the one a local run writes.
 
 mod exec;
 mod graph;
 mod lock;
 mod progress;
+mod ray;
 mod spec;
+mod store;
 #[cfg(test)]
 mod tests;
+mod worker;
+
+pub use worker::{run as stage, StageArgs};
 
 use std::collections::BTreeSet;
 use std::path::PathBuf;
@@ -56,6 +65,7 @@ use anyhow::{bail, Context, Result};
 use exec::{Options, Outcome};
 use graph::Graph;
 use progress::Reporter;
+use ray::{Ray, RayOptions};
 use spec::Pipeline;
 
 /// Arguments of `fil run`.
@@ -88,9 +98,70 @@ pub struct RunArgs {
     pub seed: Option<u64>,
 }
 
-/// Runs `fil run`: loads and checks the pipeline, then prints the graph (`--dag`), the stale
-/// stages (`--status`), the plan (`--dry-run`), or runs the stale stages.
+/// `fil run`'s arguments: the pipeline's ([`RunArgs`]) and where its stages run.
+#[derive(clap::Args, Debug, Clone)]
+pub struct RunCommand {
+    #[command(flatten)]
+    pub run: RunArgs,
+    #[command(flatten)]
+    pub executor: ExecutorArgs,
+}
+
+/// Where `fil run`'s stages run.
+#[derive(clap::Args, Debug, Clone)]
+pub struct ExecutorArgs {
+    /// Where the stages run: here, or each as a job on a Ray cluster (needs --ray-address and
+    /// --store; the fil binary must be on the workers, see --ray-fil).
+    #[arg(long, value_enum, default_value_t = ExecutorKind::Local)]
+    pub executor: ExecutorKind,
+    /// The Ray dashboard's address for --executor ray, e.g. http://127.0.0.1:8265. A token in
+    /// RAY_AUTH_TOKEN is sent as `Authorization: Bearer`.
+    #[arg(long, value_name = "URL")]
+    pub ray_address: Option<String>,
+    /// The object store that carries deps and outs between the runner and the Ray workers:
+    /// file:///folder (or a path), s3://bucket/prefix, gs://..., az://...
+    #[arg(long, value_name = "URL")]
+    pub store: Option<String>,
+    /// The fil command the Ray jobs run on the workers: a name on their PATH, or a path there.
+    /// It must be the same build as this fil.
+    #[arg(long, value_name = "PATH", default_value = "fil")]
+    pub ray_fil: String,
+}
+
+/// Where `fil run` runs the stages.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ExecutorKind {
+    /// As child processes of the runner.
+    Local,
+    /// As Ray jobs (Ray's Jobs REST API), files through the object store.
+    Ray,
+}
+
+impl Default for ExecutorArgs {
+    fn default() -> Self {
+        ExecutorArgs {
+            executor: ExecutorKind::Local,
+            ray_address: None,
+            store: None,
+            ray_fil: "fil".into(),
+        }
+    }
+}
+
+/// Runs `fil run` with its executor arguments (see [`run_on`]).
+pub fn run_command(cmd: &RunCommand) -> Result<()> {
+    run_on(&cmd.run, &cmd.executor)
+}
+
+/// Runs `fil run` with the local executor (see [`run_on`]).
+#[cfg(test)]
 pub fn run(args: &RunArgs) -> Result<()> {
+    run_on(args, &ExecutorArgs::default())
+}
+
+/// Runs `fil run`: loads and checks the pipeline, then prints the graph (`--dag`), the stale
+/// stages (`--status`), the plan (`--dry-run`), or runs the stale stages, here or on Ray.
+pub fn run_on(args: &RunArgs, exec_args: &ExecutorArgs) -> Result<()> {
     if args.jobs == 0 {
         bail!("-j/--jobs must be at least 1");
     }
@@ -116,13 +187,43 @@ pub fn run(args: &RunArgs) -> Result<()> {
         return Ok(());
     }
 
+    let ray = match exec_args.executor {
+        ExecutorKind::Local => {
+            if exec_args.ray_address.is_some() || exec_args.store.is_some() {
+                bail!("--ray-address and --store are for --executor ray");
+            }
+            None
+        }
+        ExecutorKind::Ray => {
+            let (Some(address), Some(store)) = (&exec_args.ray_address, &exec_args.store) else {
+                bail!(
+                    "--executor ray needs --ray-address http://HOST:8265 (the Ray dashboard) and \
+                     --store URL (file:///folder, s3://bucket/prefix, ...)"
+                );
+            };
+            let ray = Ray::connect(&RayOptions {
+                address: address.clone(),
+                store: store.clone(),
+                worker_fil: exec_args.ray_fil.clone(),
+                logs: pipeline.lock_path().with_extension("ray-logs"),
+            })?;
+            Some(Arc::new(ray))
+        }
+    };
+
     let t0 = Instant::now();
     let rep = Arc::new(Reporter::auto());
+    if let Some(ray) = &ray {
+        rep.line(&format!("executor: {}", ray.describe()));
+    }
     let opts = Options {
         jobs: args.jobs,
         force,
     };
-    let summary = exec::execute(&pipeline, &graph, &opts, &rep)?;
+    let summary = match ray {
+        None => exec::execute(&pipeline, &graph, &opts, &rep)?,
+        ray => exec::execute_on(&pipeline, &graph, &opts, &rep, ray)?,
+    };
     let failed = summary.with(Outcome::Failed);
     let blocked = summary.with(Outcome::Blocked);
     rep.line(&format!(

@@ -65,6 +65,11 @@ pub struct Stage {
     /// The `fil` binary when the command runs it (`${fil}`): an implicit dep, so a new build of
     /// the toolkit reruns the stages it would compute differently.
     pub tool: Option<String>,
+    /// CPUs a remote executor reserves for the stage (`cpus = 2`; `None`: its default, one).
+    /// Not part of the cache key: resources do not change what a stage computes.
+    pub cpus: Option<f64>,
+    /// GPUs a remote executor reserves for the stage (`gpus = 1`; `None`: none).
+    pub gpus: Option<f64>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -91,6 +96,8 @@ struct RawStage {
     #[serde(default)]
     matrix: toml::Table,
     desc: Option<String>,
+    cpus: Option<f64>,
+    gpus: Option<f64>,
 }
 
 /// Flat params: nested tables become dotted names (`[params.train] epochs = 3` -> `train.epochs`).
@@ -308,6 +315,13 @@ fn expand_stage(base: &str, raw: &RawStage, params: &Params, fil: &str) -> Resul
     if cmd_items.is_empty() {
         bail!("cmd is empty");
     }
+    for (what, value) in [("cpus", raw.cpus), ("gpus", raw.gpus)] {
+        if let Some(v) = value {
+            if !(v.is_finite() && v >= 0.0) {
+                bail!("{what} = {v}: expected a number of at least 0");
+            }
+        }
+    }
     for name in &raw.params {
         if !params.contains_key(name) {
             bail!(
@@ -453,6 +467,8 @@ fn resolve_stage(
         outs: outs_sorted,
         params: read,
         tool,
+        cpus: raw.cpus,
+        gpus: raw.gpus,
     })
 }
 
@@ -836,6 +852,26 @@ mod tests {
             "params_file = \"p.toml\"\n[params]\nn = 1\n[stages.s]\ncmd = [\"echo\", \"${n}\"]\n";
         let p = parse(&path, text, &[], None, Path::new("fil")).unwrap();
         assert_eq!(p.stages[0].cmd, ["echo", "2"]);
+    }
+
+    #[test]
+    fn cpus_and_gpus_are_optional_non_negative_numbers() {
+        let p = parse_str(
+            r#"
+            [stages.a]
+            cmd = ["true"]
+            cpus = 2
+            gpus = 0.5
+            [stages.b]
+            cmd = ["true"]
+            "#,
+        )
+        .unwrap();
+        assert_eq!((p.stages[0].cpus, p.stages[0].gpus), (Some(2.0), Some(0.5)));
+        assert_eq!((p.stages[1].cpus, p.stages[1].gpus), (None, None));
+        let err = parse_str("[stages.a]\ncmd = [\"true\"]\ncpus = -1\n").unwrap_err();
+        assert!(format!("{err:#}").contains("cpus = -1"), "{err:#}");
+        assert!(parse_str("[stages.a]\ncmd = [\"true\"]\ngpus = \"1\"\n").is_err());
     }
 
     #[test]

@@ -243,15 +243,15 @@ fn measure(exe: &Path, dir: &Path, name: &str, args: &[String]) -> Result<Measur
     let err_file = std::fs::File::create(&err_path)
         .with_context(|| format!("creating {}", err_path.display()))?;
     let t0 = Instant::now();
-    let child = Command::new(exe)
+    let mut child = Command::new(exe)
         .args(args)
         .stdin(Stdio::null())
         .stdout(Stdio::null())
         .stderr(err_file)
         .spawn()
         .with_context(|| format!("starting {}", exe.display()))?;
-    let (status, peak_bytes) =
-        wait_rusage(child.id()).with_context(|| format!("waiting for `fil {}`", args.join(" ")))?;
+    let (status, peak_bytes) = crate::rusage::wait_rusage(&mut child)
+        .with_context(|| format!("waiting for `fil {}`", args.join(" ")))?;
     let wall_s = t0.elapsed().as_secs_f64();
     if status != 0 {
         let text = std::fs::read_to_string(&err_path).unwrap_or_default();
@@ -271,37 +271,6 @@ fn measure(exe: &Path, dir: &Path, name: &str, args: &[String]) -> Result<Measur
         );
     }
     Ok(Measured { peak_bytes, wall_s })
-}
-
-/// Waits for child `pid` with `wait4`: (exit code, or 128 + the signal that killed it; peak RSS
-/// in bytes of the child and of the descendants it waited for).
-fn wait_rusage(pid: u32) -> Result<(i32, u64)> {
-    let pid = libc::pid_t::try_from(pid).context("process id out of range")?;
-    let mut status: libc::c_int = 0;
-    // SAFETY: an all-zero rusage is a valid value of the plain C struct.
-    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
-    loop {
-        // SAFETY: `status` and `usage` are valid for writes for the duration of the call; `pid`
-        // is our own child, not yet waited for (std's Child is never waited on).
-        let r = unsafe { libc::wait4(pid, &mut status, 0, &mut usage) };
-        if r == pid {
-            break;
-        }
-        let e = std::io::Error::last_os_error();
-        if e.kind() != std::io::ErrorKind::Interrupted {
-            return Err(e).context("wait4");
-        }
-    }
-    let code = if libc::WIFEXITED(status) {
-        libc::WEXITSTATUS(status)
-    } else if libc::WIFSIGNALED(status) {
-        128 + libc::WTERMSIG(status)
-    } else {
-        -1
-    };
-    // Linux reports ru_maxrss in KiB.
-    let peak = u64::try_from(usage.ru_maxrss).unwrap_or(0) * 1024;
-    Ok((code, peak))
 }
 
 /// Samples per wall second of the last epoch in training log `log`.
