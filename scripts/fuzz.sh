@@ -9,6 +9,8 @@
 #        FUZZ_SEED=S scripts/fuzz.sh ... fixes libFuzzer's seed (with RUNS: the same inputs every time, as in CI)
 #        FUZZ_PROFILE=smoke scripts/fuzz.sh ... builds the targets with fuzz/Cargo.toml's smoke profile (opt-level 1,
 #                                 no debug info: a shorter cold build for CI's few thousand executions; default release)
+#        FUZZ_BUILD_ONLY=1 scripts/fuzz.sh  builds the targets and stops (CI builds them in the background, niced,
+#                                 while the tests run; the fuzzing run after it finds them built)
 #
 # Seeds come from the `fil` binary (FIL, default target/debug/fil, which the script builds with
 # `cargo build -p fil-cli` when it is missing and FIL is not set):
@@ -39,6 +41,7 @@ export RUSTFLAGS="-Cpasses=sancov-module -Cllvm-args=-sanitizer-coverage-level=4
 -Cllvm-args=-sanitizer-coverage-trace-compares --cfg fuzzing -Cdebug-assertions -Coverflow-checks"
 PROFILE="${FUZZ_PROFILE:-release}"
 (cd "$ROOT/fuzz" && cargo +nightly build --profile "$PROFILE" --target "$TRIPLE" --bins --quiet)
+[ "${FUZZ_BUILD_ONLY:-}" = 1 ] && exit 0
 BIN="$ROOT/fuzz/target/$TRIPLE/$PROFILE"
 
 # Seeds, once per checkout (fuzz/corpus is ignored by git).
