@@ -17,7 +17,7 @@
 # a short episode log, a small three-sensor frame dataset, an evaluation table, a training log,
 # fused labels and a model. A crash is saved under fuzz/artifacts/TARGET/ and fails the script; found
 # crashes become regression inputs in fuzz/regressions/TARGET/ (replayed first by every run, and fed to the
-# real binary by tests/fuzz_regressions.rs). Prints, per target, executions and crashes.
+# real binary by tests/integration/fuzz_regressions.rs). Prints, per target, executions and crashes.
 #
 # packages: a nightly Rust toolchain (rustup toolchain install nightly); no Python.
 set -euo pipefail

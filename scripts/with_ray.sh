@@ -4,7 +4,7 @@
 # until the Jobs API answers and both nodes are alive, exports FIL_RAY_ADDRESS (the dashboard's
 # URL, for `fil run --executor ray --ray-address`) and RAY_API_SERVER_ADDRESS (the same, for the
 # `ray job` CLI), runs "$@", and stops both nodes. The cluster runs with RAY_AUTH_MODE=disabled
-# (no token); tests/ray.rs checks the token path against a stand-in server of its own.
+# (no token); tests/integration/ray.rs checks the token path against a stand-in server of its own.
 #
 # usage: scripts/with_ray.sh COMMAND [ARGS...]
 #   scripts/with_ray.sh cargo test -p fil-cli --test integration ray::

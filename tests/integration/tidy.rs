@@ -1,5 +1,5 @@
-//! The map stays true (issue 33): every `tests/*.rs` file is a module of the one test binary,
-//! `tests/integration.rs` (fil-cli's only `[[test]]`: an undeclared file never runs, and nothing
+//! The map stays true (issue 33): every `tests/integration/*.rs` file is a module of the one test
+//! binary, `tests/integration/main.rs` (fil-cli's only `[[test]]`: an undeclared file never runs, and nothing
 //! else says so), and named in ARCHITECTURE.md, and every module a crate declares (`mod x;`, `pub mod x;`, ... in its
 //! `src/lib.rs` or `src/main.rs` and in each folder module's `mod.rs`) is named, in backticks, in
 //! that crate's section of ARCHITECTURE.md. Reads files only; runs nothing.
@@ -7,7 +7,7 @@
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 
-/// The workspace root (this file is `tests/tidy.rs`, compiled into fil-cli's test binary).
+/// The workspace root (this file is `tests/integration/tidy.rs`, compiled into fil-cli's test binary).
 fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
         .parent()
@@ -130,7 +130,7 @@ fn declares_mods_of_every_visibility_and_skips_inline_ones() {
     assert!(names("cmd/bench/memory", "memory"));
     assert!(names("world/", "world"));
     assert!(names("pipeline/*", "pipeline"));
-    assert!(names("tests/tidy.rs", "tidy"));
+    assert!(names("tests/integration/tidy.rs", "tidy"));
     assert!(names("fil_steps::sensors", "sensors"));
     assert!(!names("bench_memory", "memory"));
     assert!(!names("memory_use", "memory"));
@@ -139,7 +139,7 @@ fn declares_mods_of_every_visibility_and_skips_inline_ones() {
 #[test]
 fn every_test_file_is_declared_and_named_in_the_architecture() {
     let root = root();
-    // The one end-to-end test binary: fil-cli's only `[[test]]`, `tests/integration.rs`, whose
+    // The one end-to-end test binary: fil-cli's only `[[test]]`, `tests/integration/main.rs`, whose
     // `mod` lines are the test files that run.
     let manifest = toml_of(&root.join("fil-cli/Cargo.toml"));
     let declared: Vec<PathBuf> = manifest
@@ -150,11 +150,11 @@ fn every_test_file_is_declared_and_named_in_the_architecture() {
         .filter_map(|t| t.get("path")?.as_str())
         .map(|p| normalise(&root.join("fil-cli").join(p)))
         .collect();
-    let binary = root.join("tests/integration.rs");
+    let binary = root.join("tests/integration/main.rs");
     assert_eq!(
         declared,
         std::slice::from_ref(&binary),
-        "fil-cli/Cargo.toml must declare exactly one [[test]], path = \"../tests/integration.rs\""
+        "fil-cli/Cargo.toml must declare exactly one [[test]], path = \"../tests/integration/main.rs\""
     );
     let modules: BTreeSet<String> = declared_mods(&read(&binary)).into_iter().collect();
     let doc = read(&root.join("ARCHITECTURE.md"));
@@ -162,8 +162,8 @@ fn every_test_file_is_declared_and_named_in_the_architecture() {
     let in_section = backticked(tests_section);
     let anywhere = backticked(&doc);
 
-    let mut files: Vec<PathBuf> = std::fs::read_dir(root.join("tests"))
-        .expect("listing tests/")
+    let mut files: Vec<PathBuf> = std::fs::read_dir(root.join("tests/integration"))
+        .expect("listing tests/integration/")
         .map(|e| e.expect("a folder entry").path())
         .filter(|p| p.is_file() && p.extension().is_some_and(|x| x == "rs"))
         .collect();
@@ -180,22 +180,22 @@ fn every_test_file_is_declared_and_named_in_the_architecture() {
         let module = name.trim_end_matches(".rs");
         if f != &binary && !modules.contains(module) {
             problems.push(format!(
-                "tests/{name} is not a module of tests/integration.rs (add `mod {module};`), so it \
-                 never runs"
+                "tests/integration/{name} is not a module of tests/integration/main.rs (add `mod {module};`), \
+                 so it never runs"
             ));
         }
-        let full = format!("tests/{name}");
+        let full = format!("tests/integration/{name}");
         if !in_section.contains(name.as_str()) && !anywhere.contains(full.as_str()) {
             problems.push(format!(
-                "tests/{name} is not named in ARCHITECTURE.md (as `{name}` in its `tests/` \
+                "tests/integration/{name} is not named in ARCHITECTURE.md (as `{name}` in its `tests/` \
                  section, or as `{full}`)"
             ));
         }
     }
     for m in &modules {
-        if m != "common" && !files.contains(&root.join(format!("tests/{m}.rs"))) {
+        if m != "common" && !files.contains(&root.join(format!("tests/integration/{m}.rs"))) {
             problems.push(format!(
-                "tests/integration.rs declares `mod {m};` but there is no tests/{m}.rs"
+                "tests/integration/main.rs declares `mod {m};` but there is no tests/integration/{m}.rs"
             ));
         }
     }

@@ -9,7 +9,7 @@
 //!   four rounds, each round's `fil robot` runs then `fil cloud serve --once --min-uploads 3`, and
 //!   every robot's `fil transfer --guide exchange+...` of the last generation: the real binary,
 //!   beside the same run through the proxy without faults;
-//! - the 100-robot fleet of `tests/fleet.rs` ([`common::fleet`]: robots from four threads, two
+//! - the 100-robot fleet of `tests/integration/fleet.rs` ([`common::fleet`]: robots from four threads, two
 //!   cloud workers, through `fil-steps`) in a child process: this test binary started again, its
 //!   `AWS_ENDPOINT` on the proxy (fil-steps opens exchanges from the process's variables).
 //!
@@ -328,7 +328,7 @@ fn status_reply(code: u32, head_request: bool) -> Vec<u8> {
     };
     let body = format!(
         "<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n<Error><Code>{s3_code}</Code><Message>{message} \
-         (injected by tests/faults.rs)</Message></Error>"
+         (injected by tests/integration/faults.rs)</Message></Error>"
     );
     let mut out = format!(
         "HTTP/1.1 {code} {reason}\r\nContent-Type: application/xml\r\nContent-Length: {}\r\n\r\n",
@@ -730,7 +730,7 @@ fn three_robots_four_rounds_through_five_percent_faults_on_s3() {
 }
 
 // ---------------------------------------------------------------------------------------------
-// The fleet (as tests/fleet.rs), in a child process: fil-steps opens its exchanges from the
+// The fleet (as tests/integration/fleet.rs), in a child process: fil-steps opens its exchanges from the
 // process's variables, so the fleet runs in this test binary started again ([`fleet_child`]) with
 // `AWS_ENDPOINT` on the proxy, while this process keeps the server's for reading back.
 

@@ -2,7 +2,7 @@
 //! driving the real binary (`CARGO_BIN_EXE_fil`), over the shared helpers of `common/`. One binary
 //! links once, builds the shared fixtures (`common::flow`, the fleet's data) once per run, and lets
 //! libtest overlap the long tests; run one feature with `cargo test -p fil-cli --test integration
-//! FEATURE::` (e.g. `ray::`, `fleet::`). `tidy.rs` checks that every `tests/*.rs` file is a `mod`
+//! FEATURE::` (e.g. `ray::`, `fleet::`). `tidy.rs` checks that every `tests/integration/*.rs` file is a `mod`
 //! here and named in ARCHITECTURE.md.
 
 mod common;
