@@ -778,27 +778,9 @@ fn run_stage(stage: &Stage, dir: &Path, hasher: &Hasher, rep: &Arc<Reporter>) ->
     });
 
     let bar = rep.spinner(&stage.name);
-    let mut tail: VecDeque<String> = VecDeque::with_capacity(STDERR_TAIL);
-    if let Some(stderr) = child.stderr.take() {
-        let mut reader = BufReader::new(stderr);
-        let mut raw = Vec::new();
-        while matches!(reader.read_until(b'\n', &mut raw), Ok(n) if n > 0) {
-            let text = String::from_utf8_lossy(&raw);
-            // Progress output separates updates with `\r`: keep the latest.
-            let line = text
-                .trim_end()
-                .rsplit('\r')
-                .next()
-                .unwrap_or("")
-                .to_string();
-            raw.clear();
-            bar.set_message(line.clone());
-            if tail.len() == STDERR_TAIL {
-                tail.pop_front();
-            }
-            tail.push_back(line);
-        }
-    }
+    let tail = stderr_tail(child.stderr.take(), |_, line| {
+        bar.set_message(line.to_string())
+    });
     let status = child.wait();
     let _ = forward.join();
     bar.finish_and_clear();
@@ -872,4 +854,35 @@ pub fn plan(
         out.push((i, reason));
     }
     Ok(out)
+}
+
+/// Reads a stage's stderr to its end, handing `seen` each raw line and its text (of a line that
+/// progress output rewrites with `\r`, the latest update), and returns the last [`STDERR_TAIL`]
+/// lines for the error of a stage that fails.
+pub(crate) fn stderr_tail(
+    stderr: Option<std::process::ChildStderr>,
+    mut seen: impl FnMut(&[u8], &str),
+) -> VecDeque<String> {
+    let mut tail: VecDeque<String> = VecDeque::with_capacity(STDERR_TAIL);
+    let Some(stderr) = stderr else {
+        return tail;
+    };
+    let mut reader = BufReader::new(stderr);
+    let mut raw = Vec::new();
+    while matches!(reader.read_until(b'\n', &mut raw), Ok(n) if n > 0) {
+        let text = String::from_utf8_lossy(&raw);
+        let line = text
+            .trim_end()
+            .rsplit('\r')
+            .next()
+            .unwrap_or("")
+            .to_string();
+        seen(&raw, &line);
+        raw.clear();
+        if tail.len() == STDERR_TAIL {
+            tail.pop_front();
+        }
+        tail.push_back(line);
+    }
+    tail
 }

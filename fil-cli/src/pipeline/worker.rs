@@ -8,8 +8,8 @@
 //! and, last, the task's result: output hashes, exit code, wall time, peak RSS, the stderr tail,
 //! the Ray node id and host. A stage that fails writes no result and exits with its status.
 
-use std::collections::{BTreeMap, VecDeque};
-use std::io::{BufRead, BufReader, Read, Write};
+use std::collections::BTreeMap;
+use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::Instant;
@@ -18,8 +18,6 @@ use anyhow::{bail, Context, Result};
 
 use super::store::{Known, Put, Store, TaskResult, SCHEMA};
 
-/// Lines of the stage's stderr kept in its result.
-const STDERR_TAIL: usize = 20;
 /// Most bytes of the stage's stdout kept in its result (the job's log has all of it).
 const STDOUT_MAX: usize = 16 << 20;
 
@@ -233,27 +231,10 @@ fn exec(args: &ExecArgs) -> Result<()> {
         let _ = echo.flush();
         kept
     });
-    let mut tail: VecDeque<String> = VecDeque::with_capacity(STDERR_TAIL);
-    if let Some(stderr) = child.stderr.take() {
-        let mut reader = BufReader::new(stderr);
-        let mut raw = Vec::new();
-        let mut echo = std::io::stderr();
-        while matches!(reader.read_until(b'\n', &mut raw), Ok(n) if n > 0) {
-            let _ = echo.write_all(&raw);
-            let text = String::from_utf8_lossy(&raw);
-            let line = text
-                .trim_end()
-                .rsplit('\r')
-                .next()
-                .unwrap_or("")
-                .to_string();
-            raw.clear();
-            if tail.len() == STDERR_TAIL {
-                tail.pop_front();
-            }
-            tail.push_back(line);
-        }
-    }
+    let mut echo = std::io::stderr();
+    let tail = super::exec::stderr_tail(child.stderr.take(), |raw, _| {
+        let _ = echo.write_all(raw);
+    });
     let (code, peak) = crate::rusage::wait_rusage(&mut child)?;
     let wall_s = started.elapsed().as_secs_f64();
     let stdout = out_thread.join().unwrap_or_default();
