@@ -177,7 +177,9 @@ outs = ["${out}/results/table2.parquet"]
     if table2:
         deps += ['"${out}/results/table2.parquet"'] + [f'"${{out}}/models/{r}_{s}_s${{train_seeds}}.log.parquet"' for r in ["standard", "transferred"] for s in SENSORS]
     # Pipelines sharing an output folder and a lock each write their own report.
-    rname, rdir = ("report", "report") if not lock else (f"report_{name.split('-')[-1]}", f"report-{name.split('-')[-1]}")
+    # (report_table1, report_table2; both fusion ablations: report_fusion.)
+    tail = name.split('-')[1] if name.startswith("ablation-") else name.split('-')[-1]
+    rname, rdir = ("report", "report") if not lock else (f"report_{tail}", f"report-{tail}")
     o.append(f"""# ---- The report: the paper's tables with counts and 95% intervals, Fig. 11 curves ----
 [stages.{rname}]
 cmd = ["${{fil}}", "report", {", ".join(deps)}, "-o", "${{out}}/{rdir}"]
@@ -360,23 +362,42 @@ outs = ["${{out}}/report/report.md"]""")
 # run once), fused by every rule; per rule, a guide per sensor and training seed and Table 1 on the same held-out seeds.
 # calibrated:30 labels 1 % of the quickstart's 3,000 cloud scenes, calibrated:300 10 %.
 FUSION_RULES = [("domain", "domain-median"), ("abstain", "abstain"), ("crh", "crh:10"), ("calibrated30", "calibrated:30"),
-                ("calibrated300", "calibrated:300"), ("oracle", "oracle")]
+                ("calibrated300", "calibrated:300"), ("stacked30", "stacked:30"), ("stacked300", "stacked:300"),
+                ("oracle", "oracle")]
 STYLES = ["town", "suburb", "industrial", "countryside", "downtown"]
 
-def ablation_fusion():
+# At paper scale (pipelines/ablation-fusion-paper.toml, sharing paper.lock with paper-table1.toml): 22,500 cloud
+# scenes, so calibrated:225 and stacked:225 label 1 %; every rule's controllers drive Table 1's nine held-out seeds
+# of every style, so the median's rows are paper-table1.toml's own (results/table1-<style>.parquet).
+PAPER_FUSION_RULES = [("stacked225", "stacked:225"), ("crh", "crh:10"), ("calibrated225", "calibrated:225"),
+                      ("domain", "domain-median"), ("abstain", "abstain"), ("oracle", "oracle")]
+
+def ablation_fusion(paper=False):
     """pipelines/ablation-fusion.toml: quickstart.toml's pipeline plus, for each fusion rule beside the median, its
-    fused labels, guides, Table 1 evaluation and report."""
-    # Every rule's controllers, the median's included, drive the same three held-out seeds of every style.
-    ps = params("../runs/quickstart", dagger_rounds=1, dagger_s=30, n_train_seeds=2, ablation_seeds="100,101,102")
-    text = pipeline("ablation-fusion", "Fusion ablation (issue 29): Table 1 for each knowledge-fusion rule, the quickstart's robots and cloud.",
-                    ps, table1=True, table2=False, lock="quickstart.lock")
-    # The shared stages must be byte-identical to quickstart.toml's; the report of this file is report_fusion.
+    fused labels, guides, Table 1 evaluation and report. paper=True: ablation-fusion-paper.toml, the same on
+    paper-table1.toml's pipeline."""
+    if paper:
+        ps = params("../runs/paper", n_robot_worlds=PAPER_ROBOT_WORLDS, n_cloud_worlds=PAPER_CLOUD_WORLDS,
+                    dagger_rounds=PAPER_DAGGER_ROUNDS, **PAPER)
+        ps["ablation_seeds"] = ps["table1_seeds"]
+        name, lock, rules = "ablation-fusion-paper", "paper.lock", PAPER_FUSION_RULES
+        title = "Fusion ablation at paper scale (issue 29): Table 1 for each knowledge-fusion rule, paper-table1.toml's robots and cloud."
+        shares = "paper-table1.toml"
+    else:
+        # Every rule's controllers, the median's included, drive the same three held-out seeds of every style.
+        ps = params("../runs/quickstart", dagger_rounds=1, dagger_s=30, n_train_seeds=2, ablation_seeds="100,101,102")
+        name, lock, rules = "ablation-fusion", "quickstart.lock", FUSION_RULES
+        title = "Fusion ablation (issue 29): Table 1 for each knowledge-fusion rule, the quickstart's robots and cloud."
+        shares = "quickstart.toml"
+    text = pipeline(name, title, ps, table1=True, table2=False, lock=lock)
+    # The shared stages must be byte-identical to the shared file's; the report of this file is report_fusion.
     text = text.replace("# Shares its lock with the other paper-*.toml: the stages they have in common run once.",
-                        "# Shares its lock with quickstart.toml: the stages they have in common run once.")
+                        f"# Shares its lock with {shares}: the stages they have in common run once.")
     o = [text]
     ups = lambda: ", ".join(f'"${{out}}/uploads/upload_{s}_s${{ts}}.safetensors"' for s, _, _ in ROBOTS)
     locals_ = [f'"${{out}}/models/private_{s}_s${{train_seeds}}.safetensors"' for s in ["rgb", "depth", "semantic"]]
-    for slug, rule in [("median", "median")] + FUSION_RULES:
+    # At paper scale the median's rows are Table 1's own (the same seeds): no stage of its own here.
+    for slug, rule in ([] if paper else [("median", "median")]) + rules:
         guides = [f'"${{out}}/models/guide-{slug}_{s}_s${{train_seeds}}.safetensors"' for s in ["rgb", "depth", "semantic"]]
         if slug == "median":
             # The quickstart's own fusion and guides, on the ablation's seeds.
@@ -542,7 +563,8 @@ if __name__ == "__main__":
             f.write(text)
     with open("online.toml", "w") as f:
         f.write(online())
-    with open("ablation-fusion.toml", "w") as f:
-        f.write(ablation_fusion().replace("\n[params]", "\n# Generated by pipelines/generate.py: edit it there and rerun `python3 pipelines/generate.py`.\n\n[params]", 1))
+    for name, paper in [("ablation-fusion", False), ("ablation-fusion-paper", True)]:
+        with open(f"{name}.toml", "w") as f:
+            f.write(ablation_fusion(paper).replace("\n[params]", "\n# Generated by pipelines/generate.py: edit it there and rerun `python3 pipelines/generate.py`.\n\n[params]", 1))
     with open("ablation-robots.toml", "w") as f:
         f.write(ablation_robots())

@@ -15,8 +15,8 @@ fused-label MAE with a 95 % interval (clean, and with one upload broken), the be
 rate of the guides and of the local controllers with Wilson intervals; an SVG chart of both beside OUT.md.
 
 usage: python3 scripts/fusion_ablation.py RUN_DIR [-o OUT.md]
-       RUN_DIR: the ablation's output folder (runs/quickstart), holding results/table1-<rule>-<style>.parquet
-       and cloud/fused[-<rule>]_s<seed>.quality.json
+       RUN_DIR: the ablation's output folder (runs/quickstart, or runs/paper for ablation-fusion-paper.toml),
+       holding results/table1-<rule>-<style>.parquet and cloud/fused[-<rule>]_s<seed>.quality.json
        python3 scripts/fusion_ablation.py --robots RUN_DIR [-o OUT.md]   (runs/ablation-robots)
 
 packages: pyarrow (pip install pyarrow).
@@ -80,9 +80,12 @@ def main():
     run = args[0]
     if robots:
         return robots_ablation(pq, run, out)
-    files = sorted(glob.glob(os.path.join(run, "results", "table1-*-*.parquet")))
-    if not files:
-        sys.exit(f"{run}/results holds no table1-<rule>-<style>.parquet: run pipelines/ablation-fusion.toml first")
+    # Every Table 1 file: the rule is in each row's model id, so the paper's own table1-<style>.parquet
+    # gives the median's rows of ablation-fusion-paper.toml.
+    files = sorted(glob.glob(os.path.join(run, "results", "table1-*.parquet")))
+    if not any(re.search(r"table1-[a-z0-9]+-[a-z]+\.parquet$", f) for f in files):
+        sys.exit(f"{run}/results holds no table1-<rule>-<style>.parquet: run pipelines/ablation-fusion.toml "
+                 "(or ablation-fusion-paper.toml) first")
     # outcome[(rule, sensor, seed)][(style, world, lap, challenge)] = (kind, passed)
     outcome = collections.defaultdict(dict)
     for f in files:

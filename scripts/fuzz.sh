@@ -30,11 +30,6 @@ SECS="${1:-30}"
 shift || true
 TARGETS=("$@")
 [ ${#TARGETS[@]} -gt 0 ] || TARGETS=(episode frames tables model pipeline lock)
-if [ -z "${FIL:-}" ]; then
-  FIL="$ROOT/target/debug/fil"
-  [ -x "$FIL" ] || (cd "$ROOT" && cargo build -p fil-cli --quiet)
-fi
-[ -x "$FIL" ] || { echo "fuzz.sh: no fil binary at $FIL (cargo build -p fil-cli, or set FIL)" >&2; exit 2; }
 TRIPLE="x86_64-unknown-linux-gnu"
 export RUSTFLAGS="-Cpasses=sancov-module -Cllvm-args=-sanitizer-coverage-level=4 \
 -Cllvm-args=-sanitizer-coverage-inline-8bit-counters -Cllvm-args=-sanitizer-coverage-pc-table \
@@ -43,6 +38,12 @@ PROFILE="${FUZZ_PROFILE:-release}"
 (cd "$ROOT/fuzz" && cargo +nightly build --profile "$PROFILE" --target "$TRIPLE" --bins --quiet)
 [ "${FUZZ_BUILD_ONLY:-}" = 1 ] && exit 0
 BIN="$ROOT/fuzz/target/$TRIPLE/$PROFILE"
+# The seeding binary (not needed to build: CI builds the targets while the workspace builds).
+if [ -z "${FIL:-}" ]; then
+  FIL="$ROOT/target/debug/fil"
+  [ -x "$FIL" ] || (cd "$ROOT" && cargo build -p fil-cli --quiet)
+fi
+[ -x "$FIL" ] || { echo "fuzz.sh: no fil binary at $FIL (cargo build -p fil-cli, or set FIL)" >&2; exit 2; }
 
 # Seeds, once per checkout (fuzz/corpus is ignored by git).
 SEEDS="$ROOT/fuzz/corpus"

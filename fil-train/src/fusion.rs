@@ -177,8 +177,18 @@ pub enum FusionMethod {
         iterations: u32,
     },
     /// Each teacher weighted per cluster by its error on `scenes` labelled cloud scenes (chosen
-    /// by the seed from the withheld truth): weight `1 / (MAE + 0.01)²`, the weighted median.
+    /// by the seed from the withheld truth): weight `1 / (MSE + 1e-4)`, the weighted mean (the
+    /// least-variance combination of independent errors).
     Calibrated {
+        /// Labelled scenes the cloud may use.
+        scenes: usize,
+    },
+    /// Stacking on `scenes` labelled cloud scenes (chosen as [`FusionMethod::Calibrated`]'s):
+    /// per cluster, the convex combination of the teachers (weights ≥ 0 summing to 1) with the
+    /// least squared error on the cluster's labelled scenes ([`simplex_least_squares`]), so
+    /// teachers wrong together in a cluster (correlated errors, a wrong majority) get no weight
+    /// there; the weighted mean.
+    Stacked {
         /// Labelled scenes the cloud may use.
         scenes: usize,
     },
@@ -194,7 +204,10 @@ impl FusionMethod {
 
     /// Whether the method reads the withheld truth (a calibration set, or the oracle).
     pub fn needs_truth(&self) -> bool {
-        matches!(self, Self::Calibrated { .. } | Self::Oracle)
+        matches!(
+            self,
+            Self::Calibrated { .. } | Self::Stacked { .. } | Self::Oracle
+        )
     }
 }
 
@@ -202,7 +215,7 @@ impl FromStr for FusionMethod {
     type Err = TrainError;
 
     /// Parses a [`FusionRule`], `domain-median`, `abstain[:SCORE,TAU]`, `crh[:ITERATIONS]`,
-    /// `calibrated:SCENES` or `oracle`.
+    /// `calibrated:SCENES`, `stacked:SCENES` or `oracle`.
     fn from_str(s: &str) -> Result<Self, TrainError> {
         let err = |detail: &str| rule_error(s, detail);
         let t = s.trim();
@@ -240,16 +253,20 @@ impl FromStr for FusionMethod {
                 }
                 Ok(Self::Crh { iterations: n })
             }
-            ("calibrated", Some(a)) => {
+            (m @ ("calibrated" | "stacked"), Some(a)) => {
                 let k: usize = a.parse().map_err(|_| err("SCENES is not a whole number"))?;
                 if k == 0 {
                     return Err(err("SCENES must be at least 1"));
                 }
-                Ok(Self::Calibrated { scenes: k })
+                Ok(if m == "calibrated" {
+                    Self::Calibrated { scenes: k }
+                } else {
+                    Self::Stacked { scenes: k }
+                })
             }
-            ("calibrated", None) => Err(err(
-                "calibrated takes the number of labelled scenes: calibrated:K",
-            )),
+            (m @ ("calibrated" | "stacked"), None) => Err(err(&format!(
+                "{m} takes the number of labelled scenes: {m}:K"
+            ))),
             ("oracle", None) => Ok(Self::Oracle),
             _ => t.parse::<FusionRule>().map(Self::Rule),
         }
@@ -265,6 +282,7 @@ impl fmt::Display for FusionMethod {
             Self::Abstain { score, tau } => write!(f, "abstain:{score},{tau}"),
             Self::Crh { iterations } => write!(f, "crh:{iterations}"),
             Self::Calibrated { scenes } => write!(f, "calibrated:{scenes}"),
+            Self::Stacked { scenes } => write!(f, "stacked:{scenes}"),
             Self::Oracle => write!(f, "oracle"),
         }
     }
@@ -322,6 +340,68 @@ pub fn weighted_mean(values: &[f32], weights: &[f64]) -> Result<f32, TrainError>
         .map(|(&v, &w)| f64::from(v) * w)
         .sum();
     Ok((sum / total) as f32)
+}
+
+/// The weights `w` (each ≥ 0, summing to 1) that minimise `Σᵢ (Σₖ wₖ xᵢₖ − yᵢ)²` over the rows
+/// `x` (one prediction per teacher) and labels `y`: projected gradient descent on the simplex
+/// from equal weights, step `1 / trace(XᵀX/n)` (at most the inverse of the largest eigenvalue),
+/// a fixed number of steps, so the same inputs give the same bits. Equal weights where there are
+/// no rows; a row of another width is an error.
+pub fn simplex_least_squares(x: &[Vec<f64>], y: &[f64]) -> Result<Vec<f64>, TrainError> {
+    let t = x.first().map_or(0, Vec::len);
+    if x.len() != y.len() || x.iter().any(|r| r.len() != t) {
+        return Err(TrainError::Fusion(format!(
+            "stacking needs one label per row and rows of one width ({} rows, {} labels)",
+            x.len(),
+            y.len()
+        )));
+    }
+    if t == 0 {
+        return Ok(Vec::new());
+    }
+    let mut w = vec![1.0 / t as f64; t];
+    if x.is_empty() {
+        return Ok(w);
+    }
+    let n = x.len() as f64;
+    let mut a = vec![vec![0.0; t]; t];
+    let mut b = vec![0.0; t];
+    for (r, &yi) in x.iter().zip(y) {
+        for j in 0..t {
+            b[j] += r[j] * yi / n;
+            for k in 0..t {
+                a[j][k] += r[j] * r[k] / n;
+            }
+        }
+    }
+    let trace: f64 = (0..t).map(|j| a[j][j]).sum();
+    if !(trace.is_finite() && trace > 0.0) {
+        return Ok(w);
+    }
+    let step = 1.0 / trace;
+    for _ in 0..20_000 {
+        let grad: Vec<f64> = (0..t)
+            .map(|j| (0..t).map(|k| a[j][k] * w[k]).sum::<f64>() - b[j])
+            .collect();
+        let moved: Vec<f64> = w.iter().zip(&grad).map(|(wi, g)| wi - step * g).collect();
+        w = project_to_simplex(&moved);
+    }
+    Ok(w)
+}
+
+/// The Euclidean projection of `v` onto the probability simplex (Duchi et al. 2008).
+fn project_to_simplex(v: &[f64]) -> Vec<f64> {
+    let mut u = v.to_vec();
+    u.sort_by(|a, b| b.total_cmp(a));
+    let (mut acc, mut theta) = (0.0, 0.0);
+    for (i, ui) in u.iter().enumerate() {
+        acc += ui;
+        let th = (acc - 1.0) / (i + 1) as f64;
+        if ui - th > 0.0 {
+            theta = th;
+        }
+    }
+    v.iter().map(|x| (x - theta).max(0.0)).collect()
 }
 
 /// What [`crh`] found: a label per scene (`None` where no teacher saw it) and each teacher's
@@ -551,6 +631,44 @@ mod tests {
 
     /// A teacher that guesses in one cluster of scenes and is right in the other: CRH trusts it
     /// less there only, and the labels stay with the steady pair.
+    #[test]
+    fn stacking_gives_no_weight_to_teachers_wrong_together() {
+        // Teacher 0 is the truth plus small noise; teachers 1 and 2 agree with each other and
+        // are wrong (a wrong majority: the median follows them).
+        let mut x = Vec::new();
+        let mut y = Vec::new();
+        for i in 0..60 {
+            let truth = ((i * 37) % 19) as f64 / 10.0 - 0.9;
+            let noise = if i % 2 == 0 { 0.01 } else { -0.01 };
+            let wrong = 0.3 - truth * 0.5;
+            x.push(vec![truth + noise, wrong, wrong + 0.02]);
+            y.push(truth);
+        }
+        let w = simplex_least_squares(&x, &y).unwrap();
+        assert!((w.iter().sum::<f64>() - 1.0).abs() < 1e-9, "{w:?}");
+        assert!(w.iter().all(|&v| v >= 0.0), "{w:?}");
+        assert!(w[0] > 0.97, "{w:?}");
+        // Equal weights without rows; rows of two widths are refused.
+        assert_eq!(simplex_least_squares(&[], &[]).unwrap(), Vec::<f64>::new());
+        assert!(simplex_least_squares(&[vec![1.0], vec![1.0, 2.0]], &[0.0, 0.0]).is_err());
+        assert!(simplex_least_squares(&[vec![1.0]], &[]).is_err());
+        // The same inputs, the same bits.
+        assert_eq!(simplex_least_squares(&x, &y).unwrap(), w);
+    }
+
+    #[test]
+    fn simplex_projection_sums_to_one() {
+        for v in [vec![0.2, 0.3, 0.5], vec![2.0, -1.0, 0.0], vec![-5.0, -5.0]] {
+            let p = project_to_simplex(&v);
+            assert!(
+                (p.iter().sum::<f64>() - 1.0).abs() < 1e-12,
+                "{v:?} -> {p:?}"
+            );
+            assert!(p.iter().all(|&x| x >= 0.0));
+        }
+        assert_eq!(project_to_simplex(&[0.2, 0.3, 0.5]), vec![0.2, 0.3, 0.5]);
+    }
+
     #[test]
     fn crh_weights_teachers_per_cluster() {
         let mut preds = Vec::new();

@@ -37,7 +37,8 @@ pub use bench::{bench, fma_peak_flops, Measure, TrainBench};
 pub use domain::DomainStats;
 pub use error::TrainError;
 pub use fusion::{
-    crh, fuse, spread, weighted_mean, weighted_median, CrhOutcome, FusionMethod, FusionRule,
+    crh, fuse, simplex_least_squares, spread, weighted_mean, weighted_median, CrhOutcome,
+    FusionMethod, FusionRule,
 };
 pub use loader::CHANNEL_DEPTH;
 pub use policy::{

@@ -125,6 +125,12 @@ fn bench_memory_reports_peak_rss_per_sensor() {
         "guide_epochs=1",
         "--pipeline-set",
         "new_epochs=1",
+        // One training-seed chain and short DAgger drives: the quickstart's every kind of stage,
+        // at half its work.
+        "--pipeline-set",
+        "train_seeds=[\"0\"]",
+        "--pipeline-set",
+        "dagger_s=8",
     ];
     let out = ok(&dir, &args);
     let text = String::from_utf8_lossy(&out.stdout);

@@ -289,9 +289,10 @@ fn repeat_is_offered_where_a_benchmark_repeats() {
     assert!(benches.len() >= 5, "too few benchmarks: {benches:?}");
     for name in benches {
         let has = options(&leaves[name]).contains_key("repeat");
+        // The two measured once: memory (a 10 GiB dataset) and executor (a pipeline run twice).
         assert_eq!(
             has,
-            name != "bench memory",
+            name != "bench memory" && name != "bench executor",
             "`fil {name}`: --repeat offered = {has}:\n{}",
             leaves[name]
         );

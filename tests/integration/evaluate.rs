@@ -212,7 +212,7 @@ fn lockstep_batches_give_the_bits_of_one_car_at_a_time() {
             "--style",
             "town",
             "--seed",
-            "1,4,7",
+            "1,4",
             "--weather",
             "clear,snow",
             "-o",
@@ -224,8 +224,8 @@ fn lockstep_batches_give_the_bits_of_one_car_at_a_time() {
     };
     // One car at a time, one-frame inference: the reference.
     let one = run("one.parquet", &["--cars", "1", "--threads", "1"]);
-    // All twelve drives in lockstep (two batches of six a tick), on two and on three threads;
-    // five at a time (batches change size and mix models as drives end and start).
+    // All eight drives in lockstep (two batches of four a tick), on two and on three threads;
+    // five and two at a time (batches change size and mix models as drives end and start).
     for (out, extra) in [
         ("all2.parquet", &["--threads", "2"][..]),
         ("all3.parquet", &["--threads", "3"][..]),

@@ -1,5 +1,5 @@
 //! Knowledge fusion beside the median (issue 29): `fil fuse-label --method` with the rules that
-//! weigh each teacher (domain-median, abstain, crh, calibrated, oracle), on the shared flow's
+//! weigh each teacher (domain-median, abstain, crh, calibrated, stacked, oracle), on the shared flow's
 //! uploads (each exported with `--data`, so it carries the statistics of its training domain) and
 //! its countryside cloud scenes, which no robot drove.
 
@@ -66,6 +66,7 @@ fn every_method_labels_within_range_and_reports_per_style() {
         "abstain:1,0.3",
         "crh:10",
         "calibrated:20",
+        "stacked:20",
         "oracle",
     ] {
         let out = scratch(&format!("fusion-{}", method.replace([':', ','], "_")));
@@ -78,7 +79,7 @@ fn every_method_labels_within_range_and_reports_per_style() {
             if let Some(f) = row.fused {
                 assert!((-1.0..=1.0).contains(&f) && f.is_finite(), "{method}: {f}");
                 labelled += 1;
-                if method != "oracle" && method != "calibrated:20" {
+                if !["oracle", "calibrated:20", "stacked:20"].contains(&method) {
                     // Every rule but the truth's picks among the teachers' outputs or between them.
                     let p: Vec<f32> = row.predictions.iter().flatten().copied().collect();
                     let (lo, hi) = p
@@ -112,7 +113,7 @@ fn every_method_labels_within_range_and_reports_per_style() {
                 assert_eq!(r.fused, truth.get(&r.scene_id).copied(), "{}", r.scene_id);
             }
         }
-        if method == "calibrated:20" {
+        if method == "calibrated:20" || method == "stacked:20" {
             // 20 labelled scenes, scored on the others only.
             assert_eq!(table.extra["labelled_scenes_used"], 20, "{}", table.extra);
             assert_eq!(
@@ -126,7 +127,7 @@ fn every_method_labels_within_range_and_reports_per_style() {
 
 #[test]
 fn the_same_seed_gives_the_same_labels() {
-    for method in ["domain-median", "calibrated:20"] {
+    for method in ["domain-median", "calibrated:20", "stacked:20"] {
         let (a, b) = (scratch("fusion-seed-a"), scratch("fusion-seed-b"));
         fuse(&a, method, "3");
         fuse(&b, method, "3");
@@ -184,7 +185,7 @@ fn domain_rules_refuse_uploads_without_domain_statistics() {
             ],
         );
     }
-    for method in ["calibrated:10", "oracle"] {
+    for method in ["calibrated:10", "stacked:10", "oracle"] {
         refuses_all(
             &out,
             &[

@@ -354,8 +354,9 @@ outs = ["out.txt"]
 }
 
 /// Every pipeline file is what `pipelines/generate.py` writes (where python3 is here), and each
-/// plans (`fil run --dry-run`). The fusion ablation shares the quickstart's lock: each stage the
-/// two files have in common has the same text in both, so it runs once for both.
+/// plans (`fil run --dry-run`). The fusion ablations share the quickstart's lock and the paper's:
+/// each stage an ablation has in common with its base file has the same text in both, so it runs
+/// once for both.
 #[test]
 fn pipeline_files_are_generated_and_plan() {
     use std::process::Command;
@@ -369,6 +370,7 @@ fn pipeline_files_are_generated_and_plan() {
         "paper-table2.toml",
         "online.toml",
         "ablation-fusion.toml",
+        "ablation-fusion-paper.toml",
     ];
     std::fs::copy(src.join("generate.py"), gen.join("generate.py")).expect("copy generate.py");
     match Command::new("python3")
@@ -408,13 +410,18 @@ fn pipeline_files_are_generated_and_plan() {
         }
         out
     };
-    let (quick, ablation) = (stages("quickstart.toml"), stages("ablation-fusion.toml"));
-    let shared: Vec<&String> = ablation.keys().filter(|k| quick.contains_key(*k)).collect();
-    assert!(shared.len() >= 20, "only {} shared stages", shared.len());
-    for name in shared {
-        assert_eq!(
-            quick[name], ablation[name],
-            "stage {name} differs between the two files"
-        );
+    for (base, ablation) in [
+        ("quickstart.toml", "ablation-fusion.toml"),
+        ("paper-table1.toml", "ablation-fusion-paper.toml"),
+    ] {
+        let (quick, ablation) = (stages(base), stages(ablation));
+        let shared: Vec<&String> = ablation.keys().filter(|k| quick.contains_key(*k)).collect();
+        assert!(shared.len() >= 20, "only {} shared stages", shared.len());
+        for name in shared {
+            assert_eq!(
+                quick[name], ablation[name],
+                "stage {name} differs between {base} and its ablation"
+            );
+        }
     }
 }

@@ -4,7 +4,8 @@
 //! the same artifacts and lock as a local run, byte for byte, the jobs spread over both nodes, a
 //! rerun served from the store's results without a job, a failing stage failing with its job's
 //! log, a job stopped from outside, an interrupted runner stopping its job, and a runner killed
-//! with SIGKILL whose rerun attaches to the job still running. Also, without a cluster: the
+//! with SIGKILL whose rerun attaches to the job still running, and `fil bench executor`'s
+//! per-stage overhead. Also, without a cluster: the
 //! token sent as `Authorization: Bearer`, and 401/403 answered with how to set it.
 //!
 //! The cluster comes from `scripts/with_ray.sh` (`FIL_RAY_ADDRESS`); without one these tests
@@ -614,4 +615,66 @@ fn executor_arguments_are_checked() {
     let log = text(&out);
     assert!(log.contains("cannot reach the Ray dashboard"), "{log}");
     assert!(!log.contains("panicked"), "{log}");
+}
+
+/// `fil bench executor`: the synthetic pipeline run locally and through the cluster, the
+/// per-stage overhead (the runner's time for a stage less its command's) and the bytes through
+/// the store, each stage timed once.
+#[test]
+fn bench_executor_reports_the_per_stage_overhead() {
+    let Some(address) = ray_address() else { return };
+    let _one = CLUSTER.lock().unwrap_or_else(|e| e.into_inner());
+    let d = scratch("ray-bench");
+    let store = format!("file://{}", d.join("store").display());
+    let out = fil(
+        &d,
+        &[
+            "bench",
+            "executor",
+            "--ray-address",
+            &address,
+            "--store",
+            &store,
+            "--ray-fil",
+            FIL,
+            "--stages",
+            "4",
+            "--json",
+        ],
+    );
+    assert!(out.status.success(), "{}", text(&out));
+    let v: Value =
+        serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("{e}: {}", text(&out)));
+    assert_eq!(v["stages"].as_f64(), Some(4.0), "{v}");
+    let (median, p95) = (
+        v["overhead_median_s"].as_f64().unwrap_or(f64::NAN),
+        v["overhead_p95_s"].as_f64().unwrap_or(f64::NAN),
+    );
+    // Ray's job start is a Python process at least: positive, and below a minute here.
+    assert!(median > 0.0 && median <= p95 && p95 < 60.0, "{v}");
+    assert!(v["stage_median_s"].as_f64().is_some_and(|s| s > 0.0), "{v}");
+    // Four drives of a second each, stored by the workers and fetched by the runner.
+    assert!(
+        v["store_bytes"].as_f64().is_some_and(|b| b > 8.0 * 1000.0),
+        "{v}"
+    );
+    assert!(v["local_wall_s"].as_f64().is_some_and(|s| s > 0.0), "{v}");
+    assert!(v["ray_wall_s"].as_f64().is_some_and(|s| s > 0.0), "{v}");
+    assert!(v["ray_nodes"].as_f64().is_some_and(|n| n >= 1.0), "{v}");
+    // Bad sizes are refused before anything runs.
+    let bad = fil(
+        &d,
+        &[
+            "bench",
+            "executor",
+            "--ray-address",
+            &address,
+            "--store",
+            &store,
+            "--stages",
+            "0",
+        ],
+    );
+    assert!(!bad.status.success());
+    assert!(text(&bad).contains("at least 1"), "{}", text(&bad));
 }

@@ -192,6 +192,7 @@ impl Ray {
             what: format!("{e:#}"),
             stderr_tail: Vec::new(),
         };
+        let t0 = Instant::now();
         let task = self.task(stage, entry, dir).map_err(fail)?;
         let key = self.store.put_task(&task).map_err(fail)?;
         if let Some(result) = self.store.result(&key).map_err(fail)? {
@@ -220,7 +221,11 @@ impl Ray {
                     )
                 })
                 .map_err(fail)?;
-            return self.install(stage, &result, dir, hasher, rep).map_err(fail);
+            let outs = self
+                .install(stage, &result, dir, hasher, rep)
+                .map_err(fail)?;
+            self.save_timing(stage, &sid, &info, &task, &result, t0.elapsed());
+            return Ok(outs);
         }
         let message = info["message"].as_str().unwrap_or("").trim().to_string();
         let mut what = format!("Ray job {sid} {status}");
@@ -386,6 +391,43 @@ impl Ray {
         }
     }
 
+    /// Writes `STAGE.timing.json` beside the job's logs: the stage's time as the runner saw it
+    /// (its deps stored, the job submitted and polled, its outs fetched and hashed) and as the
+    /// worker timed its command, and the bytes its deps and outs moved through the store
+    /// (`fil bench executor` reads these).
+    fn save_timing(
+        &self,
+        stage: &Stage,
+        sid: &str,
+        info: &Value,
+        task: &Task,
+        result: &TaskResult,
+        took: Duration,
+    ) {
+        // The node the job's entrypoint ran on, as Ray's job info names it.
+        let node = result
+            .ray_node_id
+            .clone()
+            .or_else(|| info["driver_node_id"].as_str().map(str::to_string));
+        let timing = json!({
+            "stage": stage.name,
+            "job": sid,
+            "runner_s": took.as_secs_f64(),
+            "stage_s": result.wall_s,
+            "ray_node_id": node,
+            "dep_bytes": task.deps.values().map(|a| a.bytes()).sum::<u64>(),
+            "out_bytes": result.outs.values().map(|a| a.bytes()).sum::<u64>(),
+        });
+        if std::fs::create_dir_all(&self.logs).is_ok() {
+            let _ = fil_formats::atomic::write_bytes_atomic(
+                &self
+                    .logs
+                    .join(format!("{}.timing.json", file_name(&stage.name))),
+                format!("{timing:#}\n").as_bytes(),
+            );
+        }
+    }
+
     /// Writes the job's logs and info beside the lock; returns the logs ("" when unreadable).
     fn save_logs(&self, stage: &Stage, sid: &str, info: &Value) -> String {
         let logs = self
@@ -396,11 +438,7 @@ impl Ray {
             .and_then(|r| serde_json::from_str::<Value>(&r.body).ok())
             .and_then(|v| v["logs"].as_str().map(str::to_string))
             .unwrap_or_default();
-        let name: String = stage
-            .name
-            .chars()
-            .map(|c| if c == '/' { '_' } else { c })
-            .collect();
+        let name = file_name(&stage.name);
         // The logs are a record, not an artifact: a folder that cannot be written is no error.
         if std::fs::create_dir_all(&self.logs).is_ok() {
             let _ = fil_formats::atomic::write_bytes_atomic(
@@ -453,6 +491,14 @@ impl Ray {
         }
         Ok(outs)
     }
+}
+
+/// A stage's name as the name of its files in the logs folder.
+fn file_name(stage: &str) -> String {
+    stage
+        .chars()
+        .map(|c| if c == '/' { '_' } else { c })
+        .collect()
 }
 
 /// The Ray job of a task: `fil-<stage>-<key>`, the stage's name in the characters Ray's log

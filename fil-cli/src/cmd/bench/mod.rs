@@ -2,6 +2,7 @@
 //! Figures are medians over repeated runs; `--json` prints one JSON object for scripts.
 
 mod exchange;
+mod executor;
 mod memory;
 mod synthetic;
 
@@ -124,6 +125,11 @@ pub enum BenchWhat {
         #[command(flatten)]
         runs: Repeat,
     },
+    /// What handing stages to Ray costs: a pipeline of short stages (default 100) run locally
+    /// and through a Ray cluster (`fil run --executor ray`); per stage, the runner's time for it
+    /// less the worker's command time, median and 95th percentile, and the bytes moved through
+    /// the store (measured once).
+    Executor(executor::ExecutorArgs),
 }
 
 impl BenchWhat {
@@ -135,7 +141,7 @@ impl BenchWhat {
             | BenchWhat::Fuse { runs, .. }
             | BenchWhat::Eval { runs, .. }
             | BenchWhat::Exchange { runs, .. } => runs.repeat.max(1),
-            BenchWhat::Memory(_) => 1,
+            BenchWhat::Memory(_) | BenchWhat::Executor(_) => 1,
         }
     }
 }
@@ -208,8 +214,12 @@ fn medians(runs: Vec<BTreeMap<&'static str, f64>>) -> BTreeMap<&'static str, f64
 
 /// Runs `fil bench`.
 pub fn run(a: &BenchArgs) -> Result<()> {
-    if let BenchWhat::Memory(m) = &a.what {
-        let figures = memory::run(m, a.seed)?;
+    let once_only = match &a.what {
+        BenchWhat::Memory(m) => Some(memory::run(m, a.seed)?),
+        BenchWhat::Executor(e) => Some(executor::run(e, a.seed)?),
+        _ => None,
+    };
+    if let Some(figures) = once_only {
         if a.json {
             crate::out::line(&serde_json::to_string(&figures)?)?;
         } else {
@@ -460,7 +470,9 @@ fn once(a: &BenchArgs) -> Result<BTreeMap<&'static str, f64>> {
             }
         }
         BenchWhat::Exchange { args, .. } => out = exchange::run(args, a.seed)?,
-        BenchWhat::Memory(_) => anyhow::bail!("bench memory runs once, outside the repetitions"),
+        BenchWhat::Memory(_) | BenchWhat::Executor(_) => {
+            anyhow::bail!("bench memory and bench executor run once, outside the repetitions")
+        }
     }
     Ok(out)
 }
