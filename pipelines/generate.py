@@ -363,13 +363,16 @@ outs = ["${{out}}/report/report.md"]""")
 # calibrated:30 labels 1 % of the quickstart's 3,000 cloud scenes, calibrated:300 10 %.
 FUSION_RULES = [("domain", "domain-median"), ("abstain", "abstain"), ("crh", "crh:10"), ("calibrated30", "calibrated:30"),
                 ("calibrated300", "calibrated:300"), ("stacked30", "stacked:30"), ("stacked300", "stacked:300"),
-                ("oracle", "oracle")]
+                ("stacked300drive8", "stacked:300 --clusters drive:8"), ("oracle", "oracle")]
 STYLES = ["town", "suburb", "industrial", "countryside", "downtown"]
 
 # At paper scale (pipelines/ablation-fusion-paper.toml, sharing paper.lock with paper-table1.toml): 22,500 cloud
 # scenes, so calibrated:225 and stacked:225 label 1 %; every rule's controllers drive Table 1's nine held-out seeds
 # of every style, so the median's rows are paper-table1.toml's own (results/table1-<style>.parquet).
-PAPER_FUSION_RULES = [("stacked225", "stacked:225"), ("crh", "crh:10"), ("calibrated225", "calibrated:225"),
+# A rule may name fuse-label's --clusters after the method: "stacked:225 --clusters drive:8" weighs the teachers
+# per cluster of the drives' image statistics (the cloud needs no style labels), not per style.
+PAPER_FUSION_RULES = [("stacked225", "stacked:225"), ("stacked225drive8", "stacked:225 --clusters drive:8"),
+                      ("crh", "crh:10"), ("calibrated225", "calibrated:225"),
                       ("domain", "domain-median"), ("abstain", "abstain"), ("oracle", "oracle")]
 
 def ablation_fusion(paper=False):
@@ -417,12 +420,13 @@ deps = ["${{out}}/cloud/fused_s${{train_seeds}}.quality.json", {", ".join(f'"${{
 outs = ["${{out}}/report-fusion-median"]""")
             continue
         note = " (the withheld truth: the ceiling, not available to a real cloud)" if rule == "oracle" else ""
+        method = '", "--clusters", "'.join(rule.split(" --clusters "))
         o.append(f"""
 # ---- fusion rule {rule}{note} ----
 [stages.fuse_{slug}]
 desc = "knowledge fusion by {rule}: the same uploads and scenes as the median's"
 matrix = {{ ts = "${{train_seeds}}" }}
-cmd = ["${{fil}}", "fuse-label", "--data", "${{out}}/cloud/scenes.parquet", "--models", {ups()}, "--method", "{rule}", "--truth", "${{out}}/cloud/truth.parquet", "--seed", "${{seed}}", "-o", "${{out}}/cloud/fused-{slug}_s${{ts}}.parquet"]
+cmd = ["${{fil}}", "fuse-label", "--data", "${{out}}/cloud/scenes.parquet", "--models", {ups()}, "--method", "{method}", "--truth", "${{out}}/cloud/truth.parquet", "--seed", "${{seed}}", "-o", "${{out}}/cloud/fused-{slug}_s${{ts}}.parquet"]
 deps = ["${{out}}/cloud/scenes.parquet", "${{out}}/cloud/truth.parquet", {ups()}]
 outs = ["${{out}}/cloud/fused-{slug}_s${{ts}}.parquet", "${{out}}/cloud/fused-{slug}_s${{ts}}.quality.json"]
 
@@ -452,7 +456,8 @@ outs = ["${{out}}/report-fusion-{slug}"]""")
 # of each rule, and with one upload broken (rgb's first robot stuck at +1); guides of the median and of the rule
 # the fusion ablation found best by label MAE (crh), on the same held-out seeds of every style as every robot.
 ROBOT_SIZES = [1, 2, 4, 8]
-SCALE_RULES = [("median", "median"), ("crh", "crh:10"), ("calibrated30", "calibrated:30"), ("domain", "domain-median")]
+SCALE_RULES = [("median", "median"), ("crh", "crh:10"), ("calibrated30", "calibrated:30"), ("stacked30", "stacked:30"),
+               ("stacked300", "stacked:300"), ("domain", "domain-median")]
 SCALE_GUIDES = ["median", "crh"]
 
 def ablation_robots():

@@ -120,7 +120,8 @@ def main():
         row = src.get(q["method"])
         if row is None:
             continue
-        say(f"| {slug} (`{q['method']}`) | s{chain} | {row['mae']:.4f} | {best['mae']:.4f} ({best['source']}) | "
+        clusters = "" if q.get("clusters", "style") == "style" else f" --clusters {q['clusters']}"
+        say(f"| {slug} (`{q['method']}{clusters}`) | s{chain} | {row['mae']:.4f} | {best['mae']:.4f} ({best['source']}) | "
             f"{row['mae'] / best['mae']:.2f} | {row['mae_by_style'].get('countryside', math.nan):.4f} | "
             f"{best_c['mae_by_style'].get('countryside', math.nan):.4f} ({best_c['source']}) | {q.get('scenes_left_out', 0)} |")
     say("")

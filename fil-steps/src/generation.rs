@@ -237,6 +237,7 @@ pub fn fuse_uploads(
                 data: data.to_path_buf(),
                 models,
                 method: fil_train::FusionMethod::Rule(rule),
+                clusters: fil_train::Clusters::Style,
                 truth: scored.map(|(t, _)| t.clone()),
                 quality_json: scored.map(|(_, q)| q.clone()),
                 corrupt: Vec::new(),

@@ -19,6 +19,7 @@ pub mod adam;
 mod backprop;
 pub mod balance;
 pub mod bench;
+pub mod cluster;
 pub mod domain;
 pub mod error;
 pub mod fusion;
@@ -34,6 +35,7 @@ mod view;
 
 pub use balance::{Balance, FrameKind};
 pub use bench::{bench, fma_peak_flops, Measure, TrainBench};
+pub use cluster::{group_means, kmeans, Clusters, SceneStatistics};
 pub use domain::DomainStats;
 pub use error::TrainError;
 pub use fusion::{

@@ -21,6 +21,16 @@ const UPLOADS: [&str; 3] = [
 /// `fil fuse-label` on the flow's cloud scenes and UPLOADS by `method`, with the withheld truth,
 /// into `out` (a scratch folder): the labels and the quality JSON.
 fn fuse(out: &Path, method: &str, seed: &str) -> (fil_formats::FusionTable, Value) {
+    fuse_with(out, method, seed, &[])
+}
+
+/// [`fuse`] with `extra` arguments.
+fn fuse_with(
+    out: &Path,
+    method: &str,
+    seed: &str,
+    extra: &[&str],
+) -> (fil_formats::FusionTable, Value) {
     let d = flow();
     let path = |p: &str| d.join(p).display().to_string();
     let (data, truth) = (path("cloud/scenes.parquet"), path("cloud/truth.parquet"));
@@ -31,6 +41,7 @@ fn fuse(out: &Path, method: &str, seed: &str) -> (fil_formats::FusionTable, Valu
     args.extend([
         "--method", method, "--truth", &truth, "--seed", seed, "-o", &output,
     ]);
+    args.extend(extra);
     ok(out, &args);
     let table = fil_formats::read_fusion(&out.join("fused.parquet")).expect("reading the labels");
     let q: Value =
@@ -146,6 +157,121 @@ fn the_same_seed_gives_the_same_labels() {
             // No randomness in it: the seed changes nothing.
             assert_eq!(ta.rows, tc.rows);
         }
+    }
+}
+
+#[test]
+fn image_clusters_stand_in_for_the_styles() {
+    // The flow's cloud is one style (countryside): with `--clusters style` the per-cluster rules
+    // have one cluster; with `image:3` the k-means of the scenes' class shares splits it.
+    let (a, b) = (scratch("fusion-image-a"), scratch("fusion-image-b"));
+    let extra = ["--clusters", "image:3"];
+    let (table, q) = fuse_with(&a, "stacked:20", "5", &extra);
+    fuse_with(&b, "stacked:20", "5", &extra);
+    assert_eq!(
+        read(&a.join("fused.parquet")),
+        read(&b.join("fused.parquet")),
+        "same seed, same clusters, same labels"
+    );
+    assert_eq!(q["clusters"], "image:3", "{q}");
+    assert_eq!(table.extra["clusters"], "image:3", "{}", table.extra);
+    let by = q["scenes_by_cluster_and_style"]
+        .as_object()
+        .unwrap_or_else(|| panic!("no scenes_by_cluster_and_style in {q}"));
+    assert!(
+        (2..=3).contains(&by.len()),
+        "the scenes fall into 2 or 3 clusters: {by:?}"
+    );
+    let total: u64 = by
+        .values()
+        .flat_map(|s| s.as_object().into_iter().flatten())
+        .filter_map(|(_, n)| n.as_u64())
+        .sum();
+    assert_eq!(
+        total as usize,
+        table.rows.len(),
+        "every scene in one cluster"
+    );
+    for row in &table.rows {
+        let f = row.fused.expect("stacked labels every scene");
+        assert!((-1.0..=1.0).contains(&f), "{f}");
+    }
+    // The clusters change what the per-cluster rules learn: crh's weights differ from one
+    // cluster's (styles) to several.
+    let (c, d) = (scratch("fusion-image-c"), scratch("fusion-image-d"));
+    let (by_style, _) = fuse_with(&c, "crh:10", "5", &["--clusters", "style"]);
+    let (by_image, _) = fuse_with(&d, "crh:10", "5", &["--clusters", "image:3:rgb+depth"]);
+    assert_ne!(by_style.rows, by_image.rows, "crh per image cluster");
+    assert_eq!(by_image.extra["clusters"], "image:3:rgb+depth");
+    // drive:K: the scenes of one drive share its cluster.
+    let e = scratch("fusion-image-e");
+    let (_, q) = fuse_with(&e, "stacked:20", "5", &["--clusters", "drive:2"]);
+    let flow = flow();
+    let scenes = fil_formats::FrameReader::open(&flow.join("cloud/scenes.parquet"))
+        .expect("scenes")
+        .read_meta()
+        .expect("reading the scenes");
+    let mut drives: BTreeMap<u32, u64> = BTreeMap::new();
+    for (m, _) in &scenes {
+        *drives.entry(m.episode_index).or_default() += 1;
+    }
+    // Each cluster holds whole drives: its count is a sum of drive sizes.
+    let sums: Vec<u64> = (1u32..1 << drives.len())
+        .map(|mask| {
+            drives
+                .values()
+                .enumerate()
+                .filter(|(i, _)| mask & (1 << i) != 0)
+                .map(|(_, n)| n)
+                .sum()
+        })
+        .collect();
+    let by = q["scenes_by_cluster_and_style"]
+        .as_object()
+        .unwrap_or_else(|| panic!("{q}"));
+    assert!(
+        !by.is_empty() && by.len() <= drives.len().min(2),
+        "{} drives: {by:?}",
+        drives.len()
+    );
+    for (c, styles) in by {
+        let n: u64 = styles
+            .as_object()
+            .into_iter()
+            .flatten()
+            .filter_map(|(_, n)| n.as_u64())
+            .sum();
+        assert!(
+            sums.contains(&n),
+            "cluster {c} holds {n} scenes, no sum of drives {drives:?}"
+        );
+    }
+    let path = |p: &str| flow.join(p).display().to_string();
+    let (data, up) = (path("cloud/scenes.parquet"), path(UPLOADS[0]));
+    let out = scratch("fusion-image-bad");
+    let o = out.join("f.parquet").display().to_string();
+    for (clusters, says) in [
+        ("image:0", "K must be in 1..="),
+        ("image:2:lidar", "unknown sensor"),
+        ("pixels", "expected `style`"),
+    ] {
+        refuses_all(
+            &out,
+            &[
+                "fuse-label",
+                "--data",
+                &data,
+                "--models",
+                &up,
+                "--method",
+                "crh:10",
+                "--clusters",
+                clusters,
+                "-o",
+                &o,
+            ],
+            &[says],
+        );
     }
 }
 

@@ -60,9 +60,11 @@ fn rows_from(
 pub struct Evidence<'a> {
     /// Scene ids, in the dataset's row order.
     pub scenes: &'a [String],
-    /// Each scene's style (the cloud recorded its own scenes: the clusters of `crh` and
-    /// `calibrated`, and the rows of the per-style scores).
+    /// Each scene's style (the cloud recorded its own scenes: the rows of the per-style scores).
     pub styles: &'a [String],
+    /// Each scene's cluster, in which `crh`, `calibrated` and `stacked` weigh the teachers: its
+    /// style, or a cluster of image statistics (`--clusters`).
+    pub clusters: &'a [String],
     /// Each teacher's predictions by scene.
     pub preds: &'a [BTreeMap<String, f32>],
     /// Each teacher's domain statistics and its domain score of each scene (uploads with them).
@@ -90,14 +92,14 @@ pub struct Fused {
 pub fn fuse_method(ev: &Evidence<'_>, method: &FusionMethod) -> Result<Fused> {
     let teachers = ev.preds.len();
     let clusters: Vec<String> = ev
-        .styles
+        .clusters
         .iter()
         .cloned()
         .collect::<BTreeSet<_>>()
         .into_iter()
         .collect();
     let cluster_of: Vec<usize> = ev
-        .styles
+        .clusters
         .iter()
         .map(|s| clusters.iter().position(|c| c == s).unwrap_or(0))
         .collect();

@@ -6,7 +6,7 @@ use crate::progress;
 use crate::stats::errors;
 use clap::Args;
 use fil_formats::{FrameReader, FusionRow, FusionTable};
-use fil_train::{DomainStats, FusionMethod, Policy};
+use fil_train::{Clusters, DomainStats, FusionMethod, Policy, SceneStatistics};
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::PathBuf;
 
@@ -33,6 +33,15 @@ pub struct FuseArgs {
     /// ceiling, not available to a real cloud).
     #[arg(long, default_value = "median")]
     pub method: FusionMethod,
+    /// The clusters of scenes that `crh`, `calibrated` and `stacked` weigh the teachers in:
+    /// `style` (the scenes' world styles, which the cloud knows of the scenes it recorded) or
+    /// `image:K[:SENSOR+..]` (K clusters of cheap image statistics, k-means seeded by --seed, for
+    /// scenes the cloud knows nothing of but their pixels: by default the semantic view's class
+    /// shares where the data has one, else every view's colour and depth statistics), or
+    /// `drive:K[:SENSOR+..]` (the same of each drive's mean statistics: a drive's scenes, its
+    /// `episode_index`, share one cluster).
+    #[arg(long, default_value = "style")]
+    pub clusters: Clusters,
     /// Withheld ground truth (`fil render --truth-out`) to score the pseudo-labels (and the
     /// labelled scenes of `calibrated` and `stacked`, the labels of `oracle`).
     #[arg(long)]
@@ -244,6 +253,7 @@ not carry: export each with `fil export-weights MODEL --data ITS_TRAINING_DATA`"
     let scenes: Vec<String> = meta.iter().map(|(m, _)| m.scene_id.clone()).collect();
     let styles: Vec<String> = meta.iter().map(|(m, _)| m.style.clone()).collect();
     drop(meta);
+    let clusters = scene_clusters(&reader, a, &scenes, &styles)?;
     let scene_index: BTreeMap<&str, u64> = scenes
         .iter()
         .enumerate()
@@ -311,6 +321,7 @@ not carry: export each with `fil export-weights MODEL --data ITS_TRAINING_DATA`"
     let ev = Evidence {
         scenes: &scenes,
         styles: &styles,
+        clusters: &clusters,
         preds: &preds,
         domain: use_domain.then_some(domain.as_slice()),
         truth: truth.as_ref(),
@@ -335,12 +346,22 @@ not carry: export each with `fil export-weights MODEL --data ITS_TRAINING_DATA`"
             "scenes_left_out": fused.left_out,
             "labelled_scenes_used": fused.labelled.len(),
             "teacher_weight_by_style": fused.weights,
+            "clusters": a.clusters.to_string(),
             "corrupted": corrupt.iter().map(|(k, v)| format!("{k}:{v:?}")).collect::<Vec<_>>(),
         }),
     };
     let mut outputs = fil_formats::OutputSet::new();
     if let (Some(truth_path), Some(labels)) = (&a.truth, &truth) {
-        let q = quality(truth_path, labels, &ev, &ids, &a.method, &fused)?;
+        let mut q = quality(truth_path, labels, &ev, &ids, &a.method, &fused)?;
+        q["clusters"] = a.clusters.to_string().into();
+        if a.clusters != Clusters::Style {
+            // How the image clusters fall across the styles the cloud did not use.
+            let mut by: BTreeMap<&str, BTreeMap<&str, u64>> = BTreeMap::new();
+            for (c, st) in clusters.iter().zip(&styles) {
+                *by.entry(c).or_default().entry(st).or_default() += 1;
+            }
+            q["scenes_by_cluster_and_style"] = serde_json::to_value(by)?;
+        }
         let qpath = quality_path(a);
         let text = serde_json::to_string_pretty(&q)? + "\n";
         let staged = outputs
@@ -368,6 +389,79 @@ not carry: export each with `fil export-weights MODEL --data ITS_TRAINING_DATA`"
         a.output.display()
     ));
     Ok(())
+}
+
+/// Each scene's cluster under `--clusters`: its style, or `cK` for the K image clusters (the
+/// k-means of the image statistics of each scene or each drive, seeded by `--seed`).
+fn scene_clusters(
+    reader: &FrameReader,
+    a: &FuseArgs,
+    scenes: &[String],
+    styles: &[String],
+) -> Result<Vec<String>> {
+    let Clusters::Image { k, per_drive, .. } = a.clusters else {
+        return Ok(styles.to_vec());
+    };
+    let held: Vec<_> = reader.info().images.iter().map(|s| s.sensor).collect();
+    let sensors = a
+        .clusters
+        .sensors(&held)
+        .with_context(|| a.data.display().to_string())?;
+    let specs: Vec<_> = reader
+        .info()
+        .images
+        .iter()
+        .filter(|s| sensors.contains(&s.sensor))
+        .cloned()
+        .collect();
+    let mut stats = Vec::with_capacity(scenes.len());
+    let mut drives = Vec::with_capacity(scenes.len());
+    for g in 0..reader.num_row_groups() {
+        for f in reader
+            .read_row_group(g, &sensors)
+            .with_context(|| format!("reading {}", a.data.display()))?
+        {
+            let mut s = SceneStatistics::default();
+            for spec in &specs {
+                let raw = f.images.get(&spec.sensor).with_context(|| {
+                    format!(
+                        "{}: scene {} has no {} image",
+                        a.data.display(),
+                        f.meta.scene_id,
+                        spec.sensor
+                    )
+                })?;
+                s.add(spec.sensor, raw, spec.height as usize, spec.width as usize)
+                    .with_context(|| format!("{}: scene {}", a.data.display(), f.meta.scene_id))?;
+            }
+            if scenes.get(stats.len()) != Some(&f.meta.scene_id) {
+                bail!(
+                    "{}: row {} is scene {}, which its metadata did not list there",
+                    a.data.display(),
+                    stats.len(),
+                    f.meta.scene_id
+                );
+            }
+            stats.push(s);
+            drives.push(u64::from(f.meta.episode_index));
+        }
+    }
+    if stats.len() != scenes.len() {
+        bail!(
+            "{}: {} rows of images for {} scenes",
+            a.data.display(),
+            stats.len(),
+            scenes.len()
+        );
+    }
+    let of = if per_drive {
+        let (means, drive_of) = fil_train::group_means(&stats, &drives);
+        let c = fil_train::kmeans(&means, k, a.seed).context("clustering the drives' images")?;
+        drive_of.into_iter().map(|d| c[d]).collect()
+    } else {
+        fil_train::kmeans(&stats, k, a.seed).context("clustering the scenes' images")?
+    };
+    Ok(of.into_iter().map(|c| format!("c{c}")).collect())
 }
 
 /// The domain statistics an upload carries (`provenance.domain`), checked; `None` if it has none.
