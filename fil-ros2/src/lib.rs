@@ -23,6 +23,7 @@ pub mod error;
 pub mod image;
 pub mod import;
 pub mod msgs;
+pub mod options;
 pub mod resize;
 pub mod synthetic;
 

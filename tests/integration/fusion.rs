@@ -192,6 +192,17 @@ fn image_clusters_stand_in_for_the_styles() {
         table.rows.len(),
         "every scene in one cluster"
     );
+    // `fil report` shows where the clusters fell.
+    ok(&a, &["report", "fused.quality.json", "-o", "rep"]);
+    let md = String::from_utf8(read(&a.join("rep/report.md"))).expect("UTF-8");
+    for line in [
+        "The clusters of `--clusters image:3`",
+        "| Cluster | countryside | largest style |",
+        "| c0 |",
+        "Purity over every scene: 100.0 %.",
+    ] {
+        assert!(md.contains(line), "no `{line}` in:\n{md}");
+    }
     for row in &table.rows {
         let f = row.fused.expect("stacked labels every scene");
         assert!((-1.0..=1.0).contains(&f), "{f}");

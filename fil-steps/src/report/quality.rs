@@ -76,8 +76,53 @@ pub fn quality_tables(q: &[Quality]) -> String {
                 }
             }
         }
+        if let Some(by) = v["scenes_by_cluster_and_style"].as_object() {
+            s.push_str(&cluster_table(
+                v["clusters"].as_str().unwrap_or(""),
+                by,
+                &styles,
+            ));
+        }
         s.push('\n');
     }
+    s
+}
+
+/// Where the image clusters of `--clusters image:K` or `drive:K` fell: scenes per cluster and
+/// style, and each cluster's purity (the share of its largest style).
+fn cluster_table(
+    clusters: &str,
+    by: &serde_json::Map<String, serde_json::Value>,
+    styles: &BTreeSet<String>,
+) -> String {
+    let mut s = format!(
+        "\nThe clusters of `--clusters {clusters}` (per-cluster rules weigh the teachers in them): scenes per cluster and style, and the share of its largest style:\n\n| Cluster |"
+    );
+    for st in styles {
+        s.push_str(&format!(" {st} |"));
+    }
+    s.push_str(" largest style |\n|---|");
+    s.push_str(&"---|".repeat(styles.len() + 1));
+    s.push('\n');
+    let (mut most, mut all) = (0u64, 0u64);
+    for (c, counts) in by {
+        let n = |st: &str| counts[st].as_u64().unwrap_or(0);
+        let total: u64 = styles.iter().map(|st| n(st)).sum();
+        let top = styles.iter().map(|st| n(st)).max().unwrap_or(0);
+        (most, all) = (most + top, all + total);
+        s.push_str(&format!("| {c} |"));
+        for st in styles {
+            s.push_str(&format!(" {} |", n(st)));
+        }
+        s.push_str(&format!(
+            " {:.0} % |\n",
+            100.0 * top as f64 / total.max(1) as f64
+        ));
+    }
+    s.push_str(&format!(
+        "\nPurity over every scene: {:.1} %.\n",
+        100.0 * most as f64 / all.max(1) as f64
+    ));
     s
 }
 
