@@ -126,11 +126,12 @@ def main():
             f"{best_c['mae_by_style'].get('countryside', math.nan):.4f} ({best_c['source']}) | {q.get('scenes_left_out', 0)} |")
     say("")
 
-    def pairs(rule, sensor, other, style=None):
-        """(n, fails of rule, fails of other, b, c) over challenges both drove, per kind."""
+    def pairs(rule, sensor, other, style=None, chain=None):
+        """(n, fails of rule, fails of other, b, c) over challenges both drove, per kind (one training-seed chain:
+        chain)."""
         res = collections.defaultdict(lambda: [0, 0, 0, 0, 0])
         for (r, s, seed), chal in outcome.items():
-            if r != rule or s != sensor:
+            if r != rule or s != sensor or (chain is not None and seed != chain):
                 continue
             o = outcome.get((other, sensor, seed), {})
             for key, (kind, ok) in chal.items():
@@ -190,6 +191,32 @@ def main():
             cells.append(pct(sum(v[1] for v in res.values()), n))
             local.append(pct(sum(v[2] for v in res.values()), n))
         say(f"| {rule} | " + " | ".join(cells) + " | " + " | ".join(local) + " |")
+    say("")
+
+    # 4. Each training-seed chain on its own: Table 1's directions and countryside.
+    say("### Per training-seed chain\n")
+    say("Table 1's directions (cloud against local, McNemar's exact test) and the cloud controllers' countryside "
+        "failures, each chain alone.\n")
+    say("| rule | chain | directions holding (of 9) | reversed (p < 0.05) | " +
+        " | ".join(f"countryside cloud {s}" for s in SENSORS) + " |")
+    say("|---|---|---|---|" + "---|" * len(SENSORS))
+    for rule in rules:
+        for chain in sorted({seed for r, _, seed in outcome if r == rule}, key=int):
+            holds = reversed_ = 0
+            cells = []
+            for sensor in SENSORS:
+                res = pairs(rule, sensor, "local", chain=chain)
+                for kind in KINDS:
+                    n, fc, fl, b, c = res[kind]
+                    if n == 0:
+                        continue
+                    if fc <= fl:
+                        holds += 1
+                    elif mcnemar_exact(b, c) < 0.05:
+                        reversed_ += 1
+                cs = pairs(rule, sensor, "local", style="countryside", chain=chain)
+                cells.append(pct(sum(v[1] for v in cs.values()), sum(v[0] for v in cs.values())))
+            say(f"| {rule} | s{chain} | {holds} | {reversed_} | " + " | ".join(cells) + " |")
     text = "\n".join(lines) + "\n"
     if out:
         with open(out, "w") as f:
