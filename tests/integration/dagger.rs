@@ -70,7 +70,7 @@ fn model_dir() -> &'static Path {
             "m.safetensors",
         ];
         ok(&d, &train);
-        d
+        d.keep()
     })
 }
 

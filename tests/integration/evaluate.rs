@@ -63,7 +63,7 @@ fn trained() -> &'static Path {
                 "semantic.safetensors",
             ],
         );
-        d
+        d.keep()
     })
 }
 

@@ -23,7 +23,7 @@ use crate::common::proxy::{self, Proxy};
 use crate::common::stores::Cloud;
 use crate::common::{
     fil, fil_env, generations, listing, ok, ok_env, read, record, record_cameras, render,
-    render_unlabeled, scratch, TRAIN,
+    render_unlabeled, scratch, Scratch, TRAIN,
 };
 use fil_exchange::{Ack, Exchange, UploadId, UploadManifest, Verdict};
 
@@ -40,12 +40,12 @@ fn data() -> &'static Path {
         }
         record_cameras(&d, "countryside", "3", "10", "rgb,depth", "cloud.mcap");
         render_unlabeled(&d, "cloud.mcap", "rgb,depth", "cloud.parquet");
-        d
+        d.keep()
     })
 }
 
 /// A scratch folder holding copies of the datasets, so every command can use relative paths.
-fn workspace(name: &str) -> PathBuf {
+fn workspace(name: &str) -> Scratch {
     let d = scratch(name);
     for f in ["rgb.parquet", "depth.parquet", "cloud.parquet"] {
         std::fs::copy(data().join(f), d.join(f)).unwrap_or_else(|e| panic!("copying {f}: {e}"));

@@ -493,7 +493,7 @@ fn online_data() -> &'static Path {
         let cameras = "rgb,depth,semantic";
         record_cameras(&d, "countryside", "61", "10", cameras, "cloud.mcap");
         render_unlabeled(&d, "cloud.mcap", cameras, "cloud.parquet");
-        d
+        d.keep()
     })
 }
 

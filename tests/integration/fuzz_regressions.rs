@@ -13,7 +13,7 @@
 //!   as long as the count said: `fil inspect` hung). The fuzzer's artifact was lost with its
 //!   machine; this input rebuilds it from the `slow-unit` one, the same bytes at its first page.
 
-use crate::common::{fil, fil_within, scratch};
+use crate::common::{fil, fil_within, scratch, Scratch};
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -113,7 +113,7 @@ fn parquet_crashes_are_refused_cleanly() {
 
 /// A scratch folder `scratch_name` holding the `tables` regression input whose name starts with
 /// `prefix`, copied as `log.parquet` (the name the commands' errors must repeat).
-fn tables_input_as_log(prefix: &str, scratch_name: &str) -> PathBuf {
+fn tables_input_as_log(prefix: &str, scratch_name: &str) -> Scratch {
     let dir = scratch(scratch_name);
     let src = inputs("tables")
         .into_iter()

@@ -131,7 +131,7 @@ fn base() -> &'static Path {
                 "fused.parquet",
             ],
         );
-        d
+        d.keep()
     })
 }
 

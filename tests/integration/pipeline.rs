@@ -9,7 +9,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Output;
 
-use crate::common::{inspect, mkdir, ok, read, scratch};
+use crate::common::{inspect, mkdir, ok, read, scratch, Scratch};
 use serde_json::Value;
 
 /// Every path a pipeline's stages declare in `outs` (params and matrix values substituted), and the number
@@ -77,7 +77,7 @@ fn declared_outs(pipeline: &str) -> (Vec<String>, usize) {
 
 /// A scratch folder `root` with a copy of `pipelines/NAME` in `root/pipelines`: (root, that
 /// folder, the pipeline's text).
-fn copy_pipeline(scratch_name: &str, name: &str) -> (PathBuf, PathBuf, String) {
+fn copy_pipeline(scratch_name: &str, name: &str) -> (Scratch, PathBuf, String) {
     let root = scratch(scratch_name);
     let pipelines = mkdir(&root, "pipelines");
     let source = Path::new(env!("CARGO_MANIFEST_DIR"))

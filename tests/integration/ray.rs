@@ -14,12 +14,12 @@
 use std::collections::{BTreeMap, BTreeSet};
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::{TcpListener, TcpStream};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Output, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-use crate::common::scratch;
+use crate::common::{scratch, Scratch};
 use serde_json::Value;
 
 /// The Ray tests share a two-CPU cluster: one at a time, so each sees both nodes free.
@@ -105,7 +105,7 @@ fn text(out: &Output) -> String {
 }
 
 /// A folder holding `p/pipe.toml` with `pipeline`.
-fn project(name: &str, pipeline: &str) -> PathBuf {
+fn project(name: &str, pipeline: &str) -> Scratch {
     let d = scratch(name);
     std::fs::create_dir_all(d.join("p")).unwrap();
     std::fs::write(d.join("p/pipe.toml"), pipeline).unwrap();

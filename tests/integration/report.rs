@@ -3,12 +3,12 @@
 //! seeds and the diagnostics; and `fil report` on the evaluation results of the shared flow
 //! (`common::flow`).
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use fil_formats::{write_eval, EvalRow};
 
 /// A fresh scratch folder with an empty `results/` inside.
-fn scratch(name: &str) -> PathBuf {
+fn scratch(name: &str) -> crate::common::Scratch {
     let dir = crate::common::scratch(name);
     crate::common::mkdir(&dir, "results");
     dir

@@ -39,7 +39,7 @@ pub fn build_data(name: &str) -> PathBuf {
     ];
     args.extend_from_slice(&TRAIN);
     ok(&d, &args);
-    d
+    d.keep()
 }
 
 pub fn robot_id(k: usize) -> String {

@@ -229,5 +229,5 @@ fn build_flow() -> PathBuf {
         &d,
         &["report", "results", "cloud", "models", "-o", "report"],
     );
-    d
+    d.keep()
 }

@@ -264,14 +264,51 @@ pub fn python_or_skip(modules: &str, pip: &str, test: &str) -> bool {
     false
 }
 
-/// A fresh scratch folder under cargo's per-target temporary directory, emptied first.
-pub fn scratch(name: &str) -> PathBuf {
+/// A fresh scratch folder under cargo's per-target temporary directory, emptied first, and
+/// removed when the test that made it passes: a failing test (one whose thread is panicking when
+/// the folder is dropped) leaves it for a look. A full run's folders came to 4.8 GB left behind
+/// (the fleets' 100 robots' uploads, the online runs), enough to fill a CI machine's disk; a folder
+/// that outlives its test (shared by later tests of the run) is [`Scratch::keep`]'s.
+pub fn scratch(name: &str) -> Scratch {
     let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join(name);
     if dir.exists() {
         std::fs::remove_dir_all(&dir).unwrap_or_else(|e| panic!("clearing {}: {e}", dir.display()));
     }
     std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("mkdir {}: {e}", dir.display()));
-    dir
+    Scratch(Some(dir))
+}
+
+/// A scratch folder (see [`scratch`]): a path, removed on drop unless the thread is panicking.
+pub struct Scratch(Option<PathBuf>);
+
+impl Scratch {
+    /// The folder's path, kept after the test: for folders later tests read.
+    pub fn keep(mut self) -> PathBuf {
+        self.0.take().expect("a scratch folder's path")
+    }
+}
+
+impl std::ops::Deref for Scratch {
+    type Target = Path;
+    fn deref(&self) -> &Path {
+        self.0.as_deref().expect("a scratch folder's path")
+    }
+}
+
+impl AsRef<Path> for Scratch {
+    fn as_ref(&self) -> &Path {
+        self
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        if let Some(dir) = self.0.take() {
+            if !std::thread::panicking() {
+                let _ = std::fs::remove_dir_all(&dir);
+            }
+        }
+    }
 }
 
 /// `fil ARGS` in `dir` (its output folder) must fail cleanly: a non-zero exit that is neither a
