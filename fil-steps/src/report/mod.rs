@@ -71,6 +71,13 @@ impl Report {
                     ),
                 );
             }
+            if let Some(t) = tables::table1_by_style(evals) {
+                md.push_str(&format!(
+                    "## Paired comparisons for Table 1 by world style\n\nThe same claim in each style the \
+controllers drove, the challenge kinds pooled: where the cloud controllers win and where they lose.\n\n{}{t}\n",
+                    tables::COMPARISON_LEGEND
+                ));
+            }
             if let Some(t) = tables::table1_spread(evals) {
                 md.push_str(&format!(
                     "## Spread between training seeds, Table 1\n\nFor controllers pooled from several models: \

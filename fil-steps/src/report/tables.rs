@@ -6,7 +6,7 @@
 
 use crate::stats::{compare, failure_rate as rate, seed_spread, Comparison, Pairing};
 use fil_formats::{EvalRow, Role, Sensor};
-use fil_sim::{ChallengeKind, WeatherKind};
+use fil_sim::{ChallengeKind, Style, WeatherKind};
 use std::collections::BTreeSet;
 
 /// The paper's name of a sensor's images in the tables' rows.
@@ -260,6 +260,49 @@ pub fn table1_comparisons(rows: &[EvalRow]) -> Option<String> {
     comparison_table(&out)
 }
 
+/// The rows of one world style.
+fn in_style<'a>(sel: &[&'a EvalRow], style: &str) -> Vec<&'a EvalRow> {
+    sel.iter().copied().filter(|r| r.style == style).collect()
+}
+
+/// Table 1's claim per world style of the drives (the challenge kinds pooled), when the drives
+/// cover several styles: where the cloud controllers win and where they lose (the paper-scale
+/// runs' countryside, no robot's style, is where the median's guides lose). Styles in the
+/// simulator's order, then any other name in the rows; paired as [`table1_comparisons`] pairs.
+pub fn table1_by_style(rows: &[EvalRow]) -> Option<String> {
+    let present: BTreeSet<&str> = rows.iter().map(|r| r.style.as_str()).collect();
+    let mut styles: Vec<&str> = Style::ALL
+        .iter()
+        .map(|s| s.name())
+        .filter(|n| present.contains(n))
+        .collect();
+    let others: Vec<&str> = present
+        .iter()
+        .copied()
+        .filter(|n| !styles.contains(n))
+        .collect();
+    styles.extend(others);
+    if styles.len() < 2 {
+        return None;
+    }
+    let mut out = Vec::new();
+    for sensor in Sensor::ALL {
+        let (cloud, local) = (
+            table1_rows(rows, Role::Guide, sensor),
+            table1_rows(rows, Role::Private, sensor),
+        );
+        for style in &styles {
+            if let Some(c) = compare(&in_style(&cloud, style), &in_style(&local, style)) {
+                out.push((
+                    format!("cloud < local, {}, {style}", sensor_label(sensor)),
+                    c,
+                ));
+            }
+        }
+    }
+    comparison_table(&out)
+}
+
 /// Table 2's claim, per sensor and weather: the transferred controller fails less than the standard one.
 pub fn table2_comparisons(rows: &[EvalRow]) -> Option<String> {
     let mut out = Vec::new();
@@ -449,6 +492,46 @@ mod tests {
             .ends_with("| 1.0000 | 0 / 0 | 4 | not shown |"));
         assert!(table2_comparisons(&rows).is_none());
         assert!(table1_spread(&rows).is_none());
+    }
+
+    #[test]
+    fn table1_by_style_splits_the_claim_where_the_drives_were() {
+        // Town: cloud fails none of 8 challenges, local all 8 (holds). Countryside: cloud fails
+        // all 8, local none (reversed). Pooled, the two cancel.
+        let mut rows = Vec::new();
+        for (style, cloud_passes) in [("town", true), ("countryside", false)] {
+            for id in 0..8 {
+                let kind = ["turn", "obstacle", "straight", "turn"][id % 4];
+                for (role, passed) in [("guide", cloud_passes), ("private", !cloud_passes)] {
+                    let mut r = row(role, "depth", "clear", kind, passed);
+                    r.style = style.into();
+                    r.challenge_id = id as u32;
+                    rows.push(r);
+                }
+            }
+        }
+        let t = table1_by_style(&rows).unwrap();
+        let line = |prefix: &str| t.lines().find(|l| l.starts_with(prefix)).unwrap_or("");
+        let town = line("| cloud < local, depth, town |");
+        let country = line("| cloud < local, depth, countryside |");
+        assert!(
+            town.contains("| -100.0 |")
+                && town.contains("| 0 / 8 | 8 |")
+                && town.ends_with("| holds |"),
+            "{t}"
+        );
+        assert!(
+            country.contains("| 100.0 |")
+                && country.contains("| 8 / 0 | 8 |")
+                && country.ends_with("| reversed |"),
+            "{t}"
+        );
+        // The simulator's order: town before countryside; no RGB rows, no RGB lines.
+        assert!(t.find("town").unwrap() < t.find("countryside").unwrap());
+        assert!(!t.contains("RGB"));
+        // One style: nothing to split.
+        let town_only: Vec<EvalRow> = rows.iter().filter(|r| r.style == "town").cloned().collect();
+        assert!(table1_by_style(&town_only).is_none());
     }
 
     fn compare_turns(rows: &[EvalRow]) -> Comparison {
