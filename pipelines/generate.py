@@ -454,11 +454,12 @@ outs = ["${{out}}/report-fusion-{slug}"]""")
 # from suburb, depth from industrial), so more robots also cover more styles (countryside from the third robot of
 # rgb and the second of depth on). The same robots nest: the 6 are the 3 and three more. Per size: the fused labels
 # of each rule, and with one upload broken (rgb's first robot stuck at +1); guides of the median and of the rule
-# the fusion ablation found best by label MAE (crh), on the same held-out seeds of every style as every robot.
+# the fusion ablation found best by label MAE (crh) and of stacked:30 (1 % of the scenes labelled, the paper-scale
+# ablation's best), on the same held-out seeds of every style as every robot.
 ROBOT_SIZES = [1, 2, 4, 8]
 SCALE_RULES = [("median", "median"), ("crh", "crh:10"), ("calibrated30", "calibrated:30"), ("stacked30", "stacked:30"),
                ("stacked300", "stacked:300"), ("domain", "domain-median")]
-SCALE_GUIDES = ["median", "crh"]
+SCALE_GUIDES = ["median", "crh", "stacked30"]
 
 def ablation_robots():
     """pipelines/ablation-robots.toml (see ROBOT_SIZES)."""
