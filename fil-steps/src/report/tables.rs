@@ -270,7 +270,12 @@ fn in_style<'a>(sel: &[&'a EvalRow], style: &str) -> Vec<&'a EvalRow> {
 /// runs' countryside, no robot's style, is where the median's guides lose). Styles in the
 /// simulator's order, then any other name in the rows; paired as [`table1_comparisons`] pairs.
 pub fn table1_by_style(rows: &[EvalRow]) -> Option<String> {
-    let present: BTreeSet<&str> = rows.iter().map(|r| r.style.as_str()).collect();
+    // The styles Table 1's controllers drove (Table 2's neighborhood drives are not a second style).
+    let present: BTreeSet<&str> = rows
+        .iter()
+        .filter(|r| is(r, Role::Guide) || is(r, Role::Private))
+        .map(|r| r.style.as_str())
+        .collect();
     let mut styles: Vec<&str> = Style::ALL
         .iter()
         .map(|s| s.name())
@@ -530,7 +535,11 @@ mod tests {
         assert!(t.find("town").unwrap() < t.find("countryside").unwrap());
         assert!(!t.contains("RGB"));
         // One style: nothing to split.
-        let town_only: Vec<EvalRow> = rows.iter().filter(|r| r.style == "town").cloned().collect();
+        let mut town_only: Vec<EvalRow> =
+            rows.iter().filter(|r| r.style == "town").cloned().collect();
+        assert!(table1_by_style(&town_only).is_none());
+        // Table 2's drives in another style do not make a second style of Table 1.
+        town_only.push(row("transferred", "depth", "fog", "turn", true));
         assert!(table1_by_style(&town_only).is_none());
     }
 
