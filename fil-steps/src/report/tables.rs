@@ -484,7 +484,7 @@ mod tests {
         wet.challenge_id = 0;
         rows.push(wet);
         let t = table1_comparisons(&rows).unwrap();
-        let line = |prefix: &str| t.lines().find(|l| l.starts_with(prefix)).unwrap_or("");
+        let line = |prefix: &str| line_of(&t, prefix);
         assert_eq!(
             line("| cloud < local, RGB, miss turns |"),
             format!(
@@ -516,7 +516,7 @@ mod tests {
             }
         }
         let t = table1_by_style(&rows).unwrap();
-        let line = |prefix: &str| t.lines().find(|l| l.starts_with(prefix)).unwrap_or("");
+        let line = |prefix: &str| line_of(&t, prefix);
         let town = line("| cloud < local, depth, town |");
         let country = line("| cloud < local, depth, countryside |");
         assert!(
@@ -541,6 +541,11 @@ mod tests {
         // Table 2's drives in another style do not make a second style of Table 1.
         town_only.push(row("transferred", "depth", "fog", "turn", true));
         assert!(table1_by_style(&town_only).is_none());
+    }
+
+    /// The table's line starting with `prefix`, or "" when there is none.
+    fn line_of<'a>(t: &'a str, prefix: &str) -> &'a str {
+        t.lines().find(|l| l.starts_with(prefix)).unwrap_or("")
     }
 
     fn compare_turns(rows: &[EvalRow]) -> Comparison {
