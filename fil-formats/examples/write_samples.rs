@@ -195,6 +195,7 @@ fn write_all(dir: &Path) -> fil_formats::Result<()> {
             distance_m: 31.5,
             training_world: false,
             obstacle_kind: None,
+            train_rows: None,
         }],
         json!(null),
     )?;

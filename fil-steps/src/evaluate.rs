@@ -401,6 +401,10 @@ pub fn closed_loop(
                 distance_m: per,
                 training_world,
                 obstacle_kind,
+                train_rows: meta
+                    .provenance
+                    .get("dataset_rows")
+                    .and_then(serde_json::Value::as_u64),
             });
         }
         // The first world's trace stands for each model × weather (the jobs run through the

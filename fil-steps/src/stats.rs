@@ -551,6 +551,7 @@ mod tests {
             distance_m: 0.0,
             training_world: false,
             obstacle_kind: None,
+            train_rows: None,
         }
     }
 

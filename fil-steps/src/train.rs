@@ -398,7 +398,12 @@ fn save(
     write_train_log(
         &staged_log,
         &outcome.log,
-        serde_json::json!({"model": opts.model_id(out), "role": role.to_string(), "sensor": policy.sensor().name()}),
+        serde_json::json!({
+            "model": opts.model_id(out),
+            "role": role.to_string(),
+            "sensor": policy.sensor().name(),
+            "train_rows": reader.info().rows,
+        }),
     )
     .with_context(|| format!("writing {}", log.display()))?;
     outputs

@@ -867,6 +867,7 @@ fn report_refuses_each_kind_of_table_with_a_flipped_value() {
             distance_m: 20.25 + f64::from(i),
             training_world: false,
             obstacle_kind: None,
+            train_rows: None,
         })
         .collect();
     fil_formats::write_eval(&eval, &rows, serde_json::Value::Null).expect("eval");

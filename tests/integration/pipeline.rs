@@ -9,7 +9,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Output;
 
-use crate::common::{inspect, mkdir, ok, read, scratch, Scratch};
+use crate::common::{fil, inspect, mkdir, ok, read, scratch, Scratch};
 use serde_json::Value;
 
 /// Every path a pipeline's stages declare in `outs` (params and matrix values substituted), and the number
@@ -354,7 +354,7 @@ outs = ["out.txt"]
 }
 
 /// Every pipeline file is what `pipelines/generate.py` writes (where python3 is here), and each
-/// plans (`fil run --dry-run`). The fusion ablations share the quickstart's lock and the paper's:
+/// plans (`fil run --dry-run`; the budget ablation once the paper's guides are there). The fusion ablations share the quickstart's lock and the paper's:
 /// each stage an ablation has in common with its base file has the same text in both, so it runs
 /// once for both.
 #[test]
@@ -371,6 +371,8 @@ fn pipeline_files_are_generated_and_plan() {
         "online.toml",
         "ablation-fusion.toml",
         "ablation-fusion-paper.toml",
+        "ablation-robots.toml",
+        "ablation-budget.toml",
     ];
     std::fs::copy(src.join("generate.py"), gen.join("generate.py")).expect("copy generate.py");
     match Command::new("python3")
@@ -392,6 +394,25 @@ fn pipeline_files_are_generated_and_plan() {
     }
     for n in names {
         std::fs::copy(src.join(n), gen.join(n)).expect("copy pipeline");
+    }
+    // The budget ablation takes the paper's guides: without them it names what is missing, with
+    // them it plans.
+    let out = fil(
+        &root,
+        &["run", "pipelines/ablation-budget.toml", "--dry-run"],
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{err}");
+    assert!(
+        err.contains("missing deps") && err.contains("guide_rgb_s0.safetensors"),
+        "{err}"
+    );
+    let guides = mkdir(&root, "runs/paper/models");
+    for s in ["rgb", "depth", "semantic"] {
+        for ts in 0..3 {
+            std::fs::write(guides.join(format!("guide_{s}_s{ts}.safetensors")), b"")
+                .expect("write a guide");
+        }
     }
     for n in names {
         let out = ok(&root, &["run", &format!("pipelines/{n}"), "--dry-run"]);

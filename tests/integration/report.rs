@@ -47,6 +47,7 @@ fn row(
         distance_m: 12.0,
         training_world: false,
         obstacle_kind: None,
+        train_rows: None,
     }
 }
 
@@ -347,4 +348,121 @@ fn report_counts_each_results_file_once() {
     let a = std::fs::read_to_string(once.join("r/report.md")).expect("report");
     let b = std::fs::read_to_string(once.join("r2/report.md")).expect("report");
     assert_eq!(a, b, "naming a results file twice changed the counts");
+}
+
+/// A training log of `model` (role and sensor from its name, `{role}_{sensor}_b{budget}_s0`) with
+/// the budget in its document, as `fil transfer` writes it.
+fn budget_log(dir: &Path, role: &str, budget: u64, first_mae: f64) {
+    let rows: Vec<fil_formats::TrainLogRow> = (0..3)
+        .map(|e| fil_formats::TrainLogRow {
+            epoch: e + 1,
+            step: u64::from(e + 1) * 10,
+            samples_seen: u64::from(e + 1) * 320,
+            train_loss: 0.1,
+            val_loss: 0.05,
+            val_mae: first_mae - 0.01 * f64::from(e),
+            val_mae_obstacle: 0.2,
+            val_mae_turn: 0.1,
+            val_mae_straight: 0.05,
+            wall_s: 1.0,
+        })
+        .collect();
+    let model = format!("{role}_rgb_b{budget}_s0");
+    fil_formats::write_train_log(
+        &dir.join(format!("results/{model}.log.parquet")),
+        &rows,
+        serde_json::json!({"model": model, "role": role, "sensor": "rgb", "train_rows": budget}),
+    )
+    .expect("train log");
+}
+
+#[test]
+fn report_shows_table2_by_data_budget() {
+    let dir = scratch("report-budget");
+    // At 400, 800 and 1600 frames the standard controller fails 30, 20, 10 of 40 obstacles in clear
+    // weather, the transferred one 10, 4, 2 (among the standard one's failures).
+    let mut rows = Vec::new();
+    for (budget, standard, transferred) in [(400u64, 30, 10), (800, 20, 4), (1600, 10, 2)] {
+        for (role, failed) in [("standard", standard), ("transferred", transferred)] {
+            for id in 0..40 {
+                rows.push(EvalRow {
+                    style: "neighborhood".into(),
+                    train_rows: Some(budget),
+                    ..row(
+                        &format!("{role}_rgb_b{budget}_s0"),
+                        role,
+                        "rgb",
+                        "clear",
+                        "obstacle",
+                        id,
+                        id < failed,
+                        "collision",
+                    )
+                });
+            }
+            budget_log(
+                &dir,
+                role,
+                budget,
+                if role == "standard" { 0.15 } else { 0.07 },
+            );
+        }
+    }
+    write_eval(
+        &dir.join("results/budget.parquet"),
+        &rows,
+        serde_json::json!({}),
+    )
+    .expect("eval");
+    let md = report(&dir);
+    // The pooled Table 2 would mix the budgets: the budget sections stand in its place.
+    assert!(!md.contains("## Table 2: standard vs transferred"), "{md}");
+    assert!(md.contains("## Table 2 by data budget"), "{md}");
+    assert!(
+        line(&md, "| Standard controller for RGB images | 800 | 1 |").contains("50.0%"),
+        "{md}"
+    );
+    // The gain at 800 frames: 50 % against 10 %, b = 0, c = 16.
+    let gain = line(&md, "| RGB | 800 | all |");
+    assert!(
+        gain.contains("| 40.0 |") && gain.contains("holds"),
+        "{gain}"
+    );
+    // The standard controller never reaches the transferred one's 10 % at 800 frames by 1600.
+    assert!(
+        line(&md, "| RGB | all | 10.0%").contains("not by 1600 frames | > 2.0× |"),
+        "{md}"
+    );
+    assert!(line(
+        &md,
+        "| RGB | 400 | 0.1500 / 0.1300 (1) | 0.0700 / 0.0500 (1) |"
+    )
+    .ends_with('|'));
+    for chart in [
+        "error-rate-by-budget",
+        "error-rate-by-budget-clear",
+        "fig11-rgb-400",
+        "fig11-rgb-1600",
+    ] {
+        for ext in ["png", "svg"] {
+            let f = dir.join(format!("report/{chart}.{ext}"));
+            assert!(f.is_file(), "{} is missing", f.display());
+        }
+        assert!(md.contains(&format!("({chart}.png)")), "{md}");
+    }
+    // One budget is Table 2 as before.
+    let one = scratch("report-one-budget");
+    let at800: Vec<EvalRow> = rows
+        .into_iter()
+        .filter(|r| r.train_rows == Some(800))
+        .collect();
+    write_eval(
+        &one.join("results/t2.parquet"),
+        &at800,
+        serde_json::json!({}),
+    )
+    .expect("eval");
+    let md = report(&one);
+    assert!(md.contains("## Table 2: standard vs transferred"), "{md}");
+    assert!(!md.contains("by data budget"), "{md}");
 }

@@ -22,7 +22,10 @@ pub(super) const EVAL_COLUMNS: [(&str, DataType, bool); 12] = [
 pub(super) const EVAL_TRAINING_WORLD: (&str, DataType, bool) =
     ("training_world", DataType::Boolean, false);
 /// The second added column: what stood in the lane of an obstacle challenge (optional on read).
-const EVAL_OBSTACLE_KIND: (&str, DataType, bool) = ("obstacle_kind", DataType::Utf8, true);
+pub(super) const EVAL_OBSTACLE_KIND: (&str, DataType, bool) =
+    ("obstacle_kind", DataType::Utf8, true);
+/// The third: how many frames the model's training data held (optional on read).
+const EVAL_TRAIN_ROWS: (&str, DataType, bool) = ("train_rows", DataType::UInt64, true);
 
 /// Writes an evaluation table (columns in the module docs).
 pub fn write_eval(path: &Path, rows: &[EvalRow], extra: Value) -> Result<()> {
@@ -39,12 +42,16 @@ pub fn write_eval(path: &Path, rows: &[EvalRow], extra: Value) -> Result<()> {
     }
     let json = table_json(path, EVAL_KIND, vec![], &extra)?;
     let mut columns = owned(&EVAL_COLUMNS);
-    columns.extend(owned(&[EVAL_TRAINING_WORLD, EVAL_OBSTACLE_KIND]));
+    columns.extend(owned(&[
+        EVAL_TRAINING_WORLD,
+        EVAL_OBSTACLE_KIND,
+        EVAL_TRAIN_ROWS,
+    ]));
     write_table(path, pq::schema(columns), eval_arrays(rows), json)
 }
 
-/// The arrays of an evaluation table, in column order ([`EVAL_COLUMNS`], then `training_world`
-/// and `obstacle_kind`).
+/// The arrays of an evaluation table, in column order ([`EVAL_COLUMNS`], then `training_world`,
+/// `obstacle_kind` and `train_rows`).
 pub(super) fn eval_arrays(rows: &[EvalRow]) -> Vec<ArrayRef> {
     let s = |f: fn(&EvalRow) -> &str| -> ArrayRef {
         Arc::new(StringArray::from_iter_values(rows.iter().map(f)))
@@ -80,6 +87,9 @@ pub(super) fn eval_arrays(rows: &[EvalRow]) -> Vec<ArrayRef> {
                 .map(|r| r.obstacle_kind.as_deref())
                 .collect::<Vec<_>>(),
         )),
+        Arc::new(UInt64Array::from(
+            rows.iter().map(|r| r.train_rows).collect::<Vec<_>>(),
+        )),
     ]
 }
 
@@ -104,6 +114,14 @@ pub fn read_eval(path: &Path) -> Result<(Vec<EvalRow>, Value)> {
             Some(_) => {
                 pq::require_column(path, &batch.schema(), ok_name, ok_type)?;
                 Some(c.get::<StringArray>(ok_name, "Utf8")?)
+            }
+            None => None,
+        };
+        let (tr_name, tr_type, _) = &EVAL_TRAIN_ROWS;
+        let train_rows = match batch.schema().column_with_name(tr_name) {
+            Some(_) => {
+                pq::require_column(path, &batch.schema(), tr_name, tr_type)?;
+                Some(c.get::<UInt64Array>(tr_name, "UInt64")?)
             }
             None => None,
         };
@@ -148,6 +166,9 @@ pub fn read_eval(path: &Path) -> Result<(Vec<EvalRow>, Value)> {
                 obstacle_kind: obstacle_kind
                     .filter(|a| !arrow_array::Array::is_null(*a, r))
                     .map(|a| a.value(r).to_string()),
+                train_rows: train_rows
+                    .filter(|a| !arrow_array::Array::is_null(*a, r))
+                    .map(|a| a.value(r)),
             });
         }
     }

@@ -25,8 +25,10 @@
 //! `failure_reason` Utf8 nullable, `distance_m` Float64, `training_world` Boolean (the drive's style
 //! and world seed are among the worlds the model was trained on; tables written before this column
 //! existed read as `false`), `obstacle_kind` Utf8 nullable (`car`, `pedestrian`, `cones` or
-//! `barrier` for obstacle challenges, null otherwise and in tables that predate the column). One row
-//! per (model, world, weather, lap, challenge).
+//! `barrier` for obstacle challenges, null otherwise and in tables that predate the column),
+//! `train_rows` UInt64 nullable (the frames of the model's training data, its provenance's
+//! `dataset_rows`: the data budget; null for a model that does not record it and in tables that
+//! predate the column). One row per (model, world, weather, lap, challenge).
 //!
 //! **Training log** (`kind = "train-log"`): `epoch` UInt32, `step` UInt64, `samples_seen` UInt64,
 //! `train_loss`, `val_loss`, `val_mae`, `val_mae_obstacle`, `val_mae_turn`, `val_mae_straight`,
@@ -147,6 +149,9 @@ pub struct EvalRow {
     /// For obstacle challenges, what stood in the lane (`car`, `pedestrian`, `cones`, `barrier`;
     /// `None` for other challenges and in tables that predate the column).
     pub obstacle_kind: Option<String>,
+    /// How many frames the model's training data held (its provenance's `dataset_rows`; `None`
+    /// when the model does not say and in tables that predate the column).
+    pub train_rows: Option<u64>,
 }
 
 /// One logged training step/epoch.
@@ -497,7 +502,7 @@ pub(crate) fn check_nulls(c: &Columns<'_>, cols: &[(&str, DataType, bool)]) -> R
 
 #[cfg(test)]
 mod tests {
-    use super::eval::{eval_arrays, EVAL_COLUMNS, EVAL_TRAINING_WORLD};
+    use super::eval::{eval_arrays, EVAL_COLUMNS, EVAL_OBSTACLE_KIND, EVAL_TRAINING_WORLD};
     use super::fusion::fusion_columns;
     use super::*;
     use crate::testutil::TestDir;
@@ -537,6 +542,7 @@ mod tests {
                 distance_m: 12.5 * f64::from(i),
                 training_world: i == 1,
                 obstacle_kind: (i == 3).then(|| "pedestrian".into()),
+                train_rows: (i != 2).then_some(800),
             })
             .collect()
     }
@@ -639,12 +645,13 @@ mod tests {
         for r in &mut want {
             r.training_world = false;
             r.obstacle_kind = None;
+            r.train_rows = None;
         }
         assert_eq!(rows, want);
         // The layout before `obstacle_kind`: kinds read as none, training worlds as written.
         let o = dir.path().join("older.parquet");
         let mut cols = eval_arrays(&evals());
-        cols.pop();
+        cols.truncate(EVAL_COLUMNS.len() + 1);
         let mut columns = owned(&EVAL_COLUMNS);
         columns.extend(owned(&[EVAL_TRAINING_WORLD]));
         let json = table_json(&o, EVAL_KIND, vec![], &Value::Null).unwrap();
@@ -652,8 +659,22 @@ mod tests {
         let mut want = evals();
         for r in &mut want {
             r.obstacle_kind = None;
+            r.train_rows = None;
         }
         assert_eq!(read_eval(&o).unwrap().0, want);
+        // The layout before `train_rows`: budgets read as none, kinds as written.
+        let n = dir.path().join("budgetless.parquet");
+        let mut cols = eval_arrays(&evals());
+        cols.pop();
+        let mut columns = owned(&EVAL_COLUMNS);
+        columns.extend(owned(&[EVAL_TRAINING_WORLD, EVAL_OBSTACLE_KIND]));
+        let json = table_json(&n, EVAL_KIND, vec![], &Value::Null).unwrap();
+        write_table(&n, pq::schema(columns), cols, json).unwrap();
+        let mut want = evals();
+        for r in &mut want {
+            r.train_rows = None;
+        }
+        assert_eq!(read_eval(&n).unwrap().0, want);
         // A training_world column of another type is an error naming the file and column.
         let q = dir.path().join("bad.parquet");
         let mut cols = eval_arrays(&evals());

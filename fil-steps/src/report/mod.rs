@@ -16,9 +16,11 @@
 //! styles.
 //!
 //! The modules: [`inputs`] (what is read), [`tables`] (Tables 1 and 2, which rows a cell holds,
-//! the comparisons and spreads), [`diagnostics`], [`quality`] (the fusion and online sections),
+//! the comparisons and spreads), [`budget`] (Table 2 at several data budgets, in place of the
+//! pooled Table 2), [`diagnostics`], [`quality`] (the fusion and online sections),
 //! [`communication`] (traffic sums), [`charts`] (the charts as data).
 
+pub mod budget;
 pub mod charts;
 pub mod communication;
 pub mod diagnostics;
@@ -85,7 +87,40 @@ the lowest and highest failure rate of a single model in each cell.\n\n{t}\n"
                 ));
             }
         }
-        if let Some(t) = tables::table2(evals) {
+        let by_budget = budget::budgets(evals).len() >= 2;
+        if by_budget {
+            if let Some(t) = budget::budget_table(evals) {
+                both(
+                    &mut md,
+                    format!(
+                        "## Table 2 by data budget: standard vs transferred controllers\n\nTable 2's \
+controllers trained on several amounts of the new robot's data (*Frames*: the frames of a model's \
+training data), every training seed of a cell pooled.\n\n{t}\n"
+                    ),
+                );
+            }
+            if let Some(t) = budget::gain_table(evals, false) {
+                both(
+                    &mut md,
+                    format!(
+                        "## Transfer gain by data budget\n\n*Gain*: the standard controller's error rate \
+minus the transferred one's, in points (positive is the paper's claim), on the challenges both drove, the \
+five weathers pooled; its 95% interval, McNemar's exact p and the verdict as in Table 2's comparisons.\n\n{t}\n"
+                    ),
+                );
+            }
+            if let Some(t) = budget::data_multiple(evals) {
+                both(&mut md, format!("## Data multiple\n\n{t}\n"));
+            }
+            if let Some(t) = budget::gain_table(evals, true) {
+                md.push_str(&format!(
+                    "## Transfer gain by data budget and weather\n\n{t}\n"
+                ));
+            }
+            if let Some(t) = budget::val_mae_table(&inputs.logs) {
+                md.push_str(&format!("## Validation MAE by data budget\n\n{t}\n"));
+            }
+        } else if let Some(t) = tables::table2(evals) {
             both(
                 &mut md,
                 format!(
@@ -132,7 +167,16 @@ the lowest and highest error rate of a single model in each cell.\n\n{t}\n"
             md.push_str(&diagnostics::diagnostics(evals, |r| r.training_world));
         }
         let mut charts = Vec::new();
-        if let Some(c) = charts::weather_chart(evals) {
+        if by_budget {
+            for c in [None, Some(fil_sim::WeatherKind::Clear)]
+                .into_iter()
+                .filter_map(|w| budget::budget_chart(evals, w))
+            {
+                let png = c.png();
+                md.push_str(&format!("## {}\n\n![{png}]({png})\n\n", c.title));
+                charts.push(c);
+            }
+        } else if let Some(c) = charts::weather_chart(evals) {
             let png = c.png();
             md.push_str(&format!("## Error rate by weather\n\n![{png}]({png})\n\n"));
             charts.push(c);
@@ -140,7 +184,11 @@ the lowest and highest error rate of a single model in each cell.\n\n{t}\n"
         if let Some(t) = communication::communication(&inputs.traffic) {
             both(&mut md, format!("## Communication\n\n{t}"));
         }
-        let curves = charts::curves(&inputs.logs);
+        let curves = if budget::logs_span_budgets(&inputs.logs) {
+            budget::budget_curves(&inputs.logs)
+        } else {
+            charts::curves(&inputs.logs)
+        };
         if !curves.is_empty() {
             md.push_str("## Fig. 11: training process, standard vs transferred\n\n");
             for c in &curves {
@@ -179,6 +227,7 @@ pub(crate) mod testutil {
             distance_m: 10.0,
             training_world: false,
             obstacle_kind: (kind == "obstacle").then(|| "cones".into()),
+            train_rows: None,
         }
     }
 }

@@ -341,7 +341,7 @@ fn spread_cell(sel: &[&EvalRow]) -> String {
 }
 
 /// Number of distinct models among rows.
-fn models_in(sel: &[&EvalRow]) -> usize {
+pub fn models_in(sel: &[&EvalRow]) -> usize {
     sel.iter()
         .map(|r| r.model_id.as_str())
         .collect::<BTreeSet<_>>()
