@@ -218,12 +218,8 @@ impl SceneStatistics {
                     }
                 }
                 let (nt, nb) = (top as f64, (pixels - top).max(1) as f64);
-                for c in 0..3 {
-                    self.values.push(half[0][c] / nt);
-                }
-                for c in 0..3 {
-                    self.values.push(half[1][c] / nb);
-                }
+                self.values.extend(half[0].iter().map(|v| v / nt));
+                self.values.extend(half[1].iter().map(|v| v / nb));
                 let n = pixels as f64;
                 for c in 0..3 {
                     let m = sum[c] / n;
@@ -460,7 +456,7 @@ pub fn kmeans(scenes: &[SceneStatistics], k: usize, seed: u64) -> Result<Vec<usi
     let mut best: Option<(f64, Vec<usize>)> = None;
     for restart in 0..KMEANS_RESTARTS {
         let (inertia, of) = lloyd(&points, k, seed, restart as u64);
-        if best.as_ref().map_or(true, |(b, _)| inertia < *b) {
+        if best.as_ref().is_none_or(|(b, _)| inertia < *b) {
             best = Some((inertia, of));
         }
     }

@@ -21,7 +21,7 @@ use fil_kernels::team;
 use crate::backprop::{shard_count, shard_range};
 use crate::balance::{FrameKind, Weights};
 use crate::error::TrainError;
-use crate::policy::Encoder;
+use crate::policy::{check_raw_len, Encoder};
 
 /// Samples in flight between the worker and the trainer.
 pub const CHANNEL_DEPTH: usize = 256;
@@ -187,7 +187,7 @@ fn run(
                 Payload::Encoded(x)
             } else {
                 // Checked here, so a bad image fails the pass before any step uses it.
-                check_raw_len(&plan.encoder, &raw)?;
+                check_raw_len(&plan.encoder.spec, &raw)?;
                 Payload::Raw(raw)
             };
             let kind = FrameKind::of_label(f.labels.as_ref().and_then(|l| l.challenge.as_deref()));
@@ -207,24 +207,6 @@ fn run(
         }
     }
     Ok(())
-}
-
-/// Fails with [`TrainError::RawLength`] unless `raw` holds one full image of `enc`'s input size.
-fn check_raw_len(enc: &Encoder, raw: &[u8]) -> Result<(), TrainError> {
-    let spec = &enc.spec;
-    let bpp = spec.sensor.bytes_per_pixel();
-    let expected = spec.input_height as usize * spec.input_width as usize * bpp;
-    if raw.len() == expected {
-        return Ok(());
-    }
-    Err(TrainError::RawLength {
-        sensor: spec.sensor,
-        expected,
-        found: raw.len(),
-        bpp,
-        h: spec.input_height,
-        w: spec.input_width,
-    })
 }
 
 /// Mirrors a `C x h x w` planar sample left-right.
@@ -356,8 +338,8 @@ mod tests {
         let spec = PolicySpec::pilotnet(Sensor::Semantic, 32, 64).unwrap();
         let policy = Policy::new(spec, Normaliser::standard(Sensor::Semantic), 0).unwrap();
         let enc = policy.encoder();
-        assert!(check_raw_len(&enc, &[0u8; 32 * 64]).is_ok());
-        let err = check_raw_len(&enc, &[0u8; 32 * 63]).unwrap_err();
+        assert!(check_raw_len(&enc.spec, &[0u8; 32 * 64]).is_ok());
+        let err = check_raw_len(&enc.spec, &[0u8; 32 * 63]).unwrap_err();
         assert!(
             matches!(
                 err,

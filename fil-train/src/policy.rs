@@ -426,24 +426,30 @@ fn check_norm(spec: &PolicySpec, norm: &Normaliser) -> Result<(), TrainError> {
     Ok(())
 }
 
+/// Fails with [`TrainError::RawLength`] unless `raw` holds one full image of `spec`'s input size.
+pub(crate) fn check_raw_len(spec: &PolicySpec, raw: &[u8]) -> Result<(), TrainError> {
+    let bpp = spec.sensor.bytes_per_pixel();
+    let expected = spec.input_height as usize * spec.input_width as usize * bpp;
+    if raw.len() == expected {
+        return Ok(());
+    }
+    Err(TrainError::RawLength {
+        sensor: spec.sensor,
+        expected,
+        found: raw.len(),
+        bpp,
+        h: spec.input_height,
+        w: spec.input_width,
+    })
+}
+
 fn encode_checked(
     spec: &PolicySpec,
     norm: &Normaliser,
     raw: &[u8],
     out: &mut [f32],
 ) -> Result<(), TrainError> {
-    let bpp = spec.sensor.bytes_per_pixel();
-    let expected = spec.input_height as usize * spec.input_width as usize * bpp;
-    if raw.len() != expected {
-        return Err(TrainError::RawLength {
-            sensor: spec.sensor,
-            expected,
-            found: raw.len(),
-            bpp,
-            h: spec.input_height,
-            w: spec.input_width,
-        });
-    }
+    check_raw_len(spec, raw)?;
     norm.feed_window(raw, spec.input_width, &spec.crop, out);
     Ok(())
 }
