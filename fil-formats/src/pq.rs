@@ -155,6 +155,25 @@ impl<'a> Columns<'a> {
             })
     }
 
+    /// A column added to a table's layout later: `None` when the batch lacks it (an older
+    /// table), else checked for `column`'s type (and for nulls when `column` is not nullable) and
+    /// downcast to `T`.
+    pub fn optional<T: Array + 'static>(
+        &self,
+        column: &(&str, DataType, bool),
+        expected: &str,
+    ) -> Result<Option<&'a T>> {
+        let (name, dtype, nullable) = column;
+        if self.batch.schema().column_with_name(name).is_none() {
+            return Ok(None);
+        }
+        require_column(self.path, &self.batch.schema(), name, dtype)?;
+        if !nullable {
+            self.no_nulls(name)?;
+        }
+        self.get::<T>(name, expected).map(Some)
+    }
+
     /// Fails when column `name` has a null at any row.
     pub fn no_nulls(&self, name: &str) -> Result<()> {
         let col = self.column(name)?;

@@ -96,35 +96,13 @@ pub(super) fn eval_arrays(rows: &[EvalRow]) -> Vec<ArrayRef> {
 /// Reads and validates an evaluation table; returns its rows and `extra`.
 pub fn read_eval(path: &Path) -> Result<(Vec<EvalRow>, Value)> {
     let table = read_table(path, EVAL_KIND, &spec_of(&EVAL_COLUMNS))?;
-    let (tw_name, tw_type, _) = &EVAL_TRAINING_WORLD;
     let mut rows = Vec::new();
     for batch in &table.batches {
         let c = Columns { path, batch };
         check_nulls(&c, &EVAL_COLUMNS)?;
-        let training_world = match batch.schema().column_with_name(tw_name) {
-            Some(_) => {
-                pq::require_column(path, &batch.schema(), tw_name, tw_type)?;
-                c.no_nulls(tw_name)?;
-                Some(c.get::<BooleanArray>(tw_name, "Boolean")?)
-            }
-            None => None,
-        };
-        let (ok_name, ok_type, _) = &EVAL_OBSTACLE_KIND;
-        let obstacle_kind = match batch.schema().column_with_name(ok_name) {
-            Some(_) => {
-                pq::require_column(path, &batch.schema(), ok_name, ok_type)?;
-                Some(c.get::<StringArray>(ok_name, "Utf8")?)
-            }
-            None => None,
-        };
-        let (tr_name, tr_type, _) = &EVAL_TRAIN_ROWS;
-        let train_rows = match batch.schema().column_with_name(tr_name) {
-            Some(_) => {
-                pq::require_column(path, &batch.schema(), tr_name, tr_type)?;
-                Some(c.get::<UInt64Array>(tr_name, "UInt64")?)
-            }
-            None => None,
-        };
+        let training_world = c.optional::<BooleanArray>(&EVAL_TRAINING_WORLD, "Boolean")?;
+        let obstacle_kind = c.optional::<StringArray>(&EVAL_OBSTACLE_KIND, "Utf8")?;
+        let train_rows = c.optional::<UInt64Array>(&EVAL_TRAIN_ROWS, "UInt64")?;
         let s = |n: &str| c.get::<StringArray>(n, "Utf8");
         let (model, sensor, role, style, weather, kind, reason) = (
             s("model_id")?,
