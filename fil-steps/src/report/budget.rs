@@ -32,6 +32,22 @@ pub fn budgets(rows: &[EvalRow]) -> Vec<u64> {
         .collect()
 }
 
+/// Whether some sensor's Table 2 controllers were trained on two budgets or more: the ablation.
+/// (Each sensor's own dataset may hold a different number of frames: one budget per sensor is
+/// Table 2 as before.)
+pub fn spans_budgets(rows: &[EvalRow]) -> bool {
+    let mut per: BTreeMap<&str, BTreeSet<u64>> = BTreeMap::new();
+    for r in rows {
+        if let (Some(b), true) = (
+            r.train_rows,
+            r.role == Role::Standard.name() || r.role == Role::Transferred.name(),
+        ) {
+            per.entry(r.sensor.as_str()).or_default().insert(b);
+        }
+    }
+    per.values().any(|b| b.len() >= 2)
+}
+
 /// The held-out drives of one controller trained on `budget` frames, in `weather` when given.
 fn at(
     rows: &[EvalRow],
@@ -56,10 +72,10 @@ fn reference(budgets: &[u64]) -> Option<u64> {
 
 /// Table 2's layout with a row per sensor, budget and controller.
 pub fn budget_table(rows: &[EvalRow]) -> Option<String> {
-    let budgets = budgets(rows);
-    if budgets.len() < 2 {
+    if !spans_budgets(rows) {
         return None;
     }
+    let budgets = budgets(rows);
     let weathers = table2_weathers(rows);
     let mut s = String::from("| Controller | Frames | Models |");
     for w in &weathers {
@@ -122,10 +138,10 @@ fn gain_row(head: &str, c: &Comparison) -> String {
 /// The transfer gain per sensor and budget: the five weathers pooled (`per_weather` false) or one
 /// row per weather. Paired challenge by challenge (and by training seed) as Table 2's comparisons.
 pub fn gain_table(rows: &[EvalRow], per_weather: bool) -> Option<String> {
-    let budgets = budgets(rows);
-    if budgets.len() < 2 {
+    if !spans_budgets(rows) {
         return None;
     }
+    let budgets = budgets(rows);
     let scopes: Vec<Option<WeatherKind>> = if per_weather {
         table2_weathers(rows).into_iter().map(Some).collect()
     } else {
@@ -183,10 +199,10 @@ pub fn crossing(curve: &[(u64, f64)], target: f64) -> Result<f64, u64> {
 /// controller's failure rate at the reference budget, the budget at which the standard controller
 /// first fails as rarely (interpolated in log budget), and that budget over the reference.
 pub fn data_multiple(rows: &[EvalRow]) -> Option<String> {
-    let budgets = budgets(rows);
-    if budgets.len() < 2 {
+    if !spans_budgets(rows) {
         return None;
     }
+    let budgets = budgets(rows);
     let reference = reference(&budgets)?;
     let mut body = String::new();
     for sensor in Sensor::ALL {
@@ -246,14 +262,13 @@ fn log_budget(l: &TrainLog) -> Option<(Sensor, Role, u64)> {
     Some((sensor, role, l.doc["train_rows"].as_u64()?))
 }
 
-/// Whether the training logs hold Table 2's controllers at two budgets or more.
+/// Whether the training logs hold some sensor's Table 2 controllers at two budgets or more.
 pub fn logs_span_budgets(logs: &[TrainLog]) -> bool {
-    logs.iter()
-        .filter_map(log_budget)
-        .map(|(_, _, b)| b)
-        .collect::<BTreeSet<_>>()
-        .len()
-        >= 2
+    let mut per: BTreeMap<Sensor, BTreeSet<u64>> = BTreeMap::new();
+    for (sensor, _, b) in logs.iter().filter_map(log_budget) {
+        per.entry(sensor).or_default().insert(b);
+    }
+    per.values().any(|b| b.len() >= 2)
 }
 
 /// The mean over training seeds of the first epoch's and the best validation MAE, per sensor,
@@ -314,10 +329,10 @@ number in brackets).\n\n| Sensor | Frames | Standard | Transferred |\n|---|---|-
 /// Error rate against the budget (on a log2 axis), one line per sensor and controller, in
 /// `weather` (all weathers when `None`); `None` with fewer than two budgets.
 pub fn budget_chart(rows: &[EvalRow], weather: Option<WeatherKind>) -> Option<Chart> {
-    let budgets = budgets(rows);
-    if budgets.len() < 2 {
+    if !spans_budgets(rows) {
         return None;
     }
+    let budgets = budgets(rows);
     let mut series = Vec::new();
     for sensor in Sensor::ALL {
         for role in [Role::Standard, Role::Transferred] {
@@ -445,6 +460,13 @@ mod tests {
         assert_eq!(budgets(&rows), vec![400, 800, 1600]);
         assert!(budgets(&[row("standard", "rgb", "clear", "turn", true)]).is_empty());
         assert!(budget_table(&drives("standard", "rgb", "clear", 800, 4, 1)).is_none());
+        assert!(spans_budgets(&rows));
+        // One budget per sensor, each sensor's dataset of its own size: Table 2 as before.
+        let mut one_each = drives("standard", "rgb", "clear", 800, 4, 1);
+        one_each.extend(drives("transferred", "rgb", "clear", 800, 4, 0));
+        one_each.extend(drives("standard", "depth", "clear", 790, 4, 1));
+        assert!(!spans_budgets(&one_each));
+        assert!(budget_table(&one_each).is_none() && gain_table(&one_each, false).is_none());
     }
 
     #[test]

@@ -87,7 +87,7 @@ the lowest and highest failure rate of a single model in each cell.\n\n{t}\n"
                 ));
             }
         }
-        let by_budget = budget::budgets(evals).len() >= 2;
+        let by_budget = budget::spans_budgets(evals);
         if by_budget {
             if let Some(t) = budget::budget_table(evals) {
                 both(
