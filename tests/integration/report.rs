@@ -14,6 +14,12 @@ fn scratch(name: &str) -> crate::common::Scratch {
     dir
 }
 
+/// Writes `rows` as the evaluation table `dir/results/{name}`.
+fn results(dir: &Path, name: &str, rows: &[EvalRow]) {
+    write_eval(&dir.join("results").join(name), rows, serde_json::json!({}))
+        .unwrap_or_else(|e| panic!("writing {name}: {e}"));
+}
+
 /// Runs `fil report results -o report` in `dir` and returns report.md.
 fn report(dir: &Path) -> String {
     crate::common::ok(dir, &["report", "results", "-o", "report"]);
@@ -104,12 +110,7 @@ fn report_tests_the_papers_claims_on_paired_drives() {
             ));
         }
     }
-    write_eval(
-        &dir.join("results/table1.parquet"),
-        &t1,
-        serde_json::json!({}),
-    )
-    .expect("table1");
+    results(&dir, "table1.parquet", &t1);
 
     // Table 2: two training seeds per controller. In fog the transferred models fail 30 and 20 of 30
     // straights, the standard ones none; in clear weather nobody fails.
@@ -134,12 +135,7 @@ fn report_tests_the_papers_claims_on_paired_drives() {
             }
         }
     }
-    write_eval(
-        &dir.join("results/table2.parquet"),
-        &t2,
-        serde_json::json!({}),
-    )
-    .expect("table2");
+    results(&dir, "table2.parquet", &t2);
 
     let md = report(&dir);
     // The existing tables are still there.
@@ -248,12 +244,7 @@ fn report_says_when_drives_cannot_be_paired() {
             ));
         }
     }
-    write_eval(
-        &dir.join("results/t1.parquet"),
-        &rows,
-        serde_json::json!({}),
-    )
-    .expect("t1");
+    results(&dir, "t1.parquet", &rows);
     let md = report(&dir);
     let turns = line(&md, "| cloud < local, RGB, miss turns |");
     assert!(
@@ -291,12 +282,7 @@ fn report_shows_memorisation_when_rows_mark_training_worlds() {
             rows.push(r);
         }
     }
-    write_eval(
-        &dir.join("results/t1.parquet"),
-        &rows,
-        serde_json::json!({}),
-    )
-    .expect("t1");
+    results(&dir, "t1.parquet", &rows);
     let md = report(&dir);
     assert!(md.contains("## Diagnostics: memorisation"), "{md}");
     assert_eq!(
@@ -408,12 +394,7 @@ fn report_shows_table2_by_data_budget() {
             );
         }
     }
-    write_eval(
-        &dir.join("results/budget.parquet"),
-        &rows,
-        serde_json::json!({}),
-    )
-    .expect("eval");
+    results(&dir, "budget.parquet", &rows);
     let md = report(&dir);
     // The pooled Table 2 would mix the budgets: the budget sections stand in its place.
     assert!(!md.contains("## Table 2: standard vs transferred"), "{md}");
@@ -456,12 +437,7 @@ fn report_shows_table2_by_data_budget() {
         .into_iter()
         .filter(|r| r.train_rows == Some(800))
         .collect();
-    write_eval(
-        &one.join("results/t2.parquet"),
-        &at800,
-        serde_json::json!({}),
-    )
-    .expect("eval");
+    results(&one, "t2.parquet", &at800);
     let md = report(&one);
     assert!(md.contains("## Table 2: standard vs transferred"), "{md}");
     assert!(!md.contains("by data budget"), "{md}");

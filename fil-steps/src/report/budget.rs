@@ -9,7 +9,8 @@
 use super::charts::{Chart, Series};
 use super::inputs::TrainLog;
 use super::tables::{
-    models_in, p_value, points, select, sensor_label, table2_weathers, weather_label,
+    in_table2, models_in, p_value, points, select, sensor_label, table2_weathers, weather_columns,
+    weather_label,
 };
 use crate::stats::{compare, failure_rate as rate, Comparison, Pairing};
 use fil_formats::{EvalRow, Role, Sensor};
@@ -25,7 +26,7 @@ pub const TABLE2_FRAMES: u64 = 800;
 /// models that record none are not counted.
 pub fn budgets(rows: &[EvalRow]) -> Vec<u64> {
     rows.iter()
-        .filter(|r| r.role == Role::Standard.name() || r.role == Role::Transferred.name())
+        .filter(|r| in_table2(r))
         .filter_map(|r| r.train_rows)
         .collect::<BTreeSet<_>>()
         .into_iter()
@@ -37,11 +38,8 @@ pub fn budgets(rows: &[EvalRow]) -> Vec<u64> {
 /// Table 2 as before.)
 pub fn spans_budgets(rows: &[EvalRow]) -> bool {
     let mut per: BTreeMap<&str, BTreeSet<u64>> = BTreeMap::new();
-    for r in rows {
-        if let (Some(b), true) = (
-            r.train_rows,
-            r.role == Role::Standard.name() || r.role == Role::Transferred.name(),
-        ) {
+    for r in rows.iter().filter(|r| in_table2(r)) {
+        if let Some(b) = r.train_rows {
             per.entry(r.sensor.as_str()).or_default().insert(b);
         }
     }
@@ -77,14 +75,11 @@ pub fn budget_table(rows: &[EvalRow]) -> Option<String> {
     }
     let budgets = budgets(rows);
     let weathers = table2_weathers(rows);
-    let mut s = String::from("| Controller | Frames | Models |");
-    for w in &weathers {
-        s.push_str(&format!(" Error rate in {} |", weather_label(*w)));
-    }
-    s.push_str(&format!(
-        " All weathers |\n|---|---|---|{}---|\n",
+    let mut s = format!(
+        "| Controller | Frames | Models |{} All weathers |\n|---|---|---|{}---|\n",
+        weather_columns(&weathers),
         "---|".repeat(weathers.len())
-    ));
+    );
     for sensor in Sensor::ALL {
         for &b in &budgets {
             for (role, who) in [
@@ -277,7 +272,7 @@ pub fn val_mae_table(logs: &[TrainLog]) -> Option<String> {
     if !logs_span_budgets(logs) {
         return None;
     }
-    let mut cells: BTreeMap<(usize, u64, usize), Vec<(f64, f64)>> = BTreeMap::new();
+    let mut cells: BTreeMap<(Sensor, u64, bool), Vec<(f64, f64)>> = BTreeMap::new();
     for l in logs {
         let Some((sensor, role, b)) = log_budget(l) else {
             continue;
@@ -292,32 +287,33 @@ pub fn val_mae_table(logs: &[TrainLog]) -> Option<String> {
             continue;
         };
         let best = maes.iter().copied().fold(f64::INFINITY, f64::min);
-        let s = Sensor::ALL.iter().position(|x| *x == sensor).unwrap_or(0);
         cells
-            .entry((s, b, usize::from(role == Role::Transferred)))
+            .entry((sensor, b, role == Role::Transferred))
             .or_default()
             .push((first, best));
     }
     let mean =
         |v: &[(f64, f64)], f: fn(&(f64, f64)) -> f64| v.iter().map(f).sum::<f64>() / v.len() as f64;
     let mut body = String::new();
-    let keys: BTreeSet<(usize, u64)> = cells.keys().map(|&(s, b, _)| (s, b)).collect();
+    let keys: BTreeSet<(Sensor, u64)> = cells.keys().map(|&(s, b, _)| (s, b)).collect();
     for (s, b) in keys {
-        let cell = |role: usize| {
-            cells.get(&(s, b, role)).map_or("–".to_string(), |v| {
-                format!(
-                    "{:.4} / {:.4} ({})",
-                    mean(v, |x| x.0),
-                    mean(v, |x| x.1),
-                    v.len()
-                )
-            })
+        let cell = |transferred: bool| {
+            cells
+                .get(&(s, b, transferred))
+                .map_or("–".to_string(), |v| {
+                    format!(
+                        "{:.4} / {:.4} ({})",
+                        mean(v, |x| x.0),
+                        mean(v, |x| x.1),
+                        v.len()
+                    )
+                })
         };
         body.push_str(&format!(
             "| {} | {b} | {} | {} |\n",
-            sensor_label(Sensor::ALL[s]),
-            cell(0),
-            cell(1)
+            sensor_label(s),
+            cell(false),
+            cell(true)
         ));
     }
     Some(format!(
@@ -381,13 +377,12 @@ pub fn budget_chart(rows: &[EvalRow], weather: Option<WeatherKind>) -> Option<Ch
 /// Fig. 11 at every budget: validation MAE per epoch, standard vs transferred (every training
 /// seed), one chart per sensor and budget.
 pub fn budget_curves(logs: &[TrainLog]) -> Vec<Chart> {
-    let mut groups: BTreeMap<(usize, u64), Vec<Series>> = BTreeMap::new();
+    let mut groups: BTreeMap<(Sensor, u64), Vec<Series>> = BTreeMap::new();
     for l in logs {
         let Some((sensor, role, b)) = log_budget(l) else {
             continue;
         };
-        let s = Sensor::ALL.iter().position(|x| *x == sensor).unwrap_or(0);
-        groups.entry((s, b)).or_default().push(Series {
+        groups.entry((sensor, b)).or_default().push(Series {
             label: format!("{} ({role})", l.doc["model"].as_str().unwrap_or("?")),
             points: l
                 .rows
@@ -398,18 +393,15 @@ pub fn budget_curves(logs: &[TrainLog]) -> Vec<Chart> {
     }
     groups
         .into_iter()
-        .map(|((s, b), series)| {
-            let sensor = Sensor::ALL[s];
-            Chart {
-                stem: format!("fig11-{}-{b}", sensor.name()),
-                title: format!(
-                    "Training process at {b} frames, {} images: standard vs transferred",
-                    sensor_label(sensor)
-                ),
-                x_label: "epoch".into(),
-                y_label: "validation MAE (steering)".into(),
-                series,
-            }
+        .map(|((sensor, b), series)| Chart {
+            stem: format!("fig11-{}-{b}", sensor.name()),
+            title: format!(
+                "Training process at {b} frames, {} images: standard vs transferred",
+                sensor_label(sensor)
+            ),
+            x_label: "epoch".into(),
+            y_label: "validation MAE (steering)".into(),
+            series,
         })
         .collect()
 }

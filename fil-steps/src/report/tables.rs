@@ -74,7 +74,7 @@ const TABLE2_ROLES: [(Role, &str); 2] = [
 ];
 
 /// Whether a row is one of Table 2's (a standard or transferred controller's).
-fn in_table2(r: &EvalRow) -> bool {
+pub fn in_table2(r: &EvalRow) -> bool {
     is(r, Role::Standard) || is(r, Role::Transferred)
 }
 
@@ -86,6 +86,14 @@ pub fn table2_weathers(rows: &[EvalRow]) -> Vec<WeatherKind> {
             rows.iter()
                 .any(|r| weather_kind(&r.weather) == Some(*w) && in_table2(r))
         })
+        .collect()
+}
+
+/// Table 2's weather columns: " Error rate in normal | Error rate in rain | ...".
+pub fn weather_columns(weathers: &[WeatherKind]) -> String {
+    weathers
+        .iter()
+        .map(|w| format!(" Error rate in {} |", weather_label(*w)))
         .collect()
 }
 
@@ -132,11 +140,11 @@ pub fn table2(rows: &[EvalRow]) -> Option<String> {
         return None;
     }
     let weathers = table2_weathers(rows);
-    let mut s = String::from("| Controller |");
-    for w in &weathers {
-        s.push_str(&format!(" Error rate in {} |", weather_label(*w)));
-    }
-    s.push_str(&format!("\n|---|{}\n", "---|".repeat(weathers.len())));
+    let mut s = format!(
+        "| Controller |{}\n|---|{}\n",
+        weather_columns(&weathers),
+        "---|".repeat(weathers.len())
+    );
     for sensor in Sensor::ALL {
         for (role, who) in TABLE2_ROLES {
             if select(rows, role, sensor, None).is_empty() {
@@ -400,11 +408,11 @@ pub fn table2_spread(rows: &[EvalRow]) -> Option<String> {
         }
     }
     (!body.is_empty()).then(|| {
-        let mut head = String::from("| Controller | Models |");
-        for w in &weathers {
-            head.push_str(&format!(" Error rate in {} |", weather_label(*w)));
-        }
-        format!("{head}\n|---|---|{}\n{body}", "---|".repeat(weathers.len()))
+        format!(
+            "| Controller | Models |{}\n|---|---|{}\n{body}",
+            weather_columns(&weathers),
+            "---|".repeat(weathers.len())
+        )
     })
 }
 
