@@ -12,7 +12,6 @@ mod pipeline;
 mod plot;
 mod preview;
 mod progress;
-mod rusage;
 
 use clap::{Parser, Subcommand};
 

@@ -1,13 +1,10 @@
 //! Pipeline files: `fil run`'s parser (TOML, params and their precedence, `${...}` interpolation,
-//! matrix expansion and its limits, path checks), compiled from fil-cli's own source.
+//! matrix expansion and its limits, path checks): `fil_pipeline::spec::parse`.
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
 use std::path::Path;
-
-#[allow(dead_code)]
-#[path = "../../fil-cli/src/pipeline/spec.rs"]
-mod spec;
+use fil_pipeline::spec;
 
 fuzz_target!(|data: &[u8]| {
     let text = String::from_utf8_lossy(data);

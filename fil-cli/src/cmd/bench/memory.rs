@@ -250,7 +250,7 @@ fn measure(exe: &Path, dir: &Path, name: &str, args: &[String]) -> Result<Measur
         .stderr(err_file)
         .spawn()
         .with_context(|| format!("starting {}", exe.display()))?;
-    let (status, peak_bytes) = crate::rusage::wait_rusage(&mut child)
+    let (status, peak_bytes) = fil_pipeline::rusage::wait_rusage(&mut child)
         .with_context(|| format!("waiting for `fil {}`", args.join(" ")))?;
     let wall_s = t0.elapsed().as_secs_f64();
     if status != 0 {

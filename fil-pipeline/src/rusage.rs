@@ -2,9 +2,7 @@
 //! workers' stages (`fil stage exec`) are waited for with `wait4`, whose `ru_maxrss` covers the child
 //! and every descendant it waited for.
 
-#[cfg(unix)]
-use anyhow::anyhow;
-use anyhow::{Context, Result};
+use crate::error::{Context, Result};
 
 /// Waits for `child`: (exit code, or 128 + the signal that killed it; peak RSS in bytes of the
 /// child and of the descendants it waited for).
@@ -23,7 +21,7 @@ pub fn wait_rusage(child: &mut std::process::Child) -> Result<(i32, u64)> {
         }
         let e = std::io::Error::last_os_error();
         if e.kind() != std::io::ErrorKind::Interrupted {
-            return Err(anyhow!(e).context("wait4"));
+            return Err(e).context("wait4");
         }
     }
     let code = if libc::WIFEXITED(status) {

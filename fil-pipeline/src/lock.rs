@@ -13,7 +13,8 @@ use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 use std::time::UNIX_EPOCH;
 
-use anyhow::{bail, Context, Result};
+use crate::bail;
+use crate::error::{Context, Result};
 use fil_formats::{file_sha256, sha256_hex, FormatError};
 use serde::{Deserialize, Serialize};
 
@@ -95,7 +96,7 @@ impl Lock {
 /// Writes `bytes` to `path` atomically (temporary file in the same folder, fsync, rename); on
 /// failure `path` is untouched and no temporary file is left.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    fil_formats::atomic::write_bytes_atomic(path, bytes).map_err(anyhow::Error::from)
+    fil_formats::atomic::write_bytes_atomic(path, bytes).map_err(crate::PipelineError::from)
 }
 
 /// One cached file hash and the file identity it belongs to.
@@ -254,7 +255,7 @@ impl Hasher {
 
 /// The operating system's error under a fil-formats I/O error: the caller names the file itself,
 /// so the message reads `cannot read PATH: REASON` without the path twice.
-fn bare_io(e: FormatError) -> anyhow::Error {
+fn bare_io(e: FormatError) -> crate::PipelineError {
     match e {
         FormatError::Io { source, .. } => source.into(),
         other => other.into(),

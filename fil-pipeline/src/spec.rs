@@ -7,7 +7,8 @@
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Component, Path, PathBuf};
 
-use anyhow::{anyhow, bail, Context, Result};
+use crate::error::{Context, Result};
+use crate::{bail, err};
 use serde::Deserialize;
 
 /// The interpolation name that expands to the path of the running `fil` binary.
@@ -146,7 +147,7 @@ pub fn parse(
     for set in sets {
         let (key, value) = set
             .split_once('=')
-            .ok_or_else(|| anyhow!("--set {set:?}: expected KEY=VALUE"))?;
+            .ok_or_else(|| err!("--set {set:?}: expected KEY=VALUE"))?;
         let key = key.trim();
         if !params.contains_key(key) {
             bail!(
@@ -158,8 +159,8 @@ pub fn parse(
         params.insert(key.to_string(), parse_set_value(value));
     }
     if let Some(seed) = seed {
-        let seed = i64::try_from(seed)
-            .map_err(|_| anyhow!("--seed {seed}: too large (max {})", i64::MAX))?;
+        let seed =
+            i64::try_from(seed).map_err(|_| err!("--seed {seed}: too large (max {})", i64::MAX))?;
         params.insert("seed".to_string(), toml::Value::Integer(seed));
     }
     if params.contains_key(FIL_VAR) {
@@ -283,7 +284,7 @@ fn array_items(name: &str, value: &toml::Value) -> Result<Option<Vec<String>>> {
     items
         .iter()
         .map(|v| {
-            render_scalar(v).ok_or_else(|| anyhow!("param `{name}`: array items must be scalars"))
+            render_scalar(v).ok_or_else(|| err!("param `{name}`: array items must be scalars"))
         })
         .collect::<Result<Vec<_>>>()
         .map(Some)
@@ -303,7 +304,7 @@ fn expand_stage(base: &str, raw: &RawStage, params: &Params, fil: &str) -> Resul
             .iter()
             .map(|v| match v {
                 toml::Value::String(s) => Ok(s.clone()),
-                other => render_scalar(other).ok_or_else(|| anyhow!("cmd items must be strings")),
+                other => render_scalar(other).ok_or_else(|| err!("cmd items must be strings")),
             })
             .collect::<Result<_>>()?,
         toml::Value::String(_) => bail!(
@@ -341,14 +342,13 @@ fn expand_stage(base: &str, raw: &RawStage, params: &Params, fil: &str) -> Resul
         let list = match values {
             toml::Value::Array(_) => array_items(var, values)?.unwrap_or_default(),
             toml::Value::String(s) => {
-                let name = whole_reference(s).ok_or_else(|| {
-                    anyhow!("matrix `{var}`: expected an array or \"${{param}}\"")
-                })?;
+                let name = whole_reference(s)
+                    .ok_or_else(|| err!("matrix `{var}`: expected an array or \"${{param}}\""))?;
                 let value = params
                     .get(name)
-                    .ok_or_else(|| anyhow!("matrix `{var}`: unknown param `{name}`"))?;
+                    .ok_or_else(|| err!("matrix `{var}`: unknown param `{name}`"))?;
                 array_items(name, value)?.ok_or_else(|| {
-                    anyhow!(
+                    err!(
                         "matrix `{var}`: param `{name}` is not an array (it is {value}; on the command \
                          line an array is --set '{name}=[0, 1, 2]')"
                     )
@@ -620,7 +620,7 @@ fn interpolate_bound(
         } else if let Some(tail) = after.strip_prefix("${") {
             let end = tail
                 .find('}')
-                .ok_or_else(|| anyhow!("unterminated `${{` in {s:?}"))?;
+                .ok_or_else(|| err!("unterminated `${{` in {s:?}"))?;
             let name = &tail[..end];
             if let Some((_, v)) = bound.filter(|(b, _)| *b == name) {
                 out.push_str(v);

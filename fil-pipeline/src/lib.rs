@@ -1,4 +1,6 @@
-//! `fil run PIPELINE.toml`: a make-style pipeline runner with a content-hash cache.
+//! `fil run PIPELINE.toml`: a make-style pipeline runner with a content-hash cache. The `fil`
+//! binary parses the arguments into [`RunOptions`], [`Action`] and [`Executor`] and calls [`run`];
+//! `fil stage exec` calls [`worker::exec`].
 //!
 //! A pipeline file declares params and stages:
 //!
@@ -38,192 +40,142 @@
 //!   mtime, inode) in `PIPELINE.hashes`. Folders hash recursively in sorted order.
 //! * A failing stage blocks its dependants; independent stages continue; the run exits non-zero.
 //! * `--executor ray --ray-address http://HOST:8265 --store URL` runs each stage as a Ray job
-//!   (see [`ray`]), its deps and outs carried by the object store ([`store`]) to and from
-//!   `fil stage exec` on the workers ([`worker`]); a stage's optional `cpus` and `gpus` (numbers)
+//!   (see `ray`), its deps and outs carried by the object store (`store`) to and from
+//!   `fil stage exec` on the workers (`worker`); a stage's optional `cpus` and `gpus` (numbers)
 //!   are what its job reserves (1 CPU by default). The lock is the one a local run writes.
 
-mod exec;
-mod graph;
-mod lock;
-mod progress;
-mod ray;
-mod spec;
-mod store;
+mod error;
+pub mod exec;
+pub mod graph;
+pub mod lock;
+pub mod progress;
+#[cfg(feature = "remote")]
+pub mod ray;
+pub mod rusage;
+pub mod spec;
+#[cfg(feature = "remote")]
+pub mod store;
 #[cfg(test)]
 mod tests;
-mod worker;
+#[cfg(feature = "remote")]
+pub mod worker;
 
-pub use worker::{run as stage, StageArgs};
+pub use error::{Context, PipelineError, Result};
 
 use std::collections::BTreeSet;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Instant;
 
-use anyhow::{bail, Context, Result};
-
 use exec::{Options, Outcome};
 use graph::Graph;
 use progress::Reporter;
-use ray::{Ray, RayOptions};
 use spec::Pipeline;
 
-/// Arguments of `fil run`.
-#[derive(clap::Args, Debug, Clone)]
-pub struct RunArgs {
-    /// Pipeline file (TOML). Stages run in its folder.
+/// What `fil run` is asked to do with a pipeline.
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    /// The pipeline file (TOML). Stages run in its folder.
     pub pipeline: PathBuf,
-    /// Run up to N independent stages at once.
-    #[arg(short = 'j', long, default_value_t = 1)]
+    /// The `fil` binary `${fil}` stands for.
+    pub fil: PathBuf,
+    /// Stages run at most at once (at least 1).
     pub jobs: usize,
-    /// Print which stages would run and why; run nothing.
-    #[arg(long)]
-    pub dry_run: bool,
-    /// Rerun STAGE even if up to date (a full name, a matrix base name, or a `*` glob); all stages
-    /// without a value.
-    #[arg(long, value_name = "STAGE", num_args = 0..=1, default_missing_value = "*")]
+    /// Stages to rerun even when up to date: a full name, a matrix base name or a `*` glob.
     pub force: Option<String>,
-    /// Print the stage graph (mermaid or dot) and exit.
-    #[arg(long, value_name = "FORMAT", num_args = 0..=1, default_missing_value = "mermaid")]
-    pub dag: Option<String>,
-    /// List stale stages and why, and exit.
-    #[arg(long)]
-    pub status: bool,
-    /// Override a param: --set key=value (repeatable)
-    #[arg(long = "set", value_name = "KEY=VALUE")]
+    /// Param overrides, `key=value`.
     pub set: Vec<String>,
-    /// Also pass this seed as the param `seed` (`${seed}` in the stages' commands; the README
-    /// lists the fil commands that take --seed).
-    #[arg(long)]
+    /// The param `seed`, set last.
     pub seed: Option<u64>,
 }
 
-/// `fil run`'s arguments: the pipeline's ([`RunArgs`]) and where its stages run.
-#[derive(clap::Args, Debug, Clone)]
-pub struct RunCommand {
-    #[command(flatten)]
-    pub run: RunArgs,
-    #[command(flatten)]
-    pub executor: ExecutorArgs,
+/// What [`run`] does once the pipeline is loaded and checked.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Action {
+    /// Run the stale stages.
+    Run,
+    /// Every stage, and the command of those that would run; nothing runs.
+    DryRun,
+    /// The stale stages and why; nothing runs.
+    Status,
+    /// The stage graph as text; nothing runs.
+    Dag(DagFormat),
 }
 
-/// Where `fil run`'s stages run.
-#[derive(clap::Args, Debug, Clone)]
-pub struct ExecutorArgs {
-    /// Where the stages run: here, or each as a job on a Ray cluster (needs --ray-address and
-    /// --store; the fil binary must be on the workers, see --ray-fil).
-    #[arg(long, value_enum, default_value_t = ExecutorKind::Local)]
-    pub executor: ExecutorKind,
-    /// The Ray dashboard's address for --executor ray, e.g. http://127.0.0.1:8265. A token in
-    /// RAY_AUTH_TOKEN is sent as `Authorization: Bearer`.
-    #[arg(long, value_name = "URL")]
-    pub ray_address: Option<String>,
-    /// The object store that carries deps and outs between the runner and the Ray workers:
-    /// file:///folder (or a path), s3://bucket/prefix, gs://..., az://...
-    #[arg(long, value_name = "URL")]
-    pub store: Option<String>,
-    /// The fil command the Ray jobs run on the workers: a name on their PATH, or a path there.
-    /// It must be the same build as this fil.
-    #[arg(long, value_name = "PATH", default_value = "fil")]
-    pub ray_fil: String,
+/// The text formats of the stage graph.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DagFormat {
+    /// A mermaid flowchart.
+    Mermaid,
+    /// Graphviz dot.
+    Dot,
 }
 
-/// Where `fil run` runs the stages.
-#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
-pub enum ExecutorKind {
+/// Where the stages run.
+#[derive(Debug, Clone)]
+pub enum Executor {
     /// As child processes of the runner.
     Local,
-    /// As Ray jobs (Ray's Jobs REST API), files through the object store.
-    Ray,
+    /// As Ray jobs, files through the object store.
+    #[cfg(feature = "remote")]
+    Ray {
+        /// The dashboard's address, `http://HOST:8265`.
+        address: String,
+        /// The store URL.
+        store: String,
+        /// The fil command the workers run.
+        worker_fil: String,
+    },
 }
 
-impl Default for ExecutorArgs {
-    fn default() -> Self {
-        ExecutorArgs {
-            executor: ExecutorKind::Local,
-            ray_address: None,
-            store: None,
-            ray_fil: "fil".into(),
-        }
-    }
-}
-
-/// Runs `fil run` with its executor arguments (see [`run_on`]).
-pub fn run_command(cmd: &RunCommand) -> Result<()> {
-    run_on(&cmd.run, &cmd.executor)
-}
-
-/// Runs `fil run` with the local executor (see [`run_on`]).
-#[cfg(test)]
-pub fn run(args: &RunArgs) -> Result<()> {
-    run_on(args, &ExecutorArgs::default())
-}
-
-/// Runs `fil run`: loads and checks the pipeline, then prints the graph (`--dag`), the stale
-/// stages (`--status`), the plan (`--dry-run`), or runs the stale stages, here or on Ray.
-pub fn run_on(args: &RunArgs, exec_args: &ExecutorArgs) -> Result<()> {
-    if args.jobs == 0 {
+/// Loads and checks the pipeline of `opts`, then does `action`: returns the text of
+/// [`Action::DryRun`], [`Action::Status`] and [`Action::Dag`] for the caller to print, or runs
+/// the stale stages here or on Ray ([`Action::Run`], `None`), an error naming the failed stages
+/// when any failed.
+pub fn run(opts: &RunOptions, action: Action, executor: &Executor) -> Result<Option<String>> {
+    if opts.jobs == 0 {
         bail!("-j/--jobs must be at least 1");
     }
-    let fil = std::env::current_exe().context("cannot locate the running fil binary")?;
-    let pipeline = spec::load(&args.pipeline, &args.set, args.seed, &fil)?;
+    let pipeline = spec::load(&opts.pipeline, &opts.set, opts.seed, &opts.fil)?;
     let graph = Graph::build(&pipeline)?;
-    let force = match &args.force {
+    let force = match &opts.force {
         Some(pattern) => select(&pipeline, pattern)?,
         None => BTreeSet::new(),
     };
-
-    if let Some(format) = &args.dag {
-        let text = match format.as_str() {
-            "mermaid" => graph.to_mermaid(&pipeline),
-            "dot" => graph.to_dot(&pipeline),
-            other => bail!("--dag {other}: expected mermaid or dot"),
-        };
-        crate::out::print(&text)?;
-        return Ok(());
-    }
-    if args.status || args.dry_run {
-        crate::out::print(&describe_plan(&pipeline, &graph, &force, args.dry_run)?)?;
-        return Ok(());
-    }
-
-    let ray = match exec_args.executor {
-        ExecutorKind::Local => {
-            if exec_args.ray_address.is_some() || exec_args.store.is_some() {
-                bail!("--ray-address and --store are for --executor ray");
-            }
-            None
+    match action {
+        Action::Dag(DagFormat::Mermaid) => return Ok(Some(graph.to_mermaid(&pipeline))),
+        Action::Dag(DagFormat::Dot) => return Ok(Some(graph.to_dot(&pipeline))),
+        Action::DryRun | Action::Status => {
+            let dry_run = action == Action::DryRun;
+            return describe_plan(&pipeline, &graph, &force, dry_run).map(Some);
         }
-        ExecutorKind::Ray => {
-            let (Some(address), Some(store)) = (&exec_args.ray_address, &exec_args.store) else {
-                bail!(
-                    "--executor ray needs --ray-address http://HOST:8265 (the Ray dashboard) and \
-                     --store URL (file:///folder, s3://bucket/prefix, ...)"
-                );
-            };
-            let ray = Ray::connect(&RayOptions {
-                address: address.clone(),
-                store: store.clone(),
-                worker_fil: exec_args.ray_fil.clone(),
-                logs: pipeline.lock_path().with_extension("ray-logs"),
-            })?;
-            Some(Arc::new(ray))
-        }
+        Action::Run => {}
+    }
+    let remote: Option<Arc<dyn exec::Remote>> = match executor {
+        Executor::Local => None,
+        #[cfg(feature = "remote")]
+        Executor::Ray {
+            address,
+            store,
+            worker_fil,
+        } => Some(Arc::new(ray::Ray::connect(&ray::RayOptions {
+            address: address.clone(),
+            store: store.clone(),
+            worker_fil: worker_fil.clone(),
+            logs: pipeline.lock_path().with_extension("ray-logs"),
+        })?)),
     };
 
     let t0 = Instant::now();
     let rep = Arc::new(Reporter::auto());
-    if let Some(ray) = &ray {
-        rep.line(&format!("executor: {}", ray.describe()));
+    if let Some(remote) = &remote {
+        rep.line(&format!("executor: {}", remote.describe()));
     }
-    let opts = Options {
-        jobs: args.jobs,
+    let exec_opts = Options {
+        jobs: opts.jobs,
         force,
     };
-    let summary = match ray {
-        None => exec::execute(&pipeline, &graph, &opts, &rep)?,
-        ray => exec::execute_on(&pipeline, &graph, &opts, &rep, ray)?,
-    };
+    let summary = exec::execute_on(&pipeline, &graph, &exec_opts, &rep, remote)?;
     let failed = summary.with(Outcome::Failed);
     let blocked = summary.with(Outcome::Blocked);
     rep.line(&format!(
@@ -247,7 +199,7 @@ pub fn run_on(args: &RunArgs, exec_args: &ExecutorArgs) -> Result<()> {
             }
         );
     }
-    Ok(())
+    Ok(None)
 }
 
 /// The stages `pattern` names: `*`-glob on the full name (`train@sensor=rgb`) or the base name

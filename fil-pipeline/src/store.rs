@@ -5,7 +5,7 @@
 //!   written once, checked against their name on every read, retried on transient failures), on
 //!   any URL it opens: `file://` (or a plain path), `s3://`, `gs://`, `az://`.
 //! - A dep or out is an [`Artifact`]: a file (one blob), or a folder (its subfolders and a blob
-//!   per file), with the hash the runner's lock records for it ([`super::lock::Hasher`]).
+//!   per file), with the hash the runner's lock records for it ([`crate::lock::Hasher`]).
 //! - Beside the blobs, two kinds of JSON object, each written once under a key that names its
 //!   task: `fil-run/tasks/<sha256>.json`, a [`Task`] (what to run, named by the sha256 of its own
 //!   bytes: the stage's cache key), and `fil-run/results/<sha256>.json`, its [`TaskResult`],
@@ -22,13 +22,14 @@ use std::future::Future;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex, OnceLock};
 
-use anyhow::{anyhow, bail, Context, Result};
+use crate::error::{Context, Result};
+use crate::{bail, err};
 use fil_exchange::{BlobRef, Exchange};
 use object_store::path::Path as StorePath;
 use object_store::{GetOptions, ObjectStore, PutMode, PutPayload};
 use serde::{Deserialize, Serialize};
 
-use super::lock::Hasher;
+use crate::lock::Hasher;
 
 /// The version of [`Task`] and [`TaskResult`] this fil writes and reads.
 pub const SCHEMA: u32 = 1;
@@ -194,13 +195,13 @@ where
     });
     let handle = handle
         .as_ref()
-        .map_err(|e| anyhow!("cannot start the I/O runtime: {e}"))?;
+        .map_err(|e| err!("cannot start the I/O runtime: {e}"))?;
     let (tx, rx) = std::sync::mpsc::sync_channel(1);
     handle.spawn(async move {
         let _ = tx.send(fut.await);
     });
     rx.recv()
-        .map_err(|_| anyhow!("the I/O runtime dropped a request"))
+        .map_err(|_| err!("the I/O runtime dropped a request"))
 }
 
 /// How a write-once put of a keyed object ended.
@@ -279,7 +280,7 @@ impl Store {
                     url::Url::parse(url)
                         .ok()
                         .and_then(|u| u.to_file_path().ok())
-                        .ok_or_else(|| anyhow!("--store {url}: not a file:///folder URL"))?
+                        .ok_or_else(|| err!("--store {url}: not a file:///folder URL"))?
                 } else {
                     PathBuf::from(url)
                 };
@@ -382,7 +383,7 @@ impl Store {
         let name = task_key(key);
         let bytes = self
             .get_object(&name)?
-            .ok_or_else(|| anyhow!("store {}: no task {name}", self.url))?;
+            .ok_or_else(|| err!("store {}: no task {name}", self.url))?;
         let actual = fil_formats::sha256_hex(&bytes);
         if actual != key {
             bail!(
@@ -466,7 +467,7 @@ impl Store {
             let hasher = Hasher::new(root, &root.join(".fil-no-hash-cache"));
             let hash = hasher
                 .hash(rel)?
-                .ok_or_else(|| anyhow!("{} does not exist", full.display()))?;
+                .ok_or_else(|| err!("{} does not exist", full.display()))?;
             let mut dirs = Vec::new();
             let mut paths = Vec::new();
             walk(&full, "", &mut dirs, &mut paths)?;

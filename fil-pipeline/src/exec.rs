@@ -18,12 +18,12 @@ use std::process::{Command, Stdio};
 use std::sync::{mpsc, Arc};
 use std::time::Instant;
 
-use anyhow::Result;
+use crate::error::Result;
 
-use super::graph::Graph;
-use super::lock::{Hasher, Lock, StageLock};
-use super::progress::Reporter;
-use super::spec::{Pipeline, Stage};
+use crate::graph::Graph;
+use crate::lock::{Hasher, Lock, StageLock};
+use crate::progress::Reporter;
+use crate::spec::{Pipeline, Stage};
 
 /// How many stderr lines of a failed stage are shown.
 const STDERR_TAIL: usize = 20;
@@ -513,6 +513,24 @@ pub struct Failure {
 /// A stage run's outs and their hashes, or why it failed.
 pub type StageResult = std::result::Result<BTreeMap<String, String>, Failure>;
 
+/// An executor that runs stages elsewhere (a Ray cluster: `ray::Ray`): the runner keeps the
+/// graph, the order, the lock and `-j`, and hands each stage to [`Remote::run_stage`] on its own
+/// thread.
+pub trait Remote: Send + Sync {
+    /// One line saying where the stages run.
+    fn describe(&self) -> String;
+    /// Runs `stage` (recorded as `entry` once it succeeds) with the pipeline's folder `dir`:
+    /// its deps go out, its outs come back into `dir`, hashed by `hasher`.
+    fn run_stage(
+        &self,
+        stage: &Stage,
+        entry: &StageLock,
+        dir: &Path,
+        hasher: &Hasher,
+        rep: &Reporter,
+    ) -> StageResult;
+}
+
 /// Runs the stale stages of `pipeline` in dependency order, at most `opts.jobs` at once. Of the
 /// stages ready to start, the one heading the longest chain of stages ([`Graph::height`]) goes
 /// first (ties: the smaller index), so that with few workers the long chains are not starved.
@@ -530,14 +548,14 @@ pub fn execute(
     execute_on(pipeline, graph, opts, rep, None)
 }
 
-/// [`execute`], with the stages run as Ray jobs where `ray` is given (the runner's graph, order,
+/// [`execute`], with the stages run by `ray` where it is given (Ray jobs) (the runner's graph, order,
 /// lock and `-j` unchanged: `-j` is then the number of jobs in flight).
 pub fn execute_on(
     pipeline: &Pipeline,
     graph: &Graph,
     opts: &Options,
     rep: &Arc<Reporter>,
-    ray: Option<Arc<super::ray::Ray>>,
+    ray: Option<Arc<dyn Remote>>,
 ) -> Result<Summary> {
     let lock_path = pipeline.lock_path();
     let cache_path = pipeline.hash_cache_path();
@@ -566,7 +584,7 @@ pub fn execute_on(
         (0..n).filter(|&i| waiting[i] == 0).map(key).collect();
     let mut started_at: Vec<Option<Instant>> = vec![None; n];
     let mut summary = Summary::default();
-    let mut fatal: Option<anyhow::Error> = None;
+    let mut fatal: Option<crate::PipelineError> = None;
     let (tx, rx) = mpsc::channel::<(usize, StageResult)>();
     let mut running = 0usize;
     // Lock entries of running stages (dep hashes taken before they started), awaiting their outs.

@@ -23,17 +23,17 @@
 
 use std::collections::BTreeMap;
 use std::path::{Component, Path, PathBuf};
-use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use anyhow::{anyhow, bail, Context, Result};
+use crate::error::{Context, Result};
+use crate::{bail, err};
 use serde_json::{json, Value};
 
-use super::exec::{shell_words, Failure, StageResult};
-use super::lock::{Hasher, StageLock};
-use super::progress::Reporter;
-use super::spec::Stage;
-use super::store::{Known, Store, Task, TaskResult, SCHEMA};
+use crate::exec::{shell_words, Failure, StageResult};
+use crate::lock::{Hasher, StageLock};
+use crate::progress::Reporter;
+use crate::spec::Stage;
+use crate::store::{Known, Store, Task, TaskResult, SCHEMA};
 
 /// Lines of a failed job's log shown in the error.
 const LOG_TAIL: usize = 20;
@@ -82,7 +82,7 @@ fn absolute_store_url(url: &str) -> Result<String> {
     let abs = std::fs::canonicalize(url).with_context(|| format!("--store {url}"))?;
     url::Url::from_file_path(&abs)
         .map(|u| u.to_string())
-        .map_err(|()| anyhow!("--store {url}: cannot name {} as a URL", abs.display()))
+        .map_err(|()| err!("--store {url}: cannot name {} as a URL", abs.display()))
 }
 
 impl Ray {
@@ -186,9 +186,9 @@ impl Ray {
         entry: &StageLock,
         dir: &Path,
         hasher: &Hasher,
-        rep: &Arc<Reporter>,
+        rep: &Reporter,
     ) -> StageResult {
-        let fail = |e: anyhow::Error| Failure {
+        let fail = |e: crate::PipelineError| Failure {
             what: format!("{e:#}"),
             stderr_tail: Vec::new(),
         };
@@ -215,7 +215,7 @@ impl Ray {
                 .result(&key)
                 .map_err(fail)?
                 .ok_or_else(|| {
-                    anyhow!(
+                    err!(
                         "Ray job {sid} succeeded but stored no result of task {key} in {}",
                         self.store.url()
                     )
@@ -280,7 +280,7 @@ impl Ray {
         let t0 = Instant::now();
         let mut last = String::new();
         loop {
-            if super::exec::interrupted() {
+            if crate::exec::interrupted() {
                 let _ = self
                     .client
                     .call("POST", &format!("/api/jobs/{sid}/stop"), None);
@@ -470,7 +470,7 @@ impl Ray {
             let art = result
                 .outs
                 .get(out)
-                .ok_or_else(|| anyhow!("the stored result of {} lacks out {out}", stage.name))?;
+                .ok_or_else(|| err!("the stored result of {} lacks out {out}", stage.name))?;
             self.store
                 .download(art, &dir.join(out), &self.known)
                 .with_context(|| format!("fetching out {out}"))?;
@@ -537,6 +537,23 @@ fn last_line(s: &str) -> &str {
 struct Reply {
     status: u16,
     body: String,
+}
+
+impl crate::exec::Remote for Ray {
+    fn describe(&self) -> String {
+        Ray::describe(self)
+    }
+
+    fn run_stage(
+        &self,
+        stage: &Stage,
+        entry: &StageLock,
+        dir: &Path,
+        hasher: &Hasher,
+        rep: &Reporter,
+    ) -> StageResult {
+        Ray::run_stage(self, stage, entry, dir, hasher, rep)
+    }
 }
 
 /// The Jobs API's HTTP client: the dashboard's base URL and the token, if any.
@@ -620,7 +637,7 @@ impl Client {
     fn send(&self, method: &str, path: &str, body: Option<&Value>) -> Result<Reply> {
         let url = format!("{}{path}", self.base);
         let method = reqwest::Method::from_bytes(method.as_bytes())
-            .map_err(|e| anyhow!("HTTP method {method}: {e}"))?;
+            .map_err(|e| err!("HTTP method {method}: {e}"))?;
         let mut req = self.http.request(method.clone(), &url);
         if let Some(t) = &self.token {
             req = req.header("Authorization", format!("Bearer {t}"));
@@ -630,14 +647,14 @@ impl Client {
                 .header("Content-Type", "application/json")
                 .body(serde_json::to_vec(b).context("cannot encode a request")?);
         }
-        let got = super::store::block_on(async move {
+        let got = crate::store::block_on(async move {
             let resp = req.send().await?;
             let status = resp.status().as_u16();
             let bytes = resp.bytes().await?;
             Ok::<_, reqwest::Error>((status, bytes.to_vec()))
         })?;
         let (status, bytes) = got.map_err(|e| {
-            anyhow!(
+            err!(
                 "cannot reach the Ray dashboard at {} ({method} {path}): {e} (is the cluster up? \
                  `ray start --head` prints its address)",
                 self.base

@@ -14,44 +14,13 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::Instant;
 
-use anyhow::{bail, Context, Result};
+use crate::bail;
+use crate::error::{Context, Result};
 
-use super::store::{Known, Put, Store, TaskResult, SCHEMA};
+use crate::store::{Known, Put, Store, TaskResult, SCHEMA};
 
 /// Most bytes of the stage's stdout kept in its result (the job's log has all of it).
 const STDOUT_MAX: usize = 16 << 20;
-
-/// `fil stage`: the worker side of remote pipeline runs.
-#[derive(clap::Args, Debug, Clone)]
-pub struct StageArgs {
-    #[command(subcommand)]
-    pub command: StageCommand,
-}
-
-/// The subcommands of `fil stage`.
-#[derive(clap::Subcommand, Debug, Clone)]
-pub enum StageCommand {
-    /// Run one stored stage: fetch its deps, run it, store its outs and its result.
-    Exec(ExecArgs),
-}
-
-/// Arguments of `fil stage exec`.
-#[derive(clap::Args, Debug, Clone)]
-pub struct ExecArgs {
-    /// The store the runner put the task in (the runner's --store).
-    #[arg(long, value_name = "URL")]
-    pub store: String,
-    /// The task's key (the sha256 the runner printed).
-    #[arg(long, value_name = "KEY")]
-    pub task: String,
-}
-
-/// Runs `fil stage`.
-pub fn run(args: &StageArgs) -> Result<()> {
-    match &args.command {
-        StageCommand::Exec(a) => exec(a),
-    }
-}
 
 /// The sha256 of this process's own binary, cached beside the temporary folder by the binary's
 /// (path, size, mtime, inode), so a worker does not hash hundreds of megabytes per stage.
@@ -78,7 +47,7 @@ fn own_sha256() -> Result<String> {
         }
     }
     let hash = fil_formats::file_sha256(&exe)
-        .map_err(anyhow::Error::from)
+        .map_err(crate::PipelineError::from)
         .with_context(|| format!("cannot hash {}", exe.display()))?;
     // Only a speed-up: a cache that cannot be written is no error.
     let _ = fil_formats::atomic::write_bytes_atomic(&cache, format!("{id}\n{hash}\n").as_bytes());
@@ -135,12 +104,14 @@ fn stopped() -> bool {
     STOPPED.load(std::sync::atomic::Ordering::SeqCst)
 }
 
-fn exec(args: &ExecArgs) -> Result<()> {
+/// `fil stage exec --store URL --task KEY`: runs the stored task `key` of the store at `store`
+/// (see the module's doc). A stage that fails stores no result, and the process exits with its
+/// status.
+pub fn exec(store: &str, key: &str) -> Result<()> {
     let t0 = Instant::now();
     #[cfg(unix)]
     outlive_the_stage();
-    let store = Store::open(&args.store)?;
-    let key = args.task.as_str();
+    let store = Store::open(store)?;
     let task = store.task(key)?;
     let me = std::env::current_exe().context("cannot locate the running fil binary")?;
     let mine = own_sha256()?;
@@ -232,7 +203,7 @@ fn exec(args: &ExecArgs) -> Result<()> {
         kept
     });
     let mut echo = std::io::stderr();
-    let tail = super::exec::stderr_tail(child.stderr.take(), |raw, _| {
+    let tail = crate::exec::stderr_tail(child.stderr.take(), |raw, _| {
         let _ = echo.write_all(raw);
     });
     let (code, peak) = crate::rusage::wait_rusage(&mut child)?;

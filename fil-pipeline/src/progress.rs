@@ -1,7 +1,7 @@
 //! Progress output of a pipeline run: one plain line per stage event on stderr, plus a spinner per
 //! running stage (showing its latest stderr line) when stderr is a terminal.
 
-use std::io::IsTerminal;
+use std::io::{IsTerminal, Write};
 use std::time::Duration;
 
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
@@ -75,7 +75,8 @@ impl Reporter {
     pub fn stdout(&self, bytes: &[u8]) {
         let write = || {
             // A closed stdout (e.g. `| head`) must not fail the stage, nor stop the runner.
-            let _ = crate::out::write_bytes(bytes);
+            let mut out = std::io::stdout().lock();
+            let _ = out.write_all(bytes).and_then(|()| out.flush());
         };
         match &self.multi {
             Some(m) => m.suspend(write),

@@ -5,9 +5,10 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::fmt::Write as _;
 use std::path::Path;
 
-use anyhow::{bail, Result};
+use crate::bail;
+use crate::error::Result;
 
-use super::spec::Pipeline;
+use crate::spec::Pipeline;
 
 /// Edges between the stages of a [`Pipeline`] (indices into `pipeline.stages`).
 #[derive(Debug, Clone)]
@@ -214,8 +215,8 @@ fn find_cycle(upstream: &[Vec<usize>], indegree: &[usize]) -> Vec<usize> {
 
 #[cfg(test)]
 mod tests {
-    use super::super::spec::parse;
     use super::*;
+    use crate::spec::parse;
 
     fn build(text: &str) -> Result<(Pipeline, Graph)> {
         let dir = tempfile::tempdir().unwrap();

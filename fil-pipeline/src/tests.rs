@@ -4,12 +4,12 @@ use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use super::exec::{self, Options, Outcome, Reason, Summary};
-use super::graph::Graph;
-use super::lock::Lock;
-use super::progress::Reporter;
-use super::spec::{self, Pipeline};
-use super::{run, select, RunArgs};
+use crate::exec::{self, Options, Outcome, Reason, Summary};
+use crate::graph::Graph;
+use crate::lock::Lock;
+use crate::progress::Reporter;
+use crate::spec::{self, Pipeline};
+use crate::{run, select, Action, DagFormat, Executor, RunOptions};
 
 struct Fixture {
     dir: tempfile::TempDir,
@@ -61,14 +61,12 @@ impl Fixture {
         self.run_with(sets, 1, None).0
     }
 
-    fn args(&self) -> RunArgs {
-        RunArgs {
+    fn args(&self) -> RunOptions {
+        RunOptions {
             pipeline: self.path.clone(),
+            fil: PathBuf::from("fil"),
             jobs: 1,
-            dry_run: false,
             force: None,
-            dag: None,
-            status: false,
             set: Vec::new(),
             seed: None,
         }
@@ -299,7 +297,7 @@ fn a_failing_stage_keeps_earlier_outputs_and_the_lock_intact() {
     // The error reaches the command line as a non-zero exit.
     let mut args = fx.args();
     args.jobs = 2;
-    let err = run(&args).unwrap_err();
+    let err = run(&args, Action::Run, &Executor::Local).unwrap_err();
     assert!(
         format!("{err:#}").contains("failed: bad; not run: below"),
         "{err:#}"
@@ -337,7 +335,7 @@ fn cycles_missing_deps_and_unknown_params_fail_before_anything_runs() {
     ];
     for (text, expected) in cases {
         let fx = Fixture::new(text, &[]);
-        let err = run(&fx.args()).unwrap_err();
+        let err = run(&fx.args(), Action::Run, &Executor::Local).unwrap_err();
         assert!(format!("{err:#}").contains(expected), "{err:#}");
         assert_eq!(fx.names(), set(&["p.toml"]), "{expected}");
     }
@@ -346,15 +344,10 @@ fn cycles_missing_deps_and_unknown_params_fail_before_anything_runs() {
 #[test]
 fn dry_run_and_status_run_nothing_and_say_why() {
     let fx = Fixture::new(CHAIN, &[("input.txt", "hello\n")]);
-    let mut args = fx.args();
-    args.dry_run = true;
-    run(&args).unwrap();
-    args.dry_run = false;
-    args.status = true;
-    run(&args).unwrap();
-    args.status = false;
-    args.dag = Some("dot".into());
-    run(&args).unwrap();
+    let args = fx.args();
+    for action in [Action::DryRun, Action::Status, Action::Dag(DagFormat::Dot)] {
+        assert!(run(&args, action, &Executor::Local).unwrap().is_some());
+    }
     assert_eq!(fx.names(), set(&["p.toml", "input.txt"]));
 
     let (p, g) = fx.load(&[]);
@@ -393,7 +386,7 @@ fn dry_run_and_status_run_nothing_and_say_why() {
             ("a_end", Some(Reason::Upstream("m_mid".into()))),
         ]
     );
-    let text = super::describe_plan(&p, &g, &BTreeSet::new(), false).unwrap();
+    let text = crate::describe_plan(&p, &g, &BTreeSet::new(), false).unwrap();
     assert!(
         text.contains("stale       z_src: param scale changed: 1 -> 3"),
         "{text}"
