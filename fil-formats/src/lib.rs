@@ -48,7 +48,7 @@ pub use model::{
     Role, StoreDtype, MODEL_FORMAT_VERSION,
 };
 pub use predictions::{read_predictions, write_predictions, PredictionRow};
-pub use sensor::Sensor;
+pub use sensor::{ChallengeKind, Sensor};
 pub use tables::{
     read_eval, read_fusion, read_traffic, read_train_log, write_eval, write_fusion, write_traffic,
     write_train_log, EvalRow, FusionRow, FusionTable, TrafficRow, TrainLogRow,

@@ -3,6 +3,10 @@
 //! read (`fil-train`). It depends on no other `fil-*` crate, so both the simulator and the formats
 //! can share it without depending on each other.
 
+mod challenge;
+
+pub use challenge::ChallengeKind;
+
 use std::fmt;
 use std::str::FromStr;
 

@@ -4,26 +4,27 @@
 
 use crate::error::{Context, Result};
 use crate::stats::errors;
+use fil_formats::ChallengeKind;
 use fil_formats::FrameReader;
-use fil_train::{FrameKind, Policy};
+use fil_train::{frame_kind, Policy};
 use std::collections::BTreeMap;
 use std::path::Path;
 
 /// The expert's steering and the challenge kind of every labelled frame, by scene id.
 pub struct Truth {
-    by_scene: BTreeMap<String, (f32, FrameKind)>,
+    by_scene: BTreeMap<String, (f32, Option<ChallengeKind>)>,
 }
 
 impl Truth {
     /// The labels of the frames at `path` (opened as `reader`); refuses a dataset without labels.
     pub fn read(reader: &FrameReader, path: &Path) -> Result<Truth> {
-        let by_scene: BTreeMap<String, (f32, FrameKind)> = reader
+        let by_scene: BTreeMap<String, (f32, Option<ChallengeKind>)> = reader
             .read_meta()
             .with_context(|| format!("reading {}", path.display()))?
             .into_iter()
             .filter_map(|(m, l)| {
                 l.map(|l| {
-                    let kind = FrameKind::of_label(l.challenge.as_deref());
+                    let kind = frame_kind(l.challenge.as_deref());
                     (m.scene_id, (l.steering, kind))
                 })
             })
@@ -39,7 +40,7 @@ impl Truth {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct KindErrors {
     /// The kind.
-    pub kind: FrameKind,
+    pub kind: ChallengeKind,
     /// Mean absolute error; `None` without a frame of the kind.
     pub mae: Option<f64>,
     /// Root-mean-square error; `None` without a frame of the kind.
@@ -57,7 +58,7 @@ pub struct OfflineMetrics {
     pub rmse: f64,
     /// Labelled frames scored.
     pub frames: usize,
-    /// Per scored kind, in [`FrameKind::SCORED`] order.
+    /// Per kind, in [`ChallengeKind::ALL`] order.
     pub by_kind: Vec<KindErrors>,
 }
 
@@ -81,18 +82,18 @@ pub fn score(
 ) -> Result<Offline> {
     let preds = fil_train::predict_dataset(policy, reader, 64)
         .with_context(|| format!("running {model_id} on {}", path.display()))?;
-    let pairs: Vec<(f32, f32, FrameKind)> = preds
+    let pairs: Vec<(f32, f32, Option<ChallengeKind>)> = preds
         .iter()
         .filter_map(|(s, p)| truth.by_scene.get(s).map(|(t, k)| (*p, *t, *k)))
         .collect();
     let (mae, rmse, frames) = errors(pairs.iter().map(|(p, t, _)| (*p, *t)));
-    let by_kind = FrameKind::SCORED
+    let by_kind = ChallengeKind::ALL
         .into_iter()
         .map(|kind| {
             let (mae, rmse, n) = errors(
                 pairs
                     .iter()
-                    .filter(|(_, _, k)| *k == kind)
+                    .filter(|(_, _, k)| *k == Some(kind))
                     .map(|(p, t, _)| (*p, *t)),
             );
             KindErrors {
@@ -170,13 +171,13 @@ mod tests {
             frames: 3,
             by_kind: vec![
                 KindErrors {
-                    kind: FrameKind::Obstacle,
+                    kind: ChallengeKind::Obstacle,
                     mae: None,
                     rmse: None,
                     frames: 0,
                 },
                 KindErrors {
-                    kind: FrameKind::Turn,
+                    kind: ChallengeKind::Turn,
                     mae: Some(0.5),
                     rmse: Some(0.75),
                     frames: 2,

@@ -7,11 +7,12 @@
 use crate::error::{Context, Result, StepError};
 use crate::progress;
 use crate::sensors::frame_bytes;
+use fil_formats::ChallengeKind;
 use fil_formats::{
     read_episode, Frame, FrameLabels, FrameMeta, FrameWriter, ImageSpec, Sensor, VehicleState,
 };
 use fil_sim::{CameraConfig, Degradation, Pose, Renderer, SensorFrame, Weather, World, WorldSpec};
-use fil_train::FrameKind;
+use fil_train::frame_kind;
 use rayon::prelude::*;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -31,31 +32,28 @@ type Rendered<'w> = Vec<(&'w Weather, SensorFrame)>;
 
 /// The kinds `--every-kind` can thin, in the order its message lists them (`none`: frames outside
 /// every challenge).
-const KINDS: [FrameKind; 4] = [
-    FrameKind::Obstacle,
-    FrameKind::Turn,
-    FrameKind::Straight,
-    FrameKind::Unknown,
+const KINDS: [Option<ChallengeKind>; 4] = [
+    Some(ChallengeKind::Obstacle),
+    Some(ChallengeKind::Turn),
+    Some(ChallengeKind::Straight),
+    None,
 ];
 
 /// The name of a kind in `--every-kind`.
-fn kind_name(kind: FrameKind) -> &'static str {
-    match kind {
-        FrameKind::Unknown => "none",
-        k => k.name(),
-    }
+fn kind_name(kind: Option<ChallengeKind>) -> &'static str {
+    kind.map_or("none", ChallengeKind::name)
 }
 
 /// `--every-kind`: a keep stride per challenge kind, overriding `--every` for those kinds.
 #[derive(Clone, Debug, Default, PartialEq)]
-pub struct EveryKind(BTreeMap<FrameKind, u32>);
+pub struct EveryKind(BTreeMap<Option<ChallengeKind>, u32>);
 
 impl EveryKind {
     /// The stride of a frame whose challenge label is `challenge` (`kind:id`, or none). A label
     /// that names no kind fil knows keeps `default` (`none` is for frames outside every challenge).
     pub fn every(&self, challenge: Option<&str>, default: u32) -> u32 {
-        let kind = FrameKind::of_label(challenge);
-        if kind == FrameKind::Unknown && challenge.is_some() {
+        let kind = frame_kind(challenge);
+        if kind.is_none() && challenge.is_some() {
             return default;
         }
         self.0.get(&kind).copied().unwrap_or(default)

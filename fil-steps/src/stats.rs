@@ -2,7 +2,7 @@
 //! the per-model × weather summary of evaluations, and paired comparisons of two controllers (McNemar's exact test, Newcombe's interval for a difference of
 //! proportions, Fisher's exact test when the drives cannot be paired).
 
-use fil_formats::EvalRow;
+use fil_formats::{ChallengeKind, EvalRow};
 use serde::Serialize;
 use std::collections::BTreeMap;
 
@@ -138,9 +138,9 @@ pub fn summarise(
             Summary {
                 sensor: rs[0].sensor.clone(),
                 role: rs[0].role.clone(),
-                hit_obstacle: rate(Some("obstacle")),
-                miss_turns: rate(Some("turn")),
-                mistakes_in_straight: rate(Some("straight")),
+                hit_obstacle: rate(Some(ChallengeKind::Obstacle.name())),
+                miss_turns: rate(Some(ChallengeKind::Turn.name())),
+                mistakes_in_straight: rate(Some(ChallengeKind::Straight.name())),
                 error_rate: rate(None),
                 interventions_per_km: if km > 0.0 {
                     t.interventions as f64 / km

@@ -15,6 +15,8 @@ use std::str::FromStr;
 
 use serde::{Deserialize, Serialize};
 
+use fil_formats::ChallengeKind;
+
 use crate::error::TrainError;
 
 /// Smallest weight before rescaling.
@@ -24,52 +26,15 @@ pub const MAX_WEIGHT: f64 = 5.0;
 /// Upper edges of the |steering| bands (the last band is open).
 pub const STEER_BANDS: [f32; 3] = [0.05, 0.15, 0.3];
 
-/// The challenge kind of a frame, from its `challenge` label (`obstacle:3`, `turn:1`, ...).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
-pub enum FrameKind {
-    /// Inside an obstacle window.
-    Obstacle,
-    /// In a turn.
-    Turn,
-    /// On a straight.
-    Straight,
-    /// No challenge label (e.g. the cloud's unlabeled scenes).
-    Unknown,
+/// The challenge kind of a frame, from its `challenge` label (`obstacle:3`, `turn:1`, ...): `None`
+/// without a label of a known kind (e.g. the cloud's unlabeled scenes).
+pub fn frame_kind(label: Option<&str>) -> Option<ChallengeKind> {
+    label.and_then(ChallengeKind::of_label)
 }
 
-impl FrameKind {
-    /// The kinds that have a per-kind validation error, in report order.
-    pub const SCORED: [FrameKind; 3] = [FrameKind::Obstacle, FrameKind::Turn, FrameKind::Straight];
-
-    /// Kind of a `challenge` label.
-    pub fn of_label(label: Option<&str>) -> Self {
-        match label.and_then(|l| l.split(':').next()) {
-            Some("obstacle") => FrameKind::Obstacle,
-            Some("turn") => FrameKind::Turn,
-            Some("straight") => FrameKind::Straight,
-            _ => FrameKind::Unknown,
-        }
-    }
-
-    /// Index into per-kind arrays ([`FrameKind::SCORED`] order, `Unknown` last).
-    pub fn index(self) -> usize {
-        match self {
-            FrameKind::Obstacle => 0,
-            FrameKind::Turn => 1,
-            FrameKind::Straight => 2,
-            FrameKind::Unknown => 3,
-        }
-    }
-
-    /// Lower-case name.
-    pub fn name(self) -> &'static str {
-        match self {
-            FrameKind::Obstacle => "obstacle",
-            FrameKind::Turn => "turn",
-            FrameKind::Straight => "straight",
-            FrameKind::Unknown => "unknown",
-        }
-    }
+/// Index of a frame's kind into per-kind arrays: [`ChallengeKind::ALL`] order, `None` last.
+pub(crate) fn kind_index(kind: Option<ChallengeKind>) -> usize {
+    kind.map_or(ChallengeKind::ALL.len(), |k| k as usize)
 }
 
 /// How training rows are weighted.
@@ -133,17 +98,20 @@ pub struct Weights {
 }
 
 impl Weights {
-    fn bin(balance: Balance, kind: FrameKind, y: f32) -> Bin {
+    fn bin(balance: Balance, kind: Option<ChallengeKind>, y: f32) -> Bin {
         match balance {
             Balance::None => (0, 0),
-            Balance::Kind => (kind.index(), 0),
+            Balance::Kind => (kind_index(kind), 0),
             Balance::Steer => (0, band(y)),
-            Balance::KindSteer => (kind.index(), band(y)),
+            Balance::KindSteer => (kind_index(kind), band(y)),
         }
     }
 
     /// Fits the weights on the training rows' (kind, target) pairs (see the module docs).
-    pub fn fit(balance: Balance, rows: impl IntoIterator<Item = (FrameKind, f32)>) -> Self {
+    pub fn fit(
+        balance: Balance,
+        rows: impl IntoIterator<Item = (Option<ChallengeKind>, f32)>,
+    ) -> Self {
         let mut counts: BTreeMap<Bin, u64> = BTreeMap::new();
         for (k, y) in rows {
             *counts.entry(Self::bin(balance, k, y)).or_default() += 1;
@@ -167,7 +135,7 @@ impl Weights {
     }
 
     /// The weight of a row (1 for a bin never seen in fitting, e.g. a validation-only bin).
-    pub fn weight(&self, kind: FrameKind, y: f32) -> f32 {
+    pub fn weight(&self, kind: Option<ChallengeKind>, y: f32) -> f32 {
         if self.balance == Balance::None {
             return 1.0;
         }
@@ -213,24 +181,27 @@ mod tests {
 
     #[test]
     fn kinds_parse_from_labels() {
-        assert_eq!(FrameKind::of_label(Some("obstacle:3")), FrameKind::Obstacle);
-        assert_eq!(FrameKind::of_label(Some("turn:0")), FrameKind::Turn);
-        assert_eq!(
-            FrameKind::of_label(Some("straight:12")),
-            FrameKind::Straight
-        );
-        assert_eq!(FrameKind::of_label(None), FrameKind::Unknown);
-        assert_eq!(FrameKind::of_label(Some("bogus")), FrameKind::Unknown);
+        use ChallengeKind::*;
+        assert_eq!(frame_kind(Some("obstacle:3")), Some(Obstacle));
+        assert_eq!(frame_kind(Some("turn:0")), Some(Turn));
+        assert_eq!(frame_kind(Some("straight:12")), Some(Straight));
+        assert_eq!(frame_kind(None), None);
+        assert_eq!(frame_kind(Some("bogus")), None);
+        let idx: Vec<usize> = [Some(Obstacle), Some(Turn), Some(Straight), None]
+            .into_iter()
+            .map(kind_index)
+            .collect();
+        assert_eq!(idx, [0, 1, 2, 3]);
     }
 
     #[test]
     fn rare_bins_weigh_more_and_weights_average_one() {
-        let mut rows = vec![(FrameKind::Straight, 0.0f32); 900];
-        rows.extend(vec![(FrameKind::Obstacle, 0.4f32); 100]);
+        let mut rows = vec![(Some(ChallengeKind::Straight), 0.0f32); 900];
+        rows.extend(vec![(Some(ChallengeKind::Obstacle), 0.4f32); 100]);
         let w = Weights::fit(Balance::Kind, rows.iter().copied());
         let (ws, wo) = (
-            w.weight(FrameKind::Straight, 0.0),
-            w.weight(FrameKind::Obstacle, 0.4),
+            w.weight(Some(ChallengeKind::Straight), 0.0),
+            w.weight(Some(ChallengeKind::Obstacle), 0.4),
         );
         assert!(wo > 2.5 * ws, "{wo} vs {ws}");
         let mean: f64 = rows
@@ -241,11 +212,14 @@ mod tests {
         assert!((mean - 1.0).abs() < 1e-5, "{mean}");
         // Steering bands: the large-steer rows weigh more than the straight ones.
         let s = Weights::fit(Balance::Steer, rows.iter().copied());
-        assert!(s.weight(FrameKind::Straight, 0.5) > s.weight(FrameKind::Straight, 0.01));
+        assert!(
+            s.weight(Some(ChallengeKind::Straight), 0.5)
+                > s.weight(Some(ChallengeKind::Straight), 0.01)
+        );
         // None is uniform.
         let n = Weights::fit(Balance::None, rows.iter().copied());
         assert!(n.is_uniform());
-        assert_eq!(n.weight(FrameKind::Obstacle, 0.9), 1.0);
+        assert_eq!(n.weight(Some(ChallengeKind::Obstacle), 0.9), 1.0);
     }
 
     #[test]

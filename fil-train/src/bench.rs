@@ -75,7 +75,7 @@ pub fn bench(
             x: Payload::Raw(r.clone()),
             y: rng.random_range(-1.0..1.0),
             w: 1.0,
-            kind: crate::balance::FrameKind::Unknown,
+            kind: None,
         })
         .collect();
     let encoder = policy.encoder();

@@ -33,7 +33,7 @@ mod testdata;
 pub mod train;
 mod view;
 
-pub use balance::{Balance, FrameKind};
+pub use balance::{frame_kind, Balance};
 pub use bench::{bench, fma_peak_flops, Measure, TrainBench};
 pub use cluster::{group_means, kmeans, Clusters, SceneStatistics};
 pub use domain::DomainStats;

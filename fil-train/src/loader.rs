@@ -19,9 +19,10 @@ use fil_formats::{Frame, FrameReader, Sensor};
 use fil_kernels::team;
 
 use crate::backprop::{shard_count, shard_range};
-use crate::balance::{FrameKind, Weights};
+use crate::balance::{frame_kind, Weights};
 use crate::error::TrainError;
 use crate::policy::{check_raw_len, Encoder};
+use fil_formats::ChallengeKind;
 
 /// Samples in flight between the worker and the trainer.
 pub const CHANNEL_DEPTH: usize = 256;
@@ -42,7 +43,7 @@ pub(crate) struct Sample {
     /// Loss weight ([`crate::balance`]; 1 without balancing).
     pub w: f32,
     /// Challenge kind of the frame (for per-kind validation errors).
-    pub kind: FrameKind,
+    pub kind: Option<ChallengeKind>,
 }
 
 /// What the worker sends.
@@ -190,7 +191,7 @@ fn run(
                 check_raw_len(&plan.encoder.spec, &raw)?;
                 Payload::Raw(raw)
             };
-            let kind = FrameKind::of_label(f.labels.as_ref().and_then(|l| l.challenge.as_deref()));
+            let kind = frame_kind(f.labels.as_ref().and_then(|l| l.challenge.as_deref()));
             let w = plan.weights.weight(kind, y);
             if tx.send(Msg::Sample(Sample { x, y, w, kind })).is_err() {
                 return Ok(());
@@ -289,7 +290,7 @@ mod tests {
                         x: Payload::Raw(raw_image(sensor, 32 * 64, &mut rng)),
                         y: 0.0,
                         w: 1.0,
-                        kind: FrameKind::Unknown,
+                        kind: None,
                     })
                     .collect();
                 let flips: Vec<bool> = (0..count).map(|i| i % 3 != 1).collect();
@@ -309,7 +310,7 @@ mod tests {
                         x: Payload::Encoded(x.to_vec()),
                         y: 0.0,
                         w: 1.0,
-                        kind: FrameKind::Unknown,
+                        kind: None,
                     })
                     .collect();
                 for threads in [1, 2, 3] {

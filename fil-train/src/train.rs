@@ -41,10 +41,11 @@ use serde::{Deserialize, Serialize};
 
 use crate::adam::{sum_of_squares, Adam, AdamConfig};
 use crate::backprop::Net;
-use crate::balance::{Balance, FrameKind, Weights};
+use crate::balance::{frame_kind, kind_index, Balance, Weights};
 use crate::error::TrainError;
 use crate::loader::{encode_batch, LabelSource, Msg, Pass, Plan, Sample, Split};
 use crate::policy::{check_dataset, Policy};
+use fil_formats::ChallengeKind;
 
 /// Hyper-parameters of one training run.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -393,14 +394,14 @@ pub(crate) fn train_with(
     // Split by episode, from the image-free metadata.
     let meta = data.read_meta()?;
     // (episode, frame, kind, target) of every labelled row.
-    let targets: Vec<(u32, u32, FrameKind, f32)> = meta
+    let targets: Vec<(u32, u32, Option<ChallengeKind>, f32)> = meta
         .iter()
         .filter_map(|(m, l)| {
             let y = match &label_source {
                 LabelSource::Dataset => l.as_ref().map(|l| l.steering),
                 LabelSource::Fused(map) => map.get(&m.scene_id).copied(),
             }?;
-            let kind = FrameKind::of_label(l.as_ref().and_then(|l| l.challenge.as_deref()));
+            let kind = frame_kind(l.as_ref().and_then(|l| l.challenge.as_deref()));
             Some((m.episode_index, m.frame_index, kind, y))
         })
         .collect();
@@ -759,7 +760,7 @@ pub(crate) fn step(
 struct Validation {
     mse: f64,
     mae: f64,
-    /// MAE per [`FrameKind::SCORED`] kind (NaN where the split has none).
+    /// MAE per [`ChallengeKind::ALL`] kind (NaN where the split has none).
     kind_mae: [f64; 3],
 }
 
@@ -795,7 +796,7 @@ fn validate(
             let d = (*p - s.y) as f64;
             se += d * d;
             ae += d.abs();
-            let k = &mut kind_ae[s.kind.index()];
+            let k = &mut kind_ae[kind_index(s.kind)];
             k.0 += d.abs();
             k.1 += 1;
         }

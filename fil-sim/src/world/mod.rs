@@ -103,28 +103,7 @@ pub struct Obstacle {
     pub half_length: f64,
 }
 
-/// Kinds of challenge.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum ChallengeKind {
-    /// Pass an obstacle in the ego lane without hitting it.
-    Obstacle,
-    /// Drive through a corner or curve.
-    Turn,
-    /// Keep the lane on a straight.
-    Straight,
-}
-
-impl ChallengeKind {
-    /// The lowercase name.
-    pub fn name(self) -> &'static str {
-        match self {
-            ChallengeKind::Obstacle => "obstacle",
-            ChallengeKind::Turn => "turn",
-            ChallengeKind::Straight => "straight",
-        }
-    }
-}
+pub use fil_sensor::ChallengeKind;
 
 /// A stretch of route the judge scores.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -150,7 +129,7 @@ pub struct Challenge {
 impl Challenge {
     /// `"<kind>:<id>"`, e.g. `"turn:3"`.
     pub fn label(&self) -> String {
-        format!("{}:{}", self.kind.name(), self.id)
+        self.kind.label(self.id)
     }
 
     /// Length of the stretch (m).
