@@ -28,8 +28,7 @@ mod loader;
 pub mod policy;
 pub mod preprocess;
 pub mod spec;
-#[cfg(test)]
-mod testdata;
+pub mod synthetic;
 pub mod train;
 mod view;
 

@@ -586,7 +586,7 @@ fn for_each_batch(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::testdata::{write, Synth};
+    use crate::synthetic::{write, Synth};
 
     fn rgb_policy(seed: u64) -> Policy {
         let spec = PolicySpec::pilotnet(Sensor::Rgb, 32, 64).unwrap();

@@ -840,7 +840,7 @@ fn validate(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::testdata::{write, Synth};
+    use crate::synthetic::{write, Synth};
     use crate::{Normaliser, PolicySpec};
     use fil_formats::{FusionRow, Role, Sensor};
 

@@ -29,7 +29,7 @@ use fil_steps::generation;
 use fil_steps::robot::RobotArgs;
 use fil_train::{Normaliser, Policy, PolicySpec};
 
-use super::synthetic::synthetic_frames;
+use super::synthetic;
 use crate::args::parse_size;
 
 /// Arguments of `fil bench exchange`.
@@ -153,7 +153,7 @@ fn upload_and_wait(url: &str, dir: &Path, k: usize, model: &Path) -> Result<(f64
 /// One run of the benchmark in `dir`.
 fn measure(a: &ExchangeArgs, dir: &Path, seed: u64) -> Result<BTreeMap<&'static str, f64>> {
     let (h, w) = parse_size(&a.size)?;
-    synthetic_frames(
+    synthetic(
         &dir.join("robot.parquet"),
         &[Sensor::Rgb],
         (h, w),
@@ -161,7 +161,7 @@ fn measure(a: &ExchangeArgs, dir: &Path, seed: u64) -> Result<BTreeMap<&'static 
         true,
         seed,
     )?;
-    synthetic_frames(
+    synthetic(
         &dir.join("cloud.parquet"),
         &[Sensor::Rgb],
         (h, w),

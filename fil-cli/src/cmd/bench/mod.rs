@@ -4,7 +4,6 @@
 mod exchange;
 mod executor;
 mod memory;
-mod synthetic;
 
 use crate::args::parse_size;
 use anyhow::{Context, Result};
@@ -327,7 +326,7 @@ fn once(a: &BenchArgs) -> Result<BTreeMap<&'static str, f64>> {
             let dir = std::env::temp_dir().join(format!("fil-bench-fuse-{}", std::process::id()));
             std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
             let path = dir.join("cloud.parquet");
-            synthetic::synthetic_frames(
+            synthetic(
                 &path,
                 Sensor::ALL.as_slice(),
                 (h, w),
@@ -475,4 +474,28 @@ fn once(a: &BenchArgs) -> Result<BTreeMap<&'static str, f64>> {
         }
     }
     Ok(out)
+}
+
+/// Writes a seeded synthetic frame dataset of `scenes` frames (one episode) to `path`
+/// ([`fil_train::synthetic`]), labelled or not: what `bench fuse` and `bench exchange` run on.
+pub(crate) fn synthetic(
+    path: &std::path::Path,
+    sensors: &[Sensor],
+    (height, width): (u32, u32),
+    scenes: usize,
+    labelled: bool,
+    seed: u64,
+) -> Result<()> {
+    let synth = fil_train::synthetic::Synth {
+        sensors: sensors.to_vec(),
+        height,
+        width,
+        episodes: 1,
+        frames_per_episode: u32::try_from(scenes).context("too many scenes")?,
+        labelled,
+        seed,
+    };
+    fil_train::synthetic::write_to(path, &synth)
+        .with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
 }

@@ -1,24 +1,35 @@
-//! Synthetic frame datasets for tests: steering is a known function of the image.
+//! Synthetic frame datasets, seeded: the tests' (steering is a known function of the image, so a
+//! network must learn to read it) and the benches' (`fil bench fuse`, `fil bench exchange`).
 //!
 //! Each frame has a left-half brightness `a` and a right-half brightness `b` (uniform in [0, 1],
 //! plus small pixel noise) and steering `a - b`. A network must read the image to predict it; the
 //! predict-the-mean baseline's MAE is about 1/3.
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use fil_formats::{Frame, FrameLabels, FrameMeta, FrameWriter, ImageSpec, Sensor};
+
+use crate::error::TrainError;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 /// Parameters of a synthetic dataset.
+#[derive(Clone, Debug)]
 pub struct Synth {
+    /// The sensors every frame has an image of.
     pub sensors: Vec<Sensor>,
+    /// Image height.
     pub height: u32,
+    /// Image width.
     pub width: u32,
+    /// Episodes (scene ids `syn-eEEE-fFFFFF`).
     pub episodes: u32,
+    /// Frames per episode.
     pub frames_per_episode: u32,
+    /// Whether the frames carry labels (steering, challenge).
     pub labelled: bool,
+    /// The seed of the images and the steering.
     pub seed: u64,
 }
 
@@ -55,21 +66,19 @@ fn image(sensor: Sensor, h: u32, w: u32, a: f32, b: f32, rng: &mut ChaCha8Rng) -
     out
 }
 
-/// Writes the dataset to `dir/name` and returns its path and the steering of every row in order.
-pub fn write(dir: &Path, name: &str, s: &Synth) -> (PathBuf, Vec<(String, f32)>) {
-    let path = dir.join(name);
+/// Writes the dataset to `path` and returns the scene id and steering of every row in order.
+pub fn write_to(path: &Path, s: &Synth) -> Result<Vec<(String, f32)>, TrainError> {
     let images = s
         .sensors
         .iter()
         .map(|&x| ImageSpec::new(x, s.height, s.width))
         .collect();
     let mut w = FrameWriter::create(
-        &path,
+        path,
         images,
         s.labelled,
         serde_json::json!({"synthetic": true}),
-    )
-    .unwrap();
+    )?;
     let mut rng = ChaCha8Rng::seed_from_u64(s.seed);
     let mut truth = Vec::new();
     for e in 0..s.episodes {
@@ -106,10 +115,18 @@ pub fn write(dir: &Path, name: &str, s: &Synth) -> (PathBuf, Vec<(String, f32)>)
                 }),
                 images: imgs,
             };
-            w.push(&frame).unwrap();
+            w.push(&frame)?;
             truth.push((scene_id, steer));
         }
     }
-    w.finish().unwrap();
+    w.finish()?;
+    Ok(truth)
+}
+
+/// [`write_to`] `dir/name`, for the tests: its path and the steering of every row in order.
+#[cfg(test)]
+pub(crate) fn write(dir: &Path, name: &str, s: &Synth) -> (std::path::PathBuf, Vec<(String, f32)>) {
+    let path = dir.join(name);
+    let truth = write_to(&path, s).expect("writing a synthetic dataset");
     (path, truth)
 }
