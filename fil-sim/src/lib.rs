@@ -47,7 +47,7 @@ pub use sensing::camera::{CameraConfig, SensorFrame, DEPTH_FAR_M};
 pub use sensing::palette::{depth_colour, semantic_palette, CARLA_TAGS};
 pub use sensing::render::{noise_key, Renderer};
 pub use sensing::weather::{Degradation, Weather, WeatherKind};
-pub use sheet::contact_sheet;
+pub use sheet::{contact_sheet, grid, Tile};
 pub use world::style::Style;
 pub use world::{
     tags, Challenge, ChallengeKind, Obstacle, ObstacleKind, Pose, World, WorldSpec, LANE_WIDTH,

@@ -129,7 +129,7 @@ pub fn run(a: &RenderArgs) -> Result<()> {
             .map(|imgs| {
                 plan.sensors
                     .iter()
-                    .map(|s| preview::tile(*s, h, w, &imgs[s]))
+                    .map(|s| preview::Tile::of_sensor(*s, h, w, &imgs[s]))
                     .collect()
             })
             .collect();
