@@ -183,7 +183,7 @@ fn write_all(dir: &Path) -> fil_formats::Result<()> {
         &[EvalRow {
             model_id: "private_rgb_sample".into(),
             sensor: "rgb".into(),
-            role: "private".into(),
+            role: fil_formats::Role::Private,
             style: "town".into(),
             seed: 7,
             weather: "clear".into(),

@@ -389,7 +389,7 @@ pub fn closed_loop(
             rows.push(EvalRow {
                 model_id: meta.model_id.clone(),
                 sensor: meta.sensor.name().to_string(),
-                role: meta.role.to_string(),
+                role: meta.role,
                 style: style.clone(),
                 seed,
                 weather: weather.to_string(),

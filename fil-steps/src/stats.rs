@@ -2,7 +2,7 @@
 //! the per-model × weather summary of evaluations, and paired comparisons of two controllers (McNemar's exact test, Newcombe's interval for a difference of
 //! proportions, Fisher's exact test when the drives cannot be paired).
 
-use fil_formats::{ChallengeKind, EvalRow};
+use fil_formats::{ChallengeKind, EvalRow, Role};
 use serde::Serialize;
 use std::collections::BTreeMap;
 
@@ -72,7 +72,7 @@ pub struct Summary {
     /// Sensor of the model.
     pub sensor: String,
     /// Role (private, guide, transferred, standard).
-    pub role: String,
+    pub role: Role,
     /// Weather of the drives.
     pub weather: String,
     /// Share of obstacles hit.
@@ -137,7 +137,7 @@ pub fn summarise(
             let km = t.distance_m / 1000.0;
             Summary {
                 sensor: rs[0].sensor.clone(),
-                role: rs[0].role.clone(),
+                role: rs[0].role,
                 hit_obstacle: rate(Some(ChallengeKind::Obstacle.name())),
                 miss_turns: rate(Some(ChallengeKind::Turn.name())),
                 mistakes_in_straight: rate(Some(ChallengeKind::Straight.name())),
@@ -539,7 +539,7 @@ mod tests {
         EvalRow {
             model_id: model.into(),
             sensor: "rgb".into(),
-            role: "private".into(),
+            role: Role::Private,
             style: "town".into(),
             seed: 0,
             weather: "clear".into(),

@@ -855,7 +855,7 @@ fn report_refuses_each_kind_of_table_with_a_flipped_value() {
         .map(|i| fil_formats::EvalRow {
             model_id: "m".into(),
             sensor: "rgb".into(),
-            role: "private".into(),
+            role: fil_formats::Role::Private,
             style: "town".into(),
             seed: 100,
             weather: "clear".into(),

@@ -41,7 +41,7 @@ fn row(
     EvalRow {
         model_id: model.into(),
         sensor: sensor.into(),
-        role: role.into(),
+        role: role.parse().expect("a role"),
         style: "town".into(),
         seed: 100,
         weather: weather.into(),

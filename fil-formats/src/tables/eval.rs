@@ -25,7 +25,7 @@ pub(super) const EVAL_TRAINING_WORLD: (&str, DataType, bool) =
 pub(super) const EVAL_OBSTACLE_KIND: (&str, DataType, bool) =
     ("obstacle_kind", DataType::Utf8, true);
 /// The third: how many frames the model's training data held (optional on read).
-const EVAL_TRAIN_ROWS: (&str, DataType, bool) = ("train_rows", DataType::UInt64, true);
+pub(super) const EVAL_TRAIN_ROWS: (&str, DataType, bool) = ("train_rows", DataType::UInt64, true);
 
 /// Writes an evaluation table (columns in the module docs).
 pub fn write_eval(path: &Path, rows: &[EvalRow], extra: Value) -> Result<()> {
@@ -59,7 +59,7 @@ pub(super) fn eval_arrays(rows: &[EvalRow]) -> Vec<ArrayRef> {
     vec![
         s(|r| &r.model_id),
         s(|r| &r.sensor),
-        s(|r| &r.role),
+        s(|r| r.role.name()),
         s(|r| &r.style),
         Arc::new(UInt64Array::from_iter_values(rows.iter().map(|r| r.seed))),
         s(|r| &r.weather),
@@ -126,10 +126,13 @@ pub fn read_eval(path: &Path) -> Result<(Vec<EvalRow>, Value)> {
                     format!("distance {} is not finite", dist.value(r)),
                 ));
             }
+            let role: Role = role.value(r).parse().map_err(|e: ParseRoleError| {
+                FormatError::bad_value(path, format!("row {}, column role", rows.len()), e)
+            })?;
             rows.push(EvalRow {
                 model_id: model.value(r).to_string(),
                 sensor: sensor.value(r).to_string(),
-                role: role.value(r).to_string(),
+                role,
                 style: style.value(r).to_string(),
                 seed: seed.value(r),
                 weather: weather.value(r).to_string(),

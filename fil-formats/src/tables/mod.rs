@@ -62,6 +62,7 @@ use sha2::{Digest, Sha256};
 use crate::atomic::write_atomic;
 use crate::error::{FormatError, Result};
 use crate::json::to_canonical_string;
+use crate::model::{ParseRoleError, Role};
 use crate::pq::{self, Columns};
 
 mod eval;
@@ -123,8 +124,8 @@ pub struct EvalRow {
     pub model_id: String,
     /// Its sensor.
     pub sensor: String,
-    /// Its role.
-    pub role: String,
+    /// Its role (a table holding another name is refused).
+    pub role: Role,
     /// World style.
     pub style: String,
     /// World seed.
@@ -502,7 +503,9 @@ pub(crate) fn check_nulls(c: &Columns<'_>, cols: &[(&str, DataType, bool)]) -> R
 
 #[cfg(test)]
 mod tests {
-    use super::eval::{eval_arrays, EVAL_COLUMNS, EVAL_OBSTACLE_KIND, EVAL_TRAINING_WORLD};
+    use super::eval::{
+        eval_arrays, EVAL_COLUMNS, EVAL_OBSTACLE_KIND, EVAL_TRAINING_WORLD, EVAL_TRAIN_ROWS,
+    };
     use super::fusion::fusion_columns;
     use super::*;
     use crate::testutil::TestDir;
@@ -530,7 +533,7 @@ mod tests {
             .map(|i| EvalRow {
                 model_id: "guide_rgb".into(),
                 sensor: "rgb".into(),
-                role: "guide".into(),
+                role: Role::Guide,
                 style: "town".into(),
                 seed: 11,
                 weather: "rain".into(),
@@ -690,6 +693,29 @@ mod tests {
             "{e}"
         );
         assert!(e.to_string().contains("bad.parquet"), "{e}");
+    }
+
+    #[test]
+    fn an_unknown_role_is_refused_naming_the_file_and_row() {
+        let dir = TestDir::new("t-eval-role");
+        let p = dir.path().join("roles.parquet");
+        let mut cols = eval_arrays(&evals());
+        let roles = ["guide", "private", "teacher", "guide"];
+        cols[2] = Arc::new(arrow_array::StringArray::from_iter_values(roles));
+        let mut columns = owned(&EVAL_COLUMNS);
+        columns.extend(owned(&[
+            EVAL_TRAINING_WORLD,
+            EVAL_OBSTACLE_KIND,
+            EVAL_TRAIN_ROWS,
+        ]));
+        let json = table_json(&p, EVAL_KIND, vec![], &Value::Null).unwrap();
+        write_table(&p, pq::schema(columns), cols, json).unwrap();
+        let e = read_eval(&p).unwrap_err().to_string();
+        assert!(
+            e.contains("roles.parquet") && e.contains("row 2, column role"),
+            "{e}"
+        );
+        assert!(e.contains("unknown role \"teacher\""), "{e}");
     }
 
     #[test]

@@ -241,7 +241,10 @@ mod tests {
             }
             rows.push(row("guide", "rgb", "clear", "turn", true));
         }
-        let t = memorisation_table(&rows, |r| r.role == "private" && r.seed == 1).unwrap();
+        let t = memorisation_table(&rows, |r| {
+            r.role == fil_formats::Role::Private && r.seed == 1
+        })
+        .unwrap();
         let lines: Vec<&str> = t.lines().collect();
         assert_eq!(lines.len(), 3, "{t}");
         assert_eq!(

@@ -215,7 +215,7 @@ pub(crate) mod testutil {
         EvalRow {
             model_id: format!("{role}_{sensor}"),
             sensor: sensor.into(),
-            role: role.into(),
+            role: role.parse().expect("a role"),
             style: "neighborhood".into(),
             seed: 1,
             weather: weather.into(),

@@ -26,7 +26,7 @@ pub fn weather_kind(label: &str) -> Option<WeatherKind> {
 
 /// Whether a row is a drive of a controller of `role`.
 pub fn is(r: &EvalRow, role: Role) -> bool {
-    r.role == role.name()
+    r.role == role
 }
 
 /// The held-out drives of one controller (rows on its own training worlds are left to the
