@@ -64,6 +64,12 @@ pub struct ExecutorArgs {
     /// It must be the same build as this fil.
     #[arg(long, value_name = "PATH", default_value = "fil")]
     pub ray_fil: String,
+    /// Send this fil binary with every Ray job instead of running the workers' own: it is
+    /// uploaded once per build into the cluster (a runtime_env working_dir package, the way
+    /// `ray job submit --working-dir` sends files) and run as `./fil`. No fil is needed on the
+    /// workers, only the same platform.
+    #[arg(long, conflicts_with = "ray_fil")]
+    pub ray_upload_fil: bool,
 }
 
 /// Where `fil run` runs the stages.
@@ -82,6 +88,7 @@ impl Default for ExecutorArgs {
             ray_address: None,
             store: None,
             ray_fil: "fil".into(),
+            ray_upload_fil: false,
         }
     }
 }
@@ -101,6 +108,7 @@ pub fn run_command(cmd: &RunCommand) -> Result<()> {
         None if args.status => Action::Status,
         None => Action::Run,
     };
+    let fil = std::env::current_exe().context("cannot locate the running fil binary")?;
     // Where the stages run matters only when they run.
     let executor = match exec_args.executor {
         _ if action != Action::Run => Executor::Local,
@@ -121,12 +129,17 @@ pub fn run_command(cmd: &RunCommand) -> Result<()> {
                 address: address.clone(),
                 store: store.clone(),
                 worker_fil: exec_args.ray_fil.clone(),
+                upload_fil: if exec_args.ray_upload_fil {
+                    Some(fil.clone())
+                } else {
+                    None
+                },
             }
         }
     };
     let opts = RunOptions {
         pipeline: args.pipeline.clone(),
-        fil: std::env::current_exe().context("cannot locate the running fil binary")?,
+        fil,
         jobs: args.jobs,
         force: args.force.clone(),
         set: args.set.clone(),

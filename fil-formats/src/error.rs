@@ -226,3 +226,72 @@ impl FormatError {
         }
     }
 }
+
+/// An error and its sources as one line: `message: source: source...` (a source whose message
+/// the line already ends with is not said twice).
+pub fn chain(e: &(dyn std::error::Error + 'static)) -> String {
+    let mut out = e.to_string();
+    let mut next = e.source();
+    while let Some(s) = next {
+        let m = s.to_string();
+        if !out.ends_with(&m) {
+            out.push_str(": ");
+            out.push_str(&m);
+        }
+        next = s.source();
+    }
+    out
+}
+
+/// Defines, where it is invoked, the `Context` extension trait of a library's error type `$err`,
+/// the way callers of `anyhow` are used to: `.context(..)` and `.with_context(|| ..)` on any
+/// `Result` whose error converts into `$err` wrap it in `$err::Context { context, inner }`, and on
+/// an `Option` turn a `None` into `$err::msg(context)`. `$err` needs that variant and that
+/// constructor; the steps' `StepError` and the runner's `PipelineError` have both.
+#[macro_export]
+macro_rules! error_context {
+    ($err:ident) => {
+        /// Context for errors on the way up: `.context("reading x")`, `.with_context(|| ...)`.
+        pub trait Context<T> {
+            /// Wraps the error (or a `None`) in `context`.
+            fn context<C: ::std::fmt::Display>(self, context: C) -> ::std::result::Result<T, $err>;
+            /// Wraps the error (or a `None`) in the context `f` makes, made only on failure.
+            fn with_context<C: ::std::fmt::Display, F: FnOnce() -> C>(
+                self,
+                f: F,
+            ) -> ::std::result::Result<T, $err>;
+        }
+
+        impl<T, E: Into<$err>> Context<T> for ::std::result::Result<T, E> {
+            fn context<C: ::std::fmt::Display>(self, context: C) -> ::std::result::Result<T, $err> {
+                self.map_err(|e| $err::Context {
+                    context: context.to_string(),
+                    inner: Box::new(e.into()),
+                })
+            }
+
+            fn with_context<C: ::std::fmt::Display, F: FnOnce() -> C>(
+                self,
+                f: F,
+            ) -> ::std::result::Result<T, $err> {
+                self.map_err(|e| $err::Context {
+                    context: f().to_string(),
+                    inner: Box::new(e.into()),
+                })
+            }
+        }
+
+        impl<T> Context<T> for Option<T> {
+            fn context<C: ::std::fmt::Display>(self, context: C) -> ::std::result::Result<T, $err> {
+                self.ok_or_else(|| $err::msg(context))
+            }
+
+            fn with_context<C: ::std::fmt::Display, F: FnOnce() -> C>(
+                self,
+                f: F,
+            ) -> ::std::result::Result<T, $err> {
+                self.ok_or_else(|| $err::msg(f()))
+            }
+        }
+    };
+}

@@ -125,6 +125,8 @@ pub enum Executor {
         store: String,
         /// The fil command the workers run.
         worker_fil: String,
+        /// A fil binary to send with every job instead (run as `./fil` in its working folder).
+        upload_fil: Option<PathBuf>,
     },
 }
 
@@ -158,10 +160,12 @@ pub fn run(opts: &RunOptions, action: Action, executor: &Executor) -> Result<Opt
             address,
             store,
             worker_fil,
+            upload_fil,
         } => Some(Arc::new(ray::Ray::connect(&ray::RayOptions {
             address: address.clone(),
             store: store.clone(),
             worker_fil: worker_fil.clone(),
+            upload_fil: upload_fil.clone(),
             logs: pipeline.lock_path().with_extension("ray-logs"),
         })?)),
     };

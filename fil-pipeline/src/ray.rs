@@ -51,6 +51,9 @@ pub struct RayOptions {
     pub store: String,
     /// The fil command the workers run (on their PATH, or a path there).
     pub worker_fil: String,
+    /// A fil binary to send with every job instead (`--ray-upload-fil`): uploaded once per build
+    /// as the job's `runtime_env` working_dir package, run there as `./fil`.
+    pub upload_fil: Option<PathBuf>,
     /// Where the jobs' logs and info go.
     pub logs: PathBuf,
 }
@@ -60,6 +63,9 @@ pub struct Ray {
     client: Client,
     store: Store,
     worker_fil: String,
+    /// The working_dir package holding the uploaded fil (`gcs://_ray_pkg_<hash>.zip`), if any,
+    /// and whether this runner uploaded it (or found it in the cluster).
+    package: Option<(String, bool)>,
     logs: PathBuf,
     known: Known,
 }
@@ -100,29 +106,18 @@ impl Ray {
         }
         let url = absolute_store_url(&opts.store)?;
         let store = Store::open(&url)?;
+        let package = match &opts.upload_fil {
+            Some(exe) => Some(client.upload_fil(exe)?),
+            None => None,
+        };
         Ok(Ray {
             client,
             store,
             worker_fil: opts.worker_fil.clone(),
+            package,
             logs: opts.logs.clone(),
             known: Known::default(),
         })
-    }
-
-    /// The Ray version the cluster reports, for the runner's first line.
-    pub fn describe(&self) -> String {
-        let version = self
-            .client
-            .call("GET", "/api/version", None)
-            .ok()
-            .and_then(|r| serde_json::from_str::<Value>(&r.body).ok())
-            .and_then(|v| v["ray_version"].as_str().map(str::to_string))
-            .unwrap_or_else(|| "?".into());
-        format!(
-            "Ray {version} at {}, store {}",
-            self.client.base,
-            self.store.url()
-        )
     }
 
     /// The stage's task: its cache key's contents, with its deps stored.
@@ -178,75 +173,6 @@ impl Ray {
         })
     }
 
-    /// Runs `stage` as a Ray job (or takes its stored result) and installs its outs under `dir`;
-    /// `entry` is its lock entry so far (the deps' hashes it is about to run with).
-    pub fn run_stage(
-        &self,
-        stage: &Stage,
-        entry: &StageLock,
-        dir: &Path,
-        hasher: &Hasher,
-        rep: &Reporter,
-    ) -> StageResult {
-        let fail = |e: crate::PipelineError| Failure {
-            what: format!("{e:#}"),
-            stderr_tail: Vec::new(),
-        };
-        let t0 = Instant::now();
-        let task = self.task(stage, entry, dir).map_err(fail)?;
-        let key = self.store.put_task(&task).map_err(fail)?;
-        if let Some(result) = self.store.result(&key).map_err(fail)? {
-            rep.line(&format!(
-                "stored   {}: a result of this task is in the store (not resubmitted)",
-                stage.name
-            ));
-            return self.install(stage, &result, dir, hasher, rep).map_err(fail);
-        }
-        let base = submission_id(&stage.name, &key);
-        let bar = rep.spinner(&stage.name);
-        let ended = self.submit_and_wait(stage, &key, &base, &bar, rep);
-        bar.finish_and_clear();
-        let (sid, info) = ended.map_err(fail)?;
-        let logs = self.save_logs(stage, &sid, &info);
-        let status = info["status"].as_str().unwrap_or("?").to_string();
-        if status == "SUCCEEDED" {
-            let result = self
-                .store
-                .result(&key)
-                .map_err(fail)?
-                .ok_or_else(|| {
-                    err!(
-                        "Ray job {sid} succeeded but stored no result of task {key} in {}",
-                        self.store.url()
-                    )
-                })
-                .map_err(fail)?;
-            let outs = self
-                .install(stage, &result, dir, hasher, rep)
-                .map_err(fail)?;
-            self.save_timing(stage, &sid, &info, &task, &result, t0.elapsed());
-            return Ok(outs);
-        }
-        let message = info["message"].as_str().unwrap_or("").trim().to_string();
-        let mut what = format!("Ray job {sid} {status}");
-        if let Some(code) = info["driver_exit_code"].as_i64() {
-            what.push_str(&format!(" (exit status {code})"));
-        }
-        if !message.is_empty() {
-            what.push_str(&format!(": {}", first_line(&message)));
-        }
-        let tail: Vec<String> = logs
-            .lines()
-            .filter(|l| !l.trim().is_empty())
-            .map(str::to_string)
-            .collect();
-        let tail = tail[tail.len().saturating_sub(LOG_TAIL)..].to_vec();
-        Err(Failure {
-            what,
-            stderr_tail: tail,
-        })
-    }
-
     /// Submits the job (or attaches to the same task's job) and polls it until it ends; returns
     /// its last job info. An interrupted runner stops the job.
     fn submit_and_wait(
@@ -257,8 +183,13 @@ impl Ray {
         bar: &indicatif::ProgressBar,
         rep: &Reporter,
     ) -> Result<(String, Value)> {
+        // An uploaded fil is unpacked in the job's working folder.
+        let fil = match &self.package {
+            Some(_) => "./fil".to_string(),
+            None => self.worker_fil.clone(),
+        };
         let entrypoint = shell_words(&[
-            self.worker_fil.clone(),
+            fil,
             "stage".into(),
             "exec".into(),
             "--store".into(),
@@ -270,7 +201,10 @@ impl Ray {
             "entrypoint": entrypoint,
             "entrypoint_num_cpus": stage.cpus.unwrap_or(1.0),
             "metadata": { "fil_stage": stage.name, "fil_task": key },
-            "runtime_env": {},
+            "runtime_env": match &self.package {
+                Some((uri, _)) => json!({ "working_dir": uri }),
+                None => json!({}),
+            },
         });
         if let Some(g) = stage.gpus {
             body["entrypoint_num_gpus"] = json!(g);
@@ -540,10 +474,29 @@ struct Reply {
 }
 
 impl crate::exec::Remote for Ray {
+    /// The Ray version the cluster reports, for the runner's first line.
     fn describe(&self) -> String {
-        Ray::describe(self)
+        let version = self
+            .client
+            .call("GET", "/api/version", None)
+            .ok()
+            .and_then(|r| serde_json::from_str::<Value>(&r.body).ok())
+            .and_then(|v| v["ray_version"].as_str().map(str::to_string))
+            .unwrap_or_else(|| "?".into());
+        let fil = match &self.package {
+            Some((uri, true)) => format!(", fil sent as {uri} (uploaded now)"),
+            Some((uri, false)) => format!(", fil sent as {uri} (already in the cluster)"),
+            None => String::new(),
+        };
+        format!(
+            "Ray {version} at {}, store {}{fil}",
+            self.client.base,
+            self.store.url()
+        )
     }
 
+    /// Runs `stage` as a Ray job (or takes its stored result) and installs its outs under `dir`;
+    /// `entry` is its lock entry so far (the deps' hashes it is about to run with).
     fn run_stage(
         &self,
         stage: &Stage,
@@ -552,7 +505,63 @@ impl crate::exec::Remote for Ray {
         hasher: &Hasher,
         rep: &Reporter,
     ) -> StageResult {
-        Ray::run_stage(self, stage, entry, dir, hasher, rep)
+        let fail = |e: crate::PipelineError| Failure {
+            what: format!("{e:#}"),
+            stderr_tail: Vec::new(),
+        };
+        let t0 = Instant::now();
+        let task = self.task(stage, entry, dir).map_err(fail)?;
+        let key = self.store.put_task(&task).map_err(fail)?;
+        if let Some(result) = self.store.result(&key).map_err(fail)? {
+            rep.line(&format!(
+                "stored   {}: a result of this task is in the store (not resubmitted)",
+                stage.name
+            ));
+            return self.install(stage, &result, dir, hasher, rep).map_err(fail);
+        }
+        let base = submission_id(&stage.name, &key);
+        let bar = rep.spinner(&stage.name);
+        let ended = self.submit_and_wait(stage, &key, &base, &bar, rep);
+        bar.finish_and_clear();
+        let (sid, info) = ended.map_err(fail)?;
+        let logs = self.save_logs(stage, &sid, &info);
+        let status = info["status"].as_str().unwrap_or("?").to_string();
+        if status == "SUCCEEDED" {
+            let result = self
+                .store
+                .result(&key)
+                .map_err(fail)?
+                .ok_or_else(|| {
+                    err!(
+                        "Ray job {sid} succeeded but stored no result of task {key} in {}",
+                        self.store.url()
+                    )
+                })
+                .map_err(fail)?;
+            let outs = self
+                .install(stage, &result, dir, hasher, rep)
+                .map_err(fail)?;
+            self.save_timing(stage, &sid, &info, &task, &result, t0.elapsed());
+            return Ok(outs);
+        }
+        let message = info["message"].as_str().unwrap_or("").trim().to_string();
+        let mut what = format!("Ray job {sid} {status}");
+        if let Some(code) = info["driver_exit_code"].as_i64() {
+            what.push_str(&format!(" (exit status {code})"));
+        }
+        if !message.is_empty() {
+            what.push_str(&format!(": {}", first_line(&message)));
+        }
+        let tail: Vec<String> = logs
+            .lines()
+            .filter(|l| !l.trim().is_empty())
+            .map(str::to_string)
+            .collect();
+        let tail = tail[tail.len().saturating_sub(LOG_TAIL)..].to_vec();
+        Err(Failure {
+            what,
+            stderr_tail: tail,
+        })
     }
 }
 
@@ -614,6 +623,23 @@ impl Client {
 
     /// `METHOD base+path` with a JSON body; 401 and 403 are errors that say how to set the token.
     fn call(&self, method: &str, path: &str, body: Option<&Value>) -> Result<Reply> {
+        let body = match body {
+            Some(b) => Some((
+                "application/json",
+                serde_json::to_vec(b).context("cannot encode a request")?,
+            )),
+            None => None,
+        };
+        self.call_raw(method, path, body)
+    }
+
+    /// [`Client::call`] with a body of the given content type.
+    fn call_raw(
+        &self,
+        method: &str,
+        path: &str,
+        body: Option<(&'static str, Vec<u8>)>,
+    ) -> Result<Reply> {
         let reply = self.send(method, path, body)?;
         match reply.status {
             401 => bail!(
@@ -633,8 +659,54 @@ impl Client {
         }
     }
 
+    /// Uploads the fil binary `exe` as `fil` (mode 755) in a working_dir package in the cluster's
+    /// GCS (`PUT /api/packages/gcs/NAME`, as Ray's own job SDK uploads a working_dir), unless a
+    /// package of the same binary is there already (`GET` answers 200). Returns its URI,
+    /// `gcs://_ray_pkg_<hash>.zip` (the first 32 hex digits of the binary's sha256), and whether
+    /// it was uploaded now.
+    fn upload_fil(&self, exe: &Path) -> Result<(String, bool)> {
+        let sha = fil_formats::file_sha256(exe)
+            .with_context(|| format!("--ray-upload-fil: cannot hash {}", exe.display()))?;
+        let name = format!("_ray_pkg_{}.zip", &sha[..32]);
+        let path = format!("/api/packages/gcs/{name}");
+        let uri = format!("gcs://{name}");
+        let there = self.call("GET", &path, None)?;
+        match there.status {
+            200 => return Ok((uri, false)),
+            404 => {}
+            s => bail!(
+                "the Ray dashboard at {} answered GET {path} with {s}: {}",
+                self.base,
+                first_line(&there.body)
+            ),
+        }
+        let binary = std::fs::read(exe)
+            .with_context(|| format!("--ray-upload-fil: cannot read {}", exe.display()))?;
+        let package = fil_package(&binary)?;
+        let put = self.call_raw("PUT", &path, Some(("application/zip", package)))?;
+        if put.status != 200 {
+            bail!(
+                "the Ray dashboard at {} refused the fil package {uri} ({}): {}{}",
+                self.base,
+                put.status,
+                first_line(&put.body),
+                if put.status == 413 {
+                    " (a stripped fil is smaller; or put fil on the workers and pass --ray-fil)"
+                } else {
+                    ""
+                }
+            );
+        }
+        Ok((uri, true))
+    }
+
     #[cfg(feature = "ray")]
-    fn send(&self, method: &str, path: &str, body: Option<&Value>) -> Result<Reply> {
+    fn send(
+        &self,
+        method: &str,
+        path: &str,
+        body: Option<(&'static str, Vec<u8>)>,
+    ) -> Result<Reply> {
         let url = format!("{}{path}", self.base);
         let method = reqwest::Method::from_bytes(method.as_bytes())
             .map_err(|e| err!("HTTP method {method}: {e}"))?;
@@ -642,10 +714,8 @@ impl Client {
         if let Some(t) = &self.token {
             req = req.header("Authorization", format!("Bearer {t}"));
         }
-        if let Some(b) = body {
-            req = req
-                .header("Content-Type", "application/json")
-                .body(serde_json::to_vec(b).context("cannot encode a request")?);
+        if let Some((kind, bytes)) = body {
+            req = req.header("Content-Type", kind).body(bytes);
         }
         let got = crate::store::block_on(async move {
             let resp = req.send().await?;
@@ -667,13 +737,62 @@ impl Client {
     }
 
     #[cfg(not(feature = "ray"))]
-    fn send(&self, _method: &str, _path: &str, _body: Option<&Value>) -> Result<Reply> {
+    fn send(
+        &self,
+        _method: &str,
+        _path: &str,
+        _body: Option<(&'static str, Vec<u8>)>,
+    ) -> Result<Reply> {
         bail!("this fil was built without Ray support (rebuild with fil-cli's default features)")
     }
 }
 
+/// A zip archive of one entry, `fil`: `binary`, deflated (Ray's dashboard refuses request bodies
+/// over 100 MiB; a binary with line tables deflates to about a quarter), with mode 755 (which
+/// Ray's unpacking keeps) and a fixed timestamp.
+#[cfg(feature = "ray")]
+fn fil_package(binary: &[u8]) -> Result<Vec<u8>> {
+    use std::io::Write;
+    let opts = zip::write::SimpleFileOptions::default()
+        .compression_method(zip::CompressionMethod::Deflated)
+        .unix_permissions(0o755)
+        .last_modified_time(zip::DateTime::default())
+        .large_file(binary.len() >= u32::MAX as usize);
+    let mut w = zip::ZipWriter::new(std::io::Cursor::new(Vec::with_capacity(binary.len() + 256)));
+    w.start_file("fil", opts)
+        .map_err(|e| err!("cannot package fil: {e}"))?;
+    w.write_all(binary)?;
+    let out = w.finish().map_err(|e| err!("cannot package fil: {e}"))?;
+    Ok(out.into_inner())
+}
+
+#[cfg(not(feature = "ray"))]
+fn fil_package(_binary: &[u8]) -> Result<Vec<u8>> {
+    bail!("this fil was built without Ray support (rebuild with fil-cli's default features)")
+}
+
 #[cfg(test)]
 mod tests {
+    #[cfg(feature = "ray")]
+    #[test]
+    fn the_fil_package_holds_one_executable_fil() {
+        let binary: Vec<u8> = (0..70_000u32).map(|i| (i * 31 % 251) as u8).collect();
+        let zip = fil_package(&binary).unwrap();
+        assert_eq!(
+            zip,
+            fil_package(&binary).unwrap(),
+            "the same binary, the same package"
+        );
+        let mut archive = zip::ZipArchive::new(std::io::Cursor::new(zip)).unwrap();
+        assert_eq!(archive.len(), 1);
+        let mut f = archive.by_index(0).unwrap();
+        assert_eq!(f.name().unwrap(), "fil");
+        assert_eq!(f.unix_mode().map(|m| m & 0o777), Some(0o755));
+        let mut back = Vec::new();
+        std::io::Read::read_to_end(&mut f, &mut back).unwrap();
+        assert_eq!(back, binary);
+    }
+
     use super::*;
 
     #[test]

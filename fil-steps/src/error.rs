@@ -65,54 +65,9 @@ impl StepError {
     }
 }
 
-/// An error and its sources as one line: `message: source: source...`.
-pub fn chain(e: &(dyn std::error::Error + 'static)) -> String {
-    let mut out = e.to_string();
-    let mut next = e.source();
-    while let Some(s) = next {
-        let m = s.to_string();
-        if !out.ends_with(&m) {
-            out.push_str(": ");
-            out.push_str(&m);
-        }
-        next = s.source();
-    }
-    out
-}
+pub use fil_formats::error::chain;
 
-/// Context for errors on the way up: `.context("reading x")`, `.with_context(|| ...)`.
-pub trait Context<T> {
-    /// Wraps the error (or a `None`) in `context`.
-    fn context<C: Display>(self, context: C) -> Result<T>;
-    /// Wraps the error (or a `None`) in the context `f` makes, made only on failure.
-    fn with_context<C: Display, F: FnOnce() -> C>(self, f: F) -> Result<T>;
-}
-
-impl<T, E: Into<StepError>> Context<T> for std::result::Result<T, E> {
-    fn context<C: Display>(self, context: C) -> Result<T> {
-        self.map_err(|e| StepError::Context {
-            context: context.to_string(),
-            inner: Box::new(e.into()),
-        })
-    }
-
-    fn with_context<C: Display, F: FnOnce() -> C>(self, f: F) -> Result<T> {
-        self.map_err(|e| StepError::Context {
-            context: f().to_string(),
-            inner: Box::new(e.into()),
-        })
-    }
-}
-
-impl<T> Context<T> for Option<T> {
-    fn context<C: Display>(self, context: C) -> Result<T> {
-        self.ok_or_else(|| StepError::msg(context))
-    }
-
-    fn with_context<C: Display, F: FnOnce() -> C>(self, f: F) -> Result<T> {
-        self.ok_or_else(|| StepError::msg(f()))
-    }
-}
+fil_formats::error_context!(StepError);
 
 /// Returns a [`StepError::Invalid`] with a formatted message from the enclosing function.
 #[macro_export]

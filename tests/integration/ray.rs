@@ -4,8 +4,8 @@
 //! the same artifacts and lock as a local run, byte for byte, the jobs spread over both nodes, a
 //! rerun served from the store's results without a job, a failing stage failing with its job's
 //! log, a job stopped from outside, an interrupted runner stopping its job, and a runner killed
-//! with SIGKILL whose rerun attaches to the job still running, and `fil bench executor`'s
-//! per-stage overhead. Also, without a cluster: the
+//! with SIGKILL whose rerun attaches to the job still running, the runner's own fil sent with the
+//! jobs (`--ray-upload-fil`), and `fil bench executor`'s per-stage overhead. Also, without a cluster: the
 //! token sent as `Authorization: Bearer`, and 401/403 answered with how to set it.
 //!
 //! The cluster comes from `scripts/with_ray.sh` (`FIL_RAY_ADDRESS`); without one these tests
@@ -342,6 +342,61 @@ fn the_pipeline_through_ray_gives_the_local_bytes_on_file_stores() {
     let store = scratch("ray-file-store");
     let url = format!("file://{}", store.display());
     same_bytes_as_local(&address, &url, "file");
+}
+
+/// `--ray-upload-fil`: the runner sends its own binary as the jobs' working_dir package (uploaded
+/// once, found by the next run), the workers run it as `./fil`, and the artifacts and lock are a
+/// local run's.
+#[test]
+fn an_uploaded_fil_runs_the_stages_and_is_sent_once() {
+    let Some(address) = ray_address() else { return };
+    let _one = CLUSTER.lock().unwrap_or_else(|p| p.into_inner());
+    let local = project("ray-up-local", PIPELINE);
+    let out = fil(&local, &["run", "p/pipe.toml", "-j", "2"]);
+    assert!(out.status.success(), "local run: {}", text(&out));
+    let want = artifacts(&local);
+    let upload_args = |url: &str| -> Vec<String> {
+        let mut a: Vec<String> = ray_args(&address, url)
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+        let at = a.iter().position(|x| x == "--ray-fil").unwrap();
+        a.drain(at..at + 2);
+        a.push("--ray-upload-fil".into());
+        a
+    };
+    let mut sent = Vec::new();
+    for tag in ["a", "b"] {
+        let store = scratch(&format!("ray-up-store-{tag}"));
+        let url = format!("file://{}", store.display());
+        let remote = project(&format!("ray-up-remote-{tag}"), PIPELINE);
+        let args = upload_args(&url);
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        let out = fil(&remote, &args);
+        let log = text(&out);
+        assert!(out.status.success(), "Ray run: {log}");
+        assert!(log.contains("8 ran"), "{log}");
+        let line = log
+            .lines()
+            .find(|l| l.contains("fil sent as gcs://_ray_pkg_"))
+            .unwrap_or_else(|| panic!("no package named: {log}"))
+            .to_string();
+        sent.push(line);
+        let got = artifacts(&remote);
+        assert!(got.0 == want.0, "the artifacts differ from the local run's");
+        assert_eq!(got.1, want.1, "the nap stages' files differ");
+        assert_eq!(got.2, want.2, "the lock differs from the local run's");
+        let jobs = jobs_of(&address, "render", &url);
+        assert!(!jobs.is_empty(), "no render job on {url}");
+        for j in &jobs {
+            let e = j["entrypoint"].as_str().unwrap_or_default();
+            assert!(e.starts_with("./fil stage exec"), "{e}");
+            let wd = j["runtime_env"]["working_dir"].as_str().unwrap_or_default();
+            assert!(wd.starts_with("gcs://_ray_pkg_"), "{j}");
+        }
+    }
+    // The second run finds the first one's package in the cluster and sends nothing.
+    assert!(sent[1].contains("(already in the cluster)"), "{}", sent[1]);
 }
 
 #[test]
