@@ -47,6 +47,8 @@
 mod error;
 pub mod exec;
 pub mod graph;
+#[cfg(unix)]
+mod interrupt;
 pub mod lock;
 pub mod progress;
 #[cfg(feature = "remote")]

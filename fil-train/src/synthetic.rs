@@ -33,6 +33,28 @@ pub struct Synth {
     pub seed: u64,
 }
 
+impl Synth {
+    /// `scenes` frames of one episode with images of `sensors` at `height` x `width`, labelled or
+    /// not: what `fil bench fuse` and `fil bench exchange` run on.
+    pub fn scenes(
+        sensors: &[Sensor],
+        (height, width): (u32, u32),
+        scenes: u32,
+        labelled: bool,
+        seed: u64,
+    ) -> Synth {
+        Synth {
+            sensors: sensors.to_vec(),
+            height,
+            width,
+            episodes: 1,
+            frames_per_episode: scenes,
+            labelled,
+            seed,
+        }
+    }
+}
+
 impl Default for Synth {
     fn default() -> Self {
         Self {

@@ -29,8 +29,8 @@ use fil_steps::generation;
 use fil_steps::robot::RobotArgs;
 use fil_train::{Normaliser, Policy, PolicySpec};
 
-use super::synthetic;
 use crate::args::parse_size;
+use fil_train::synthetic::{write_to, Synth};
 
 /// Arguments of `fil bench exchange`.
 #[derive(Args, Debug)]
@@ -153,22 +153,17 @@ fn upload_and_wait(url: &str, dir: &Path, k: usize, model: &Path) -> Result<(f64
 /// One run of the benchmark in `dir`.
 fn measure(a: &ExchangeArgs, dir: &Path, seed: u64) -> Result<BTreeMap<&'static str, f64>> {
     let (h, w) = parse_size(&a.size)?;
-    synthetic(
-        &dir.join("robot.parquet"),
-        &[Sensor::Rgb],
-        (h, w),
-        16,
-        true,
-        seed,
-    )?;
-    synthetic(
-        &dir.join("cloud.parquet"),
-        &[Sensor::Rgb],
-        (h, w),
-        a.scenes,
-        false,
-        seed ^ 1,
-    )?;
+    for (name, scenes, labelled, seed) in [
+        ("robot.parquet", 16, true, seed),
+        ("cloud.parquet", u32::try_from(a.scenes)?, false, seed ^ 1),
+    ] {
+        let path = dir.join(name);
+        write_to(
+            &path,
+            &Synth::scenes(&[Sensor::Rgb], (h, w), scenes, labelled, seed),
+        )
+        .with_context(|| format!("writing {}", path.display()))?;
+    }
     let reader = FrameReader::open(&dir.join("robot.parquet"))?;
     let spec = PolicySpec::pilotnet(Sensor::Rgb, h, w)?;
     let base = Policy::new(

@@ -13,6 +13,7 @@ use fil_sim::{
     CameraConfig, Degradation, DriveConfig, ExpertTimes, Style, Weather, World, WorldSpec,
 };
 use fil_steps::evaluate::{drive_all, Drive};
+use fil_train::synthetic::{write_to, Synth};
 use fil_train::{FusionRule, Measure, Normaliser, Policy, PolicySpec};
 use std::collections::BTreeMap;
 use std::time::Instant;
@@ -326,14 +327,8 @@ fn once(a: &BenchArgs) -> Result<BTreeMap<&'static str, f64>> {
             let dir = std::env::temp_dir().join(format!("fil-bench-fuse-{}", std::process::id()));
             std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
             let path = dir.join("cloud.parquet");
-            synthetic(
-                &path,
-                Sensor::ALL.as_slice(),
-                (h, w),
-                *scenes,
-                false,
-                a.seed,
-            )?;
+            let synth = Synth::scenes(&Sensor::ALL, (h, w), u32::try_from(*scenes)?, false, a.seed);
+            write_to(&path, &synth).with_context(|| format!("writing {}", path.display()))?;
             let reader = FrameReader::open(&path)?;
             let policies: Vec<Policy> = Sensor::ALL
                 .iter()
@@ -474,28 +469,4 @@ fn once(a: &BenchArgs) -> Result<BTreeMap<&'static str, f64>> {
         }
     }
     Ok(out)
-}
-
-/// Writes a seeded synthetic frame dataset of `scenes` frames (one episode) to `path`
-/// ([`fil_train::synthetic`]), labelled or not: what `bench fuse` and `bench exchange` run on.
-pub(crate) fn synthetic(
-    path: &std::path::Path,
-    sensors: &[Sensor],
-    (height, width): (u32, u32),
-    scenes: usize,
-    labelled: bool,
-    seed: u64,
-) -> Result<()> {
-    let synth = fil_train::synthetic::Synth {
-        sensors: sensors.to_vec(),
-        height,
-        width,
-        episodes: 1,
-        frames_per_episode: u32::try_from(scenes).context("too many scenes")?,
-        labelled,
-        seed,
-    };
-    fil_train::synthetic::write_to(path, &synth)
-        .with_context(|| format!("writing {}", path.display()))?;
-    Ok(())
 }
