@@ -97,8 +97,9 @@ impl Role {
 }
 
 impl fmt::Display for Role {
+    /// The name, padded to the formatter's width (tables align roles as they align strings).
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.name())
+        f.pad(self.name())
     }
 }
 
@@ -978,5 +979,10 @@ mod tests {
             .unwrap_err()
             .to_string()
             .contains("guide"));
+        // Padded like the strings the tables aligned before roles were typed.
+        assert_eq!(
+            format!("{:<8}|{:>8}|", Role::Guide, Role::Private),
+            "guide   | private|"
+        );
     }
 }

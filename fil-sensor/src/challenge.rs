@@ -54,7 +54,7 @@ impl ChallengeKind {
 
 impl fmt::Display for ChallengeKind {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.name())
+        f.pad(self.name())
     }
 }
 
@@ -72,5 +72,6 @@ mod tests {
         assert_eq!(ChallengeKind::Obstacle.label(3), "obstacle:3");
         assert_eq!(ChallengeKind::of_label("parking:1"), None);
         assert_eq!(ChallengeKind::of_label(""), None);
+        assert_eq!(format!("{:<6}|", ChallengeKind::Turn), "turn  |");
     }
 }
