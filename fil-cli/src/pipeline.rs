@@ -81,18 +81,6 @@ pub enum ExecutorKind {
     Ray,
 }
 
-impl Default for ExecutorArgs {
-    fn default() -> Self {
-        ExecutorArgs {
-            executor: ExecutorKind::Local,
-            ray_address: None,
-            store: None,
-            ray_fil: "fil".into(),
-            ray_upload_fil: false,
-        }
-    }
-}
-
 /// Runs `fil run`: maps the arguments onto [`fil_pipeline::run`] and prints the text it returns
 /// (`--dag`, `--status`, `--dry-run`).
 pub fn run_command(cmd: &RunCommand) -> Result<()> {
